@@ -1,0 +1,68 @@
+"""What the control loop needs from the rig's devices, whatever drives them."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ServoReading:
+    """One servo's registers 36-46 (and the goal last written) as read this step."""
+
+    servo_id: int
+    present_position: int
+    present_speed: int  # AX-12 encoding, bit 10 = clockwise
+    present_load: int  # AX-12 encoding, bit 10 = clockwise
+    present_voltage: int  # 0.1 V
+    present_temperature: int  # deg C
+    moving: bool
+    goal_position: int
+    moving_speed: int
+    error_bits: int = 0
+    retries: int = 0
+    ok: bool = True
+
+
+@dataclass(frozen=True)
+class EmgBlock:
+    """``samples`` (channels, n) volts; ``first_index`` of samples[:, 0]; ``gap`` lost before."""
+
+    samples: np.ndarray
+    first_index: int
+    gap: int
+
+
+@dataclass
+class DisplayState:
+    """What the user's display shows: the selected joint and the list in force from it."""
+
+    selected: int = 1
+    in_force: tuple[int, ...] = (1, 2, 3, 0)
+    history: list[str] = field(default_factory=list)
+
+
+class ServoBus(Protocol):
+    ids: tuple[int, ...]
+    limits: tuple[tuple[int, int], ...]
+
+    def start(self) -> None: ...
+    def read(self) -> list[ServoReading]: ...
+    def command(self, goals: list[int], speeds: list[int]) -> None: ...
+    def stop(self) -> None: ...
+    def status(self) -> dict[str, int]: ...
+
+
+class EmgSource(Protocol):
+    channel_names: tuple[str, ...]
+    sample_rate_hz: float
+
+    def start(self) -> None: ...
+    def read(self, n_samples: int) -> EmgBlock: ...
+    def stop(self) -> None: ...
+
+
+class ForceSensor(Protocol):
+    def read(self) -> float: ...

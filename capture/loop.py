@@ -1,0 +1,291 @@
+"""The 50 Hz control loop: EMG -> MAV -> switching and proportional control -> servos ->
+the 32-signal frame -> (online learner) -> recorder.
+
+The loop is the same for the simulated and the real rig; only the devices differ. Unpaced (the
+default in simulation) it runs as fast as the machine allows and records nominal loop timing,
+so files are deterministic; paced (``realtime``) it keeps a drift-free schedule on the
+monotonic clock and records the real period, lateness, compute time and overruns.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from ..schemas import catalogue, topics
+from . import messages
+from .config import RecordConfig
+from .control import SwitchDetector, SwitchingList, proportional_velocity, servo_command
+from .devices import DisplayState, EmgSource, ForceSensor, ServoBus
+from .emg import mav
+from .frame import FrameBuilder
+from .recorder import Recorder
+
+log = logging.getLogger(__name__)
+
+STATUS_SERVO_FAULT = 1
+STATUS_EMG_GAP = 2
+STATUS_CLIPPED = 4
+
+
+class OnlineLearner(Protocol):
+    """What the loop needs from a learner: one step in, predictions out."""
+
+    gamma: float
+
+    def step(self, s: np.ndarray, cumulants: np.ndarray) -> np.ndarray: ...
+
+
+class World(Protocol):
+    """A simulated world the loop advances after commanding the servos."""
+
+    display: DisplayState
+    task: Any
+
+    def advance(self, dt_s: float) -> None: ...
+
+    @property
+    def finished(self) -> bool: ...
+
+
+@dataclass
+class LoopResult:
+    """What a finished trial looked like."""
+
+    steps: int = 0
+    presses: int = 0
+    switches: int = 0
+    balls: int = 0
+    overruns: int = 0
+    max_lateness_ns: int = 0
+    lateness_ns: list[int] = field(default_factory=list)
+    reason: str = ""
+
+
+class RigLoop:
+    """Runs one trial on the given devices and records it."""
+
+    def __init__(
+        self,
+        config: RecordConfig,
+        bus: ServoBus,
+        emg: EmgSource,
+        force: ForceSensor,
+        recorder: Recorder,
+        world: World | None = None,
+        learner: OnlineLearner | None = None,
+        on_step: Callable[[int], None] | None = None,
+    ) -> None:
+        self.config = config
+        self.bus = bus
+        self.emg = emg
+        self.force = force
+        self.recorder = recorder
+        self.world = world
+        self.learner = learner
+        self.on_step = on_step
+        self.display = world.display if world is not None else DisplayState()
+        order = tuple(catalogue.JOINTS.index(j) for j in config.order)
+        self.switching = SwitchingList(order)
+        self.detector = SwitchDetector(config.control)
+        self.frames = FrameBuilder()
+        self.stop_requested = False
+        self._events_seen = 0
+        self._update_display()
+
+    def _update_display(self) -> None:
+        self.display.selected = self.switching.selected
+        self.display.in_force = self.switching.in_force()
+
+    def request_stop(self) -> None:
+        """Ask the loop to end after the current step (signal handlers call this)."""
+        self.stop_requested = True
+
+    def run(self) -> LoopResult:
+        cfg = self.config
+        ctl = cfg.control
+        dt_s = topics.STEP_NS / 1e9
+        n_block = topics.EMG_BLOCK
+        start_ns = cfg.start_ns
+        rec = self.recorder
+        res = LoopResult()
+        limits = self.bus.limits
+        driven = [False] * 4
+        velocity = np.zeros(4)
+        prev_activity = np.zeros(4)
+        max_steps = int(round((cfg.duration_s or cfg.max_duration_s) / dt_s))
+        tail_steps = int(round(cfg.tail_s / dt_s))
+        finish_at: int | None = None
+        mode = cfg.switching
+
+        self.bus.start()
+        self.emg.start()
+        readings = self.bus.read()
+        hold_goal = [r.present_position for r in readings]
+        t0 = time.monotonic_ns()
+        last_start = t0
+        step = 0
+        rec.write(
+            topics.EVENTS, messages.event(0, "trial_start", text=f"trial {cfg.trial}"),
+            start_ns, start_ns,
+        )
+        try:
+            while step < max_steps and not self.stop_requested:
+                log_ns = start_ns + step * topics.STEP_NS
+                t_s = step * dt_s
+                if cfg.realtime:
+                    deadline = t0 + step * topics.STEP_NS
+                    now = time.monotonic_ns()
+                    if now < deadline:
+                        time.sleep((deadline - now) / 1e9)
+                    started = time.monotonic_ns()
+                    lateness = started - deadline
+                    period = started - last_start
+                    last_start = started
+                else:
+                    started = 0
+                    lateness = 0
+                    period = topics.STEP_NS
+
+                block = self.emg.read(n_block)
+                m = mav(block.samples)
+                presses = self.detector.update(float(m[2]), t_s)
+                before = self.switching.selected
+                for _ in range(presses):
+                    self.switching.advance()
+                switched = self.switching.selected != before
+                sel = self.switching.selected
+
+                v = proportional_velocity(float(m[0]), float(m[1]), sel, ctl)
+                velocity[:] = 0.0
+                velocity[sel] = v
+                for j in range(4):
+                    if driven[j] and (j != sel or v == 0.0):
+                        # a joint that stops, or is deselected, holds where it is now
+                        hold_goal[j] = readings[j].present_position
+                        driven[j] = False
+                goals = list(hold_goal)
+                speeds = [ctl.hold_speed] * 4
+                if v != 0.0:
+                    goals[sel], speeds[sel] = servo_command(
+                        v, readings[sel].present_position, *limits[sel], ctl.hold_speed
+                    )
+                    driven[sel] = True
+                self.bus.command(goals, speeds)
+                if self.world is not None:
+                    self.world.advance(dt_s)
+                readings = self.bus.read()
+                force_v = self.force.read()
+                raw, activity = self.frames.build(readings, force_v, m, sel)
+                norm = catalogue.normalise(raw)
+                status = 0
+                if not all(r.ok for r in readings):
+                    status |= STATUS_SERVO_FAULT
+                if block.gap:
+                    status |= STATUS_EMG_GAP
+                if np.any((raw < _LOW) | (raw > _HIGH)):
+                    status |= STATUS_CLIPPED
+                valid = status & (STATUS_SERVO_FAULT | STATUS_EMG_GAP) == 0
+
+                if self.learner is not None:
+                    p = self.learner.step(norm, activity)
+                    movement_ended = prev_activity[sel] == 1.0 and activity[sel] == 0.0
+                    order = _learned_order(p, sel)
+                    if mode == "adaptive" and (movement_ended or switched):
+                        self.switching.set_order(order)
+                    rec.write(
+                        topics.PREDICTIONS,
+                        messages.predictions(
+                            step, p, p * (1.0 - self.learner.gamma), order, sel
+                        ),
+                        log_ns, log_ns,
+                    )
+                prev_activity = activity
+                self._update_display()
+
+                rec.write(
+                    topics.SIGNALS,
+                    messages.signals(step, raw, norm, activity, valid, status),
+                    log_ns, log_ns,
+                )
+                rec.write(
+                    topics.SERVOS,
+                    messages.servos(step, readings, self.bus.status()),
+                    log_ns, log_ns,
+                )
+                rec.write(
+                    topics.EMG,
+                    messages.emg_block(
+                        step, block.samples, block.first_index, block.gap,
+                        self.emg.sample_rate_hz, tuple(self.emg.channel_names),
+                    ),
+                    log_ns, log_ns,
+                )
+                compute = (time.monotonic_ns() - started) if cfg.realtime else 0
+                if cfg.realtime and lateness + compute > topics.STEP_NS:
+                    res.overruns += 1
+                rec.write(
+                    topics.CONTROL,
+                    messages.control(
+                        step, sel, self.switching.in_force(), presses, switched, velocity, mode,
+                        (period, lateness, compute, res.overruns),
+                    ),
+                    log_ns, log_ns,
+                )
+                self._write_events(step, log_ns)
+                res.presses += presses
+                res.switches += int(switched)
+                if cfg.realtime:
+                    res.lateness_ns.append(lateness)
+                    res.max_lateness_ns = max(res.max_lateness_ns, lateness)
+                step += 1
+                if self.on_step is not None:
+                    self.on_step(step)
+                if self.world is not None and self.world.finished and cfg.duration_s is None:
+                    if finish_at is None:
+                        finish_at = step + tail_steps
+                    elif step >= finish_at:
+                        res.reason = "task complete"
+                        break
+            else:
+                res.reason = "stopped" if self.stop_requested else "duration reached"
+        finally:
+            end_ns = start_ns + max(step - 1, 0) * topics.STEP_NS
+            res.steps = step
+            if self.world is not None:
+                res.balls = self.world.task.state.transferred
+            rec.write(
+                topics.EVENTS,
+                messages.event(max(step - 1, 0), "trial_end", res.balls, res.reason),
+                end_ns, end_ns,
+            )
+            self.bus.stop()
+            self.emg.stop()
+        return res
+
+    def _write_events(self, step: int, log_ns: int) -> None:
+        if self.world is None:
+            return
+        events = self.world.task.state.events
+        while self._events_seen < len(events):
+            kind, ball, text = events[self._events_seen]
+            self._events_seen += 1
+            self.recorder.write(
+                topics.EVENTS, messages.event(step, kind, ball, text), log_ns, log_ns
+            )
+
+
+_LOW = np.array([s.low for s in catalogue.SIGNALS])
+_HIGH = np.array([s.high for s in catalogue.SIGNALS])
+
+
+def _learned_order(p: np.ndarray, selected: int) -> tuple[int, ...]:
+    """Joints by |p_j| descending, the selected joint last, lower index first on ties."""
+    others = [j for j in range(4) if j != selected]
+    others.sort(key=lambda j: (-abs(float(p[j])), j))
+    return (*others, selected)

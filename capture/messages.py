@@ -1,0 +1,165 @@
+"""Building the typed messages of each topic from one step's values."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..schemas import (
+    common_pb2,
+    control_pb2,
+    emg_pb2,
+    events_pb2,
+    predictions_pb2,
+    servos_pb2,
+    signals_pb2,
+)
+from ..schemas.catalogue import JOINTS, SIGNAL_NAMES
+from . import ax12
+from .devices import ServoReading
+
+JOINT_ENUM = (
+    common_pb2.JOINT_SHOULDER,
+    common_pb2.JOINT_ELBOW,
+    common_pb2.JOINT_WRIST,
+    common_pb2.JOINT_HAND,
+)
+
+EVENT_KINDS = {
+    "trial_start": events_pb2.TASK_EVENT_KIND_TRIAL_START,
+    "trial_end": events_pb2.TASK_EVENT_KIND_TRIAL_END,
+    "grasped": events_pb2.TASK_EVENT_KIND_BALL_GRASPED,
+    "transferred": events_pb2.TASK_EVENT_KIND_BALL_TRANSFERRED,
+    "fumble": events_pb2.TASK_EVENT_KIND_FUMBLE,
+    "note": events_pb2.TASK_EVENT_KIND_NOTE,
+    "fault": events_pb2.TASK_EVENT_KIND_FAULT,
+}
+
+MODES = {
+    "fixed": control_pb2.SWITCHING_MODE_FIXED,
+    "adaptive": control_pb2.SWITCHING_MODE_ADAPTIVE,
+}
+
+
+def joint_values(v: np.ndarray) -> common_pb2.JointValues:
+    return common_pb2.JointValues(
+        shoulder=float(v[0]), elbow=float(v[1]), wrist=float(v[2]), hand=float(v[3])
+    )
+
+
+def signals(
+    step: int, raw: np.ndarray, norm: np.ndarray, activity: np.ndarray, valid: bool, status: int
+) -> signals_pb2.Signals:
+    rl = raw.tolist()
+    nl = norm.tolist()
+    return signals_pb2.Signals(
+        step=step,
+        raw=signals_pb2.SignalSet(**dict(zip(SIGNAL_NAMES, rl, strict=True))),
+        normalised=signals_pb2.SignalSet(**dict(zip(SIGNAL_NAMES, nl, strict=True))),
+        activity=joint_values(activity),
+        valid=valid,
+        status=status,
+    )
+
+
+def servos(step: int, readings: list[ServoReading], bus: dict[str, int]) -> servos_pb2.Servos:
+    states = []
+    for j, r in enumerate(readings):
+        states.append(
+            servos_pb2.ServoState(
+                joint=JOINT_ENUM[j],
+                id=r.servo_id,
+                goal_position=r.goal_position,
+                moving_speed=r.moving_speed,
+                present_position=r.present_position,
+                present_speed=r.present_speed,
+                present_load=r.present_load,
+                present_voltage=r.present_voltage,
+                present_temperature=r.present_temperature,
+                moving=r.moving,
+                position_rad=ax12.position_to_rad(r.present_position),
+                velocity_rad_s=ax12.speed_to_rad_s(ax12.decode_signed(r.present_speed)),
+                load_fraction=ax12.decode_signed(r.present_load) / 1023.0,
+                voltage_v=r.present_voltage / 10.0,
+                temperature_c=float(r.present_temperature),
+                error_bits=r.error_bits,
+                retries=r.retries,
+                ok=r.ok,
+            )
+        )
+    return servos_pb2.Servos(
+        step=step,
+        servos=states,
+        bus=servos_pb2.BusStatus(
+            errors=bus.get("errors", 0),
+            retries=bus.get("retries", 0),
+            timeouts=bus.get("timeouts", 0),
+            checksum_errors=bus.get("checksum_errors", 0),
+            connected=bool(bus.get("connected", 1)),
+        ),
+    )
+
+
+def emg_block(
+    step: int,
+    samples: np.ndarray,
+    first_index: int,
+    gap: int,
+    rate_hz: float,
+    channel_names: tuple[str, ...],
+) -> emg_pb2.EmgBlock:
+    return emg_pb2.EmgBlock(
+        step=step,
+        first_sample_index=first_index,
+        sample_rate_hz=rate_hz,
+        channel_names=channel_names,
+        samples_per_channel=samples.shape[1],
+        samples=samples.astype(np.float32).ravel().tolist(),
+        gap_samples=gap,
+    )
+
+
+def control(
+    step: int,
+    selected: int,
+    in_force: tuple[int, ...],
+    presses: int,
+    switched: bool,
+    velocity: np.ndarray,
+    mode: str,
+    timing: tuple[int, int, int, int],
+) -> control_pb2.Control:
+    return control_pb2.Control(
+        step=step,
+        selected_joint=JOINT_ENUM[selected],
+        switching_order=[JOINT_ENUM[j] for j in in_force],
+        switch_presses=presses,
+        switched=switched,
+        commanded_velocity_rad_s=joint_values(velocity),
+        mode=MODES[mode],
+        timing=control_pb2.LoopTiming(
+            period_ns=timing[0], lateness_ns=timing[1], compute_ns=timing[2], overruns=timing[3]
+        ),
+    )
+
+
+def event(step: int, kind: str, ball: int = 0, text: str = "") -> events_pb2.TaskEvent:
+    return events_pb2.TaskEvent(step=step, kind=EVENT_KINDS[kind], ball=ball, text=text)
+
+
+def predictions(
+    step: int,
+    p: np.ndarray,
+    normalised: np.ndarray,
+    order: tuple[int, ...],
+    selected: int,
+    pass_number: int = 1,
+) -> predictions_pb2.Predictions:
+    return predictions_pb2.Predictions(
+        step=step,
+        prediction=joint_values(p),
+        normalised=joint_values(normalised),
+        switching_order=[JOINT_ENUM[j] for j in order],
+        selected_joint=JOINT_ENUM[selected],
+        **{"pass": pass_number},  # `pass` is a Python keyword
+    )
+

@@ -1,0 +1,138 @@
+"""The MCAP recorder: one file per trial, zstd chunks with CRCs, flushed at least every second.
+
+Chunks are closed on the rig's clock (every ``flush_interval_s`` of log time), not on a size,
+so the same messages always make the same bytes and a crash loses at most one interval. All
+channels are registered up front in a fixed order.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from mcap.writer import CompressionType, Writer
+
+from ..schemas import topics
+from ..schemas.errors import RecordingError
+from ..schemas.registry import file_descriptor_set
+
+_NO_SIZE_LIMIT = 1 << 40
+
+
+class Recorder:
+    """Writes dynswitch topics to one MCAP file.
+
+    ``metadata`` maps record names to string dictionaries (MCAP metadata records). The file is
+    refused when it exists, unless ``force``.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        metadata: dict[str, dict[str, str]],
+        topic_names: tuple[str, ...] = topics.RIG_TOPICS,
+        force: bool = False,
+        flush_interval_s: float = 1.0,
+        fsync: bool = False,
+    ) -> None:
+        self.path = Path(path)
+        if self.path.exists() and not force:
+            raise RecordingError(f"{self.path} exists; use --force to overwrite it")
+        if self.path.is_dir():
+            raise RecordingError(f"{self.path} is a directory")
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
+        except OSError as e:
+            raise RecordingError(f"cannot write {self.path}: {e.strerror}") from None
+        self._writer = Writer(
+            self._file,
+            chunk_size=_NO_SIZE_LIMIT,
+            compression=CompressionType.ZSTD,
+            enable_crcs=True,
+        )
+        self._writer.start(profile=topics.PROFILE, library=_library())
+        self._channels: dict[str, int] = {}
+        self._seq: dict[str, int] = {}
+        for topic in topic_names:
+            cls = topics.MESSAGE_TYPES[topic]
+            schema_id = self._writer.register_schema(
+                name=cls.DESCRIPTOR.full_name,
+                encoding="protobuf",
+                data=file_descriptor_set(cls),
+            )
+            self._channels[topic] = self._writer.register_channel(
+                topic=topic, message_encoding="protobuf", schema_id=schema_id
+            )
+            self._seq[topic] = 0
+        for name in sorted(metadata):
+            self._writer.add_metadata(name, {k: str(v) for k, v in metadata[name].items()})
+        self._flush_ns = int(flush_interval_s * 1e9)
+        self._next_flush_ns: int | None = None
+        self._fsync = fsync
+        self.messages = 0
+        self.finished = False
+
+    def write(self, topic: str, message: Any, log_time_ns: int, publish_time_ns: int) -> None:
+        """Append one message; closes the chunk when ``flush_interval_s`` of log time passed."""
+        if self._next_flush_ns is None:
+            self._next_flush_ns = log_time_ns + self._flush_ns
+        elif log_time_ns >= self._next_flush_ns:
+            self.flush()
+            while self._next_flush_ns <= log_time_ns:
+                self._next_flush_ns += self._flush_ns
+        seq = self._seq[topic]
+        self._seq[topic] = seq + 1
+        self._writer.add_message(
+            channel_id=self._channels[topic],
+            log_time=log_time_ns,
+            data=message.SerializeToString(),
+            publish_time=publish_time_ns,
+            sequence=seq,
+        )
+        self.messages += 1
+
+    def flush(self) -> None:
+        """Finish the chunk in progress and hand it to the OS (and the disk, with fsync)."""
+        self._writer.flush()
+        if self._fsync:
+            os.fsync(self._file.fileno())
+
+    def finish(self) -> None:
+        """Write the summary and indexes and close the file."""
+        if self.finished:
+            return
+        self._writer.finish()
+        self._file.flush()
+        if self._fsync:
+            os.fsync(self._file.fileno())
+        self._file.close()
+        self.finished = True
+
+    def abort(self) -> None:
+        """Close without a summary (the file stays readable up to its last chunk)."""
+        if not self.finished:
+            try:
+                self._writer.flush()
+            finally:
+                self._file.close()
+                self.finished = True
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.finish()
+
+
+def _library() -> str:
+    from .. import __version__
+
+    return f"dynswitch {__version__}"
+
+
+def metadata_json(value: Any) -> str:
+    """Deterministic JSON for metadata values."""
+    return json.dumps(value, sort_keys=True)

@@ -1,0 +1,131 @@
+"""Simulated AX-12 servo physics, at the level of the servo's own control table.
+
+Each :class:`SimServo` holds the registers a real AX-12 exposes (goal position, moving speed,
+present position / speed / load / voltage / temperature, moving) and advances them in time:
+the servo moves toward its goal at its moving speed with a first-order velocity lag, stops at
+its angle limits or at an obstacle, feels gravity and grip load, heats slowly under load and
+reads back with sensor noise and register quantisation. The simulated rig and the Protocol 1.0
+bus emulator both drive these objects, so the bus driver can be tested against the same
+physics the rig simulation uses.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import ax12
+
+POS_UNITS_PER_SPEED_UNIT = ax12.RPM_PER_SPEED_UNIT * 6.0 / ax12.DEG_PER_UNIT  # (units/s) / unit
+
+
+@dataclass(frozen=True)
+class ServoParams:
+    """Physical parameters of one servo on the arm (units noted per field)."""
+
+    servo_id: int
+    cw_limit: int  # position units
+    ccw_limit: int  # position units
+    lag_s: float = 0.05  # velocity time constant
+    gravity_load: float = 0.0  # load units at horizontal, scaled by cos(angle)
+    gravity_zero: int = 512  # position at which the link is horizontal
+    payload_load: float = 0.0  # extra gravity load units while a ball is held
+    friction_load: float = 20.0  # load units at 100 speed units
+    heat_c_per_s: float = 0.9  # heating at full load
+    cool_per_s: float = 0.004  # Newtonian cooling rate toward ambient
+    position_noise: float = 0.6  # position units (std)
+    speed_noise: float = 1.5  # speed units (std)
+    load_noise: float = 4.0  # load units (std)
+
+
+class SimServo:
+    """One simulated AX-12. ``registers`` are ints as the bus would return them."""
+
+    def __init__(
+        self, params: ServoParams, position: float, temperature_c: float, rng: np.random.Generator
+    ) -> None:
+        self.params = params
+        self.rng = rng
+        self.position = float(position)  # position units (float, true)
+        self.velocity = 0.0  # position units per second (true)
+        self.temperature_c = float(temperature_c)
+        self.load = 0.0  # signed load units (true)
+        self.voltage_v = 12.0
+        self.goal_position = int(round(position))
+        self.moving_speed = 0
+        self.torque_enabled = True
+        self.cw_limit = params.cw_limit
+        self.ccw_limit = params.ccw_limit
+        self.torque_limit = 1023
+        self.block_above: float | None = None  # obstacle: position cannot exceed this
+        self.block_below: float | None = None
+        self.extra_load = 0.0  # external load units (grip reaction, collisions)
+        self.holding_payload = False
+
+    def command(self, goal_position: int, moving_speed: int) -> None:
+        """Write goal position (units) and moving speed (units, 1-1023) as the bus would."""
+        self.goal_position = int(min(max(goal_position, 0), 1023))
+        self.moving_speed = int(min(max(moving_speed, 0), 1023))
+
+    def step(self, dt_s: float, ambient_c: float) -> None:
+        """Advance the physics by ``dt_s`` seconds."""
+        p = self.params
+        goal = min(max(self.goal_position, self.cw_limit), self.ccw_limit)
+        err = goal - self.position
+        if self.torque_enabled:
+            speed = self.moving_speed if self.moving_speed > 0 else ax12.MAX_SPEED_UNITS
+            v_max = speed * POS_UNITS_PER_SPEED_UNIT
+            # the AX-12's own position loop slows the approach over its last few units
+            v_cmd = math.copysign(min(v_max, abs(err) * 12.0), err) if abs(err) > 0.5 else 0.0
+        else:
+            v_cmd = 0.0
+        a = min(dt_s / p.lag_s, 1.0)
+        v_prev = self.velocity
+        self.velocity += (v_cmd - self.velocity) * a
+        new = self.position + self.velocity * dt_s
+        lo, hi = float(self.cw_limit), float(self.ccw_limit)
+        if self.block_above is not None:
+            hi = min(hi, self.block_above)
+        if self.block_below is not None:
+            lo = max(lo, self.block_below)
+        if new > hi:
+            new, self.velocity = max(hi, min(self.position, hi)), 0.0
+        elif new < lo:
+            new, self.velocity = min(lo, max(self.position, lo)), 0.0
+        self.position = new
+        accel = (self.velocity - v_prev) / dt_s
+        angle = (self.position - p.gravity_zero) * ax12.RAD_PER_UNIT
+        gravity = (p.gravity_load + (p.payload_load if self.holding_payload else 0.0)) * math.cos(
+            angle
+        )
+        speed_units = self.velocity / POS_UNITS_PER_SPEED_UNIT
+        load = gravity + p.friction_load * speed_units / 100.0 + 0.01 * accel + self.extra_load
+        self.load = max(-1023.0, min(1023.0, load)) if self.torque_enabled else 0.0
+        frac = abs(self.load) / 1023.0
+        heat = p.heat_c_per_s * frac * frac + 0.002 * abs(speed_units) / 100.0
+        self.temperature_c += dt_s * (heat - p.cool_per_s * (self.temperature_c - ambient_c))
+
+    @property
+    def moving(self) -> bool:
+        """Register 46: 1 while the servo is moving (more than about 2 deg/s)."""
+        return abs(self.velocity) > 6.0
+
+    def read_state(self) -> tuple[int, int, int, int, int, int]:
+        """Registers 36-46 as read over the bus: position, speed, load, voltage, temp, moving.
+
+        Speed and load carry the AX-12 direction bit; voltage is in 0.1 V; temperature in C.
+        """
+        p = self.params
+        rng = self.rng
+        noise = rng.standard_normal(3)
+        pos = int(round(self.position + p.position_noise * noise[0]))
+        pos = min(max(pos, 0), 1023)
+        speed = ax12.encode_signed(
+            round(self.velocity / POS_UNITS_PER_SPEED_UNIT + p.speed_noise * noise[1])
+        )
+        load = ax12.encode_signed(round(self.load + p.load_noise * noise[2]))
+        volt = int(round(self.voltage_v * 10.0))
+        temp = int(round(self.temperature_c))
+        return pos, speed, load, volt, temp, int(self.moving)

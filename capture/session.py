@@ -1,0 +1,96 @@
+"""Recording sessions: build the rig for a configuration, run the loop, finish the file."""
+
+from __future__ import annotations
+
+import json
+import platform
+from collections.abc import Callable
+from pathlib import Path
+
+from .. import __version__
+from ..schemas import topics
+from ..schemas.errors import RecordingError
+from .config import RecordConfig
+from .loop import LoopResult, OnlineLearner, RigLoop
+from .recorder import Recorder
+from .sim_rig import SimEmgSource, SimForceSensor, SimServoBus, SimWorld
+
+
+def trial_path(out_dir: str | Path, trial: int) -> Path:
+    """``DIR/trial-01.mcap`` for trial 1."""
+    return Path(out_dir) / f"trial-{trial:02d}.mcap"
+
+
+def metadata(config: RecordConfig, rig_description: str) -> dict[str, dict[str, str]]:
+    """The MCAP metadata records every recording carries."""
+    return {
+        "dynswitch": {
+            "schema_version": str(topics.SCHEMA_VERSION),
+            "software_version": __version__,
+            "rig": config.rig,
+            "subject": config.subject,
+            "session": config.session,
+            "trial": str(config.trial),
+            "seed": str(config.seed),
+            "switching": config.switching,
+            "switching_order": ",".join(config.order),
+            "start_ns": str(config.start_ns),
+        },
+        "rig": {"description": rig_description},
+        "config": {"json": config.to_json()},
+    }
+
+
+SIM_DESCRIPTION = json.dumps(
+    {
+        "arm": "simulated Crustcrawler AX-12 Smart Arm, 4 joints (shoulder, elbow, wrist, hand)",
+        "servos": "simulated Dynamixel AX-12+ (ids 1-4)",
+        "emg": "simulated 3-channel surface EMG at 2 kHz (extensor, flexor, switch)",
+        "force": "simulated fingertip FSR",
+        "task": "modified box and blocks, 5 balls",
+    },
+    sort_keys=True,
+)
+
+
+def record_sim_trial(
+    config: RecordConfig,
+    path: str | Path,
+    force: bool = False,
+    learner: OnlineLearner | None = None,
+    on_step: Callable[[int], None] | None = None,
+) -> LoopResult:
+    """Record one simulated trial to ``path``; the file is complete when this returns."""
+    if config.rig != "sim":
+        raise RecordingError(f"record_sim_trial needs rig 'sim', not {config.rig!r}")
+    world = SimWorld(config.sim, config.control, config.seed, config.trial)
+    topic_names = topics.RIG_TOPICS + ((topics.PREDICTIONS,) if learner is not None else ())
+    rec = Recorder(
+        path,
+        metadata(config, SIM_DESCRIPTION),
+        topic_names=topic_names,
+        force=force,
+        flush_interval_s=config.flush_interval_s,
+        fsync=config.fsync,
+    )
+    loop = RigLoop(
+        config,
+        SimServoBus(world),
+        SimEmgSource(world, config.sim.emg.sample_rate_hz),
+        SimForceSensor(world),
+        rec,
+        world=world,
+        learner=learner,
+        on_step=on_step,
+    )
+    try:
+        result = loop.run()
+    except BaseException:
+        rec.finish()
+        raise
+    rec.finish()
+    return result
+
+
+def host() -> str:
+    return platform.node()

@@ -1,0 +1,186 @@
+"""The simulated MTT rig: four AX-12 servos, the task, the user and their EMG, one seed.
+
+:class:`SimWorld` owns the physics; :class:`SimServoBus`, :class:`SimEmgSource` and
+:class:`SimForceSensor` are its devices, with the same interfaces as the real ones, so the
+control loop cannot tell them apart. Everything random draws from generators spawned from one
+seed, in a fixed order, so one seed gives one trial.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..schemas.catalogue import JOINT_LIMITS, JOINTS
+from . import task
+from .control import ControlConfig
+from .devices import DisplayState, EmgBlock, ServoReading
+from .emg import CHANNELS, EmgSynth, EmgSynthConfig
+from .servo_model import ServoParams, SimServo
+from .user import SimUser, UserConfig
+
+SERVO_IDS = (1, 2, 3, 4)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The simulated rig, task and user."""
+
+    n_balls: int = 5
+    ambient_c: float = 24.0
+    supply_v: float = 12.1
+    supply_sag_v: float = 0.9  # voltage drop at full total load
+    battery_drift_v_per_s: float = -0.0004
+    user: UserConfig = field(default_factory=UserConfig)
+    emg: EmgSynthConfig = field(default_factory=EmgSynthConfig)
+
+
+def servo_params() -> list[ServoParams]:
+    """The four servos of the arm: limits from the catalogue, loads from the arm's links."""
+    lim = JOINT_LIMITS
+    return [
+        ServoParams(1, *lim["shoulder"], lag_s=0.08, gravity_load=0.0, friction_load=40.0),
+        ServoParams(
+            2, *lim["elbow"], lag_s=0.06, gravity_load=230.0, gravity_zero=470, payload_load=60.0
+        ),
+        ServoParams(
+            3, *lim["wrist"], lag_s=0.05, gravity_load=70.0, gravity_zero=520, payload_load=30.0
+        ),
+        ServoParams(4, *lim["hand"], lag_s=0.04, gravity_load=0.0, friction_load=25.0),
+    ]
+
+
+class SimWorld:
+    """Physics of the simulated rig, advanced by the control loop once per step."""
+
+    def __init__(self, config: SimConfig, control: ControlConfig, seed: int, trial: int) -> None:
+        self.config = config
+        ss = np.random.SeedSequence([int(seed), int(trial)])
+        r_task, r_user, r_emg, r_servo, r_start = (np.random.default_rng(s) for s in ss.spawn(5))
+        self.task = task.BoxAndBlocks(config.n_balls, r_task)
+        start = [
+            task.SHOULDER_RIGHT + r_start.uniform(-10, 10),
+            task.ELBOW_RAISED + r_start.uniform(-10, 10),
+            task.WRIST_NEUTRAL + r_start.uniform(-10, 10),
+            task.HAND_OPEN + r_start.uniform(-5, 5),
+        ]
+        self.servos = [
+            SimServo(p, start[i], config.ambient_c + r_start.uniform(8, 16), r_servo)
+            for i, p in enumerate(servo_params())
+        ]
+        self.emg = EmgSynth(config.emg, len(CHANNELS), r_emg)
+        full_mav = config.emg.full_activation_rms_v * np.sqrt(2.0 / np.pi)
+        self.user = SimUser(config.user, control, full_mav, self.task, r_user)
+        self.display = DisplayState()
+        self.t_s = 0.0
+        self.force_v = 0.0
+        self.supply_v = config.supply_v
+        self.sample_index = 0
+
+    def positions(self) -> np.ndarray:
+        return np.array([s.position for s in self.servos])
+
+    def emg_block(self, n_samples: int) -> np.ndarray:
+        """The user acts on what they see now; their EMG for the coming step, (3, n) volts."""
+        act = self.user.act(
+            self.t_s, self.positions(), self.display.selected, self.display.in_force
+        )
+        return self.emg.block(act, n_samples)
+
+    def advance(self, dt_s: float) -> None:
+        """Move the world on by one step after the servos have been commanded."""
+        cfg = self.config
+        pos = self.positions()
+        obstacle, self.force_v = self.task.update(
+            pos[0], pos[1], pos[2], pos[3], cfg.user.slip_chance
+        )
+        hand = self.servos[3]
+        hand.block_above = obstacle
+        hand.extra_load = 0.0
+        if obstacle is not None and hand.position >= task.HAND_CONTACT:
+            hand.extra_load = 9.0 * (hand.position - task.HAND_CONTACT)
+        held = self.task.state.held is not None
+        self.servos[1].holding_payload = held
+        self.servos[2].holding_payload = held
+        total = sum(abs(s.load) for s in self.servos) / 1023.0
+        self.supply_v = (
+            cfg.supply_v + cfg.battery_drift_v_per_s * self.t_s - cfg.supply_sag_v * total / 4.0
+        )
+        for s in self.servos:
+            s.voltage_v = self.supply_v
+            s.step(dt_s, cfg.ambient_c)
+        self.t_s += dt_s
+
+    @property
+    def finished(self) -> bool:
+        return self.user.finished
+
+
+class SimServoBus:
+    """The servo bus of the simulated rig, reading and writing the simulated registers."""
+
+    def __init__(self, world: SimWorld) -> None:
+        self.world = world
+        self.ids = SERVO_IDS
+        self.limits = tuple(JOINT_LIMITS[j] for j in JOINTS)
+
+    def start(self) -> None:
+        for s in self.world.servos:
+            s.torque_enabled = True
+
+    def read(self) -> list[ServoReading]:
+        out = []
+        for sid, s in zip(self.ids, self.world.servos, strict=True):
+            pos, speed, load, volt, temp, moving = s.read_state()
+            out.append(
+                ServoReading(
+                    sid, pos, speed, load, volt, temp, bool(moving), s.goal_position,
+                    s.moving_speed,
+                )
+            )
+        return out
+
+    def command(self, goals: list[int], speeds: list[int]) -> None:
+        for s, g, v in zip(self.world.servos, goals, speeds, strict=True):
+            s.command(g, v)
+
+    def stop(self) -> None:
+        for s in self.world.servos:
+            s.torque_enabled = False
+
+    def status(self) -> dict[str, int]:
+        return {"errors": 0, "retries": 0, "timeouts": 0, "checksum_errors": 0}
+
+
+class SimEmgSource:
+    """Three channels of simulated EMG at 2 kHz, contiguous by construction."""
+
+    channel_names = CHANNELS
+
+    def __init__(self, world: SimWorld, sample_rate_hz: float = 2000.0) -> None:
+        self.world = world
+        self.sample_rate_hz = sample_rate_hz
+        self.next_index = 0
+
+    def start(self) -> None:
+        self.next_index = 0
+
+    def read(self, n_samples: int) -> EmgBlock:
+        block = self.world.emg_block(n_samples)
+        out = EmgBlock(block, self.next_index, 0)
+        self.next_index += n_samples
+        return out
+
+    def stop(self) -> None:
+        pass
+
+
+class SimForceSensor:
+    """The gripper's force-sensitive resistor, in volts."""
+
+    def __init__(self, world: SimWorld) -> None:
+        self.world = world
+
+    def read(self) -> float:
+        return float(self.world.force_v)
