@@ -1,0 +1,276 @@
+"""A Horde: G general value functions learned together over one tile-coded state.
+
+The Horde owns the tile coder, the weights, the shared trace and the previous feature
+vector, and picks the algorithm of its :class:`LearnerConfig`. It is the one object the rig
+(``step`` every 20 ms) and the replay (``run`` over a whole trial) talk to.
+"""
+
+from __future__ import annotations
+
+from os import PathLike
+
+import numpy as np
+from dynswitch.learn import lazy
+from dynswitch.learn.config import LearnerConfig
+from dynswitch.learn.errors import LearnError
+from dynswitch.learn.td_lambda import td_lambda_run, td_lambda_step
+from dynswitch.learn.tiles import TileCoder
+from dynswitch.learn.traces import DUTCH, KINDS
+from dynswitch.learn.true_online_td import true_online_run, true_online_step
+
+_KERNELS = {
+    "td_lambda": (td_lambda_step, td_lambda_run),
+    "true_online": (true_online_step, true_online_run),
+}
+
+
+def normalised(predictions: np.ndarray, gamma: float) -> np.ndarray:
+    """Time-normalised predictions ``p * (1 - gamma)``, on the [0, 1] scale of a cumulant.
+
+    Args:
+        predictions: any shape, e.g. (G,) or (T, G).
+        gamma: the discount the predictions were learned with.
+    """
+    return np.asarray(predictions, dtype=np.float64) * (1.0 - gamma)
+
+
+class Horde:
+    """G GVFs with TD(lambda) or true online TD(lambda) over a shared tile-coded state.
+
+    Every step costs O(n_active * G), independent of the number of features, and gives the
+    same numbers (to rounding) as the dense algorithm (see :mod:`dynswitch.learn.lazy`).
+
+    Attributes:
+        config: the :class:`LearnerConfig`.
+        tile_coder: the :class:`TileCoder` of ``config.tiles``.
+        n_features, n_active, n_gvfs: sizes.
+    """
+
+    def __init__(self, config: LearnerConfig | None = None) -> None:
+        self.config = config if config is not None else LearnerConfig()
+        self.tile_coder = TileCoder(self.config.tiles)
+        self.n_features = self.tile_coder.n_features
+        self.n_active = self.tile_coder.n_active
+        self.n_gvfs = self.config.n_gvfs
+        self._step_kernel, self._run_kernel = _KERNELS[self.config.algorithm]
+        kind = DUTCH if self.config.algorithm == "true_online" else KINDS[self.config.trace]
+        self._params = (self.config.gamma, self.config.decay, self.config.step_size, kind)
+        self._s_shape = (self.config.tiles.n_inputs,)
+        self._r_shape = (self.n_gvfs,)
+        self._x_next = np.zeros(self.n_active, dtype=np.int64)
+        self._set_state(self._fresh_state())
+
+    # -- state ------------------------------------------------------------------------------
+
+    def _fresh_state(self) -> dict[str, np.ndarray]:
+        state = lazy.new_state(self.n_features, self.n_gvfs)
+        state["x"] = np.zeros(self.n_active, dtype=np.int64)
+        state["p"] = np.zeros(self.n_gvfs)
+        state["v_old"] = np.zeros(self.n_gvfs)
+        return state
+
+    def _set_state(self, state: dict[str, np.ndarray]) -> None:
+        self._state = state
+        self._pack()
+
+    def _pack(self) -> None:
+        # One tuple per kernel, built once: a step call then unpacks a single tuple.
+        st = self._state
+        learner = (
+            st["table"], st["epoch"], st["frame"], st["counters"],
+            st["hist_z"], st["hist_d"], st["p"], st["v_old"],
+        )  # fmt: skip
+        self._step_args = (
+            *self.tile_coder.kernel_args(),
+            st["x"],
+            self._x_next,
+            *learner,
+            *self._params,
+        )
+        self._run_args = (st["x"], *learner, *self._params)
+
+    def _grow_history(self) -> None:
+        st = self._state
+        capacity = 2 * st["hist_d"].shape[0]
+        for key in ("hist_z", "hist_d"):
+            old = st[key]
+            new = np.zeros((capacity, *old.shape[1:]))
+            new[: old.shape[0]] = old
+            st[key] = new
+        self._pack()
+
+    # -- learning ---------------------------------------------------------------------------
+
+    def step(self, s: np.ndarray, cumulants: np.ndarray, learn: bool = True) -> np.ndarray:
+        """Observe one step and return the new predictions.
+
+        Args:
+            s: (n_inputs,) = (32,) float64 observation s', normalised to [0, 1].
+            cumulants: (G,) float64 cumulants r observed with s' (joint activity, 0 or 1).
+            learn: False for frozen evaluation (only x and the predictions change).
+
+        Returns:
+            (G,) float64 predictions w . x' (a copy), untime-normalised.
+
+        Raises:
+            LearnError: wrong shape, NaN in the observation, non-finite cumulants; the
+                learner is then unchanged.
+        """
+        if not (type(s) is np.ndarray and s.dtype == np.float64 and s.shape == self._s_shape):
+            s = self.tile_coder.check_observation(s)
+        if not (
+            type(cumulants) is np.ndarray
+            and cumulants.dtype == np.float64
+            and cumulants.shape == self._r_shape
+        ):
+            cumulants = self._check_cumulants(cumulants, self._r_shape)
+        if not (s.flags.c_contiguous and cumulants.flags.c_contiguous):
+            s, cumulants = np.ascontiguousarray(s), np.ascontiguousarray(cumulants)
+        status = self._step_kernel(s, cumulants, bool(learn), *self._step_args)
+        while status == lazy.NEED_HISTORY:
+            self._grow_history()
+            status = self._step_kernel(s, cumulants, bool(learn), *self._step_args)
+        if status == lazy.BAD_OBSERVATION:
+            raise LearnError("observation holds NaN in a tile-coded column")
+        if status == lazy.BAD_CUMULANT:
+            raise LearnError("cumulants must be finite")
+        return self._state["p"].copy()
+
+    def run(self, S: np.ndarray, cumulants: np.ndarray, learn: bool = True) -> np.ndarray:
+        """Learn over a whole trial in one compiled call, continuing from the current state.
+
+        Gives the same predictions as calling :meth:`step` on each row in turn.
+
+        Args:
+            S: (T, n_inputs) float64 observations, normalised to [0, 1].
+            cumulants: (T, G) float64 cumulants, row t observed with S[t].
+            learn: False for frozen evaluation.
+
+        Returns:
+            (T, G) float64 predictions after each step.
+
+        Raises:
+            LearnError: wrong shapes, NaN observations or non-finite cumulants (checked
+                before anything changes).
+        """
+        X = self.tile_coder.encode_batch(S)
+        return self.run_features(X, cumulants, learn)
+
+    def run_features(self, X: np.ndarray, cumulants: np.ndarray, learn: bool = True) -> np.ndarray:
+        """Like :meth:`run` on precomputed active indices (``tile_coder.encode_batch``).
+
+        Encoding a trial once and learning over it many times (several passes, or
+        cross-validation folds) saves the encoding.
+
+        Args:
+            X: (T, n_active) int64 indices in [0, n_features), distinct within each row.
+            cumulants: (T, G) float64 cumulants.
+            learn: False for frozen evaluation.
+
+        Returns:
+            (T, G) float64 predictions after each step.
+        """
+        X = np.ascontiguousarray(X)
+        if X.ndim != 2 or X.shape[1] != self.n_active or X.dtype != np.int64:
+            raise LearnError(
+                f"features must be int64 of shape (T, {self.n_active}), got {X.dtype} {X.shape}"
+            )
+        if X.size and (X.min() < 0 or X.max() >= self.n_features):
+            raise LearnError(f"feature indices must lie in [0, {self.n_features})")
+        R = self._check_cumulants(cumulants, (X.shape[0], self.n_gvfs))
+        P = np.empty((X.shape[0], self.n_gvfs))
+        t = 0
+        while t < X.shape[0]:
+            t = self._run_kernel(X, R, bool(learn), P, t, *self._run_args)
+            if t < X.shape[0]:
+                self._grow_history()
+        return P
+
+    @staticmethod
+    def _check_cumulants(cumulants: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+        r = np.ascontiguousarray(cumulants, dtype=np.float64)
+        if r.shape != shape:
+            raise LearnError(f"cumulants must have shape {shape}, got {r.shape}")
+        if not np.isfinite(r).all():
+            raise LearnError("cumulants must be finite")
+        return r
+
+    def reset(self, weights: bool = True) -> None:
+        """Forget the trace and the previous observation; with ``weights``, everything.
+
+        ``reset(weights=False)`` starts a new episode (e.g. a new trial) with what was
+        learned: the next step only sets x.
+        """
+        if weights:
+            self._set_state(self._fresh_state())
+            return
+        kept, _ = self._settled()
+        state = self._fresh_state()
+        state["table"][:, : self.n_gvfs] = kept
+        self._set_state(state)
+
+    # -- reading ----------------------------------------------------------------------------
+
+    def _settled(self) -> tuple[np.ndarray, np.ndarray]:
+        st = self._state
+        return lazy.settled_values(
+            st["table"], st["epoch"], st["frame"], st["counters"], st["hist_z"], st["hist_d"]
+        )
+
+    @property
+    def predictions(self) -> np.ndarray:
+        """(G,) float64 current predictions w . x (zeros before the first step)."""
+        return self._state["p"].copy()
+
+    @property
+    def weights(self) -> np.ndarray:
+        """(n_features, G) float64 exact current weights (a copy; O(n_features))."""
+        return self._settled()[0]
+
+    @property
+    def traces(self) -> np.ndarray:
+        """(n_features,) float64 exact current eligibility trace (a copy; O(n_features))."""
+        return self._settled()[1]
+
+    @property
+    def n_steps(self) -> int:
+        """Number of steps observed since construction or the last reset."""
+        return int(self._state["counters"][lazy.N_STEPS])
+
+    # -- files ------------------------------------------------------------------------------
+
+    def save(self, path: str | PathLike[str]) -> None:
+        """Write the whole learner state to ``path`` (.npz); see :mod:`dynswitch.learn.state`."""
+        from dynswitch.learn.state import write_state
+
+        write_state(path, self.config, self._state)
+
+    @classmethod
+    def load(cls, path: str | PathLike[str], config: LearnerConfig | None = None) -> Horde:
+        """Read a learner saved by :meth:`save`; continuing gives what never stopping gives.
+
+        Args:
+            path: the .npz file.
+            config: if given, the file must hold exactly this configuration.
+
+        Raises:
+            LearnError: unreadable file, other configuration, or wrong shapes or dtypes.
+        """
+        from dynswitch.learn.state import read_state
+
+        saved_config, arrays = read_state(path, config)
+        horde = cls(saved_config)
+        state = horde._fresh_state()
+        for key in ("frame", "counters", "x", "p", "v_old"):
+            state[key][:] = arrays[key]
+        rows = arrays["touched"]
+        state["table"][rows] = arrays["rows"]
+        state["epoch"][rows] = arrays["row_epochs"]
+        n_closed = arrays["hist_d"].shape[0]
+        capacity = max(64, 1 << int(n_closed).bit_length())
+        state["hist_z"] = np.zeros((capacity, horde.n_gvfs))
+        state["hist_d"] = np.zeros(capacity)
+        state["hist_z"][:n_closed] = arrays["hist_z"]
+        state["hist_d"][:n_closed] = arrays["hist_d"]
+        horde._set_state(state)
+        return horde

@@ -1,0 +1,186 @@
+"""TD(lambda) for a Horde of GVFs: Algorithm 1 of Pilarski et al. (2012), exact and lazy.
+
+Per step, with x the previous feature vector, x' = approx(s') and r the cumulants seen with s':
+
+    delta = r + gamma * w . x' - w . x              (one per GVF)
+    e     = min(decay * e + x, 1)   (replacing)     or decay * e + x   (accumulating)
+    w    += alpha * delta * e                       (every GVF, one shared trace)
+    x     = x' ;  prediction = w . x
+
+``decay`` is gamma * lambda (standard TD(lambda)) or lambda (Algorithm 1 as printed). The
+step touches only the active features of x and x'; :mod:`dynswitch.learn.lazy` applies the
+update to every other feature with a nonzero trace, exactly, when it is next read.
+
+The first step of an episode (no previous x) only sets x: no update, prediction = w . x'.
+A frozen step (``learn=False``) sets x and the prediction and changes nothing else.
+"""
+
+import numba
+import numpy as np
+from dynswitch.learn.lazy import (
+    BAD_CUMULANT,
+    BAD_OBSERVATION,
+    HAS_X,
+    N_STEPS,
+    NEED_HISTORY,
+    OK,
+    advance,
+    settle_sum,
+    write_active,
+)
+from dynswitch.learn.tiles import encode_into
+from dynswitch.learn.traces import active_trace
+
+
+@numba.njit(cache=True)
+def td_lambda_update(
+    x,
+    x_next,
+    r,
+    learn,
+    table,
+    epoch,
+    frame,
+    counters,
+    hist_z,
+    hist_d,
+    p,
+    v_old,
+    gamma,
+    decay,
+    alpha,
+    kind,
+):
+    """One step on active indices ``x_next`` (n_active,) and cumulants ``r`` (G,).
+
+    ``x`` (n_active,) holds the previous active indices and becomes ``x_next``; ``p`` (G,)
+    holds w . x and becomes the new predictions. ``v_old`` is unused (true online only).
+    The caller guarantees room in the history for one more epoch.
+    """
+    g = p.shape[0]
+    v_next = np.empty(g)
+    settle_sum(x_next, v_next, table, epoch, frame, counters, hist_z, hist_d)
+    if learn and counters[HAS_X] == 1:
+        delta = r + gamma * v_next - p
+        c = alpha * delta
+        scale_before = advance(c, decay, frame, counters, hist_z, hist_d)
+        for n in range(x.shape[0]):
+            i = x[n]
+            e = table[i, 2 * g] * scale_before
+            e = active_trace(e, decay, kind, 0.0)
+            write_active(i, e, c * e, table, epoch, frame, counters)
+        settle_sum(x_next, p, table, epoch, frame, counters, hist_z, hist_d)
+    else:
+        p[:] = v_next
+    x[:] = x_next
+    counters[HAS_X] = 1
+    counters[N_STEPS] += 1
+
+
+@numba.njit(cache=True)
+def td_lambda_step(
+    s,
+    r,
+    learn,
+    columns,
+    dims,
+    offsets,
+    bases,
+    n_bins,
+    bias_index,
+    x,
+    x_next,
+    table,
+    epoch,
+    frame,
+    counters,
+    hist_z,
+    hist_d,
+    p,
+    v_old,
+    gamma,
+    decay,
+    alpha,
+    kind,
+):
+    """Encode observation ``s`` and take one step; returns a status code of ``lazy``.
+
+    Nothing changes unless the status is OK.
+    """
+    if counters[0] >= hist_d.shape[0]:
+        return NEED_HISTORY
+    for j in range(r.shape[0]):
+        if not np.isfinite(r[j]):
+            return BAD_CUMULANT
+    if not encode_into(s, x_next, columns, dims, offsets, bases, n_bins, bias_index):
+        return BAD_OBSERVATION
+    td_lambda_update(
+        x,
+        x_next,
+        r,
+        learn,
+        table,
+        epoch,
+        frame,
+        counters,
+        hist_z,
+        hist_d,
+        p,
+        v_old,
+        gamma,
+        decay,
+        alpha,
+        kind,
+    )
+    return OK
+
+
+@numba.njit(cache=True)
+def td_lambda_run(
+    X,
+    R,
+    learn,
+    P,
+    start,
+    x,
+    table,
+    epoch,
+    frame,
+    counters,
+    hist_z,
+    hist_d,
+    p,
+    v_old,
+    gamma,
+    decay,
+    alpha,
+    kind,
+):
+    """Steps ``start..T-1`` over indices ``X`` (T, n_active) and cumulants ``R`` (T, G).
+
+    Writes the predictions of step t into ``P[t]``. Returns the first step not taken: T, or
+    earlier when the epoch history is full (grow it and call again from there).
+    """
+    for t in range(start, X.shape[0]):
+        if counters[0] >= hist_d.shape[0]:
+            return t
+        td_lambda_update(
+            x,
+            X[t],
+            R[t],
+            learn,
+            table,
+            epoch,
+            frame,
+            counters,
+            hist_z,
+            hist_d,
+            p,
+            v_old,
+            gamma,
+            decay,
+            alpha,
+            kind,
+        )
+        P[t] = p
+    return X.shape[0]

@@ -1,0 +1,289 @@
+"""Tile coding: a pure function from a normalised observation to active feature indices.
+
+The tile coder holds nothing but its configuration (and arrays derived from it). Each *array*
+is a grid over a few observation columns; each array has ``n_tilings`` copies (*tilings*) of
+the grid, shifted from the origin by random offsets; every tiling has ``n_bins`` tiles per
+axis. Exactly one tile per tiling is active, plus an optional always-active bias feature.
+
+Offsets. ``np.random.default_rng(seed).uniform(0, 1, size=(n_arrays, n_tilings, max_dims))``
+gives ``offsets[k, t, a]``, the shift of axis ``a`` of tiling ``t`` of array ``k`` in units
+of one tile width (``max_dims`` is the largest number of columns of any array; arrays with
+fewer columns ignore the extra draws). Along one axis, a value ``v`` clipped to [0, 1] falls
+in tile ``floor(v * n_bins + offset)``, clipped to ``[0, n_bins - 1]``. The tiling's tile
+boundaries therefore sit at ``(i - offset) / n_bins``; the last tile is up to one tile
+width wider than the others, so 1.0 lands in a valid tile and each axis keeps exactly
+``n_bins`` tiles (the paper's ``6 ** 5`` tiles per tiling of a 5-axis array).
+
+Index layout. Array ``k`` owns a contiguous block of ``n_tilings * n_bins ** d_k`` indices
+starting at ``bases[k]`` (the blocks follow the order of ``arrays``). Inside it, tiling
+``t`` owns the sub-block starting at ``bases[k] + t * n_bins ** d_k``, and the tile with
+per-axis tile numbers ``(c_0, ..., c_{d-1})`` is at ``sum_a c_a * n_bins ** a`` within it
+(axis 0, the array's first column, varies fastest). The bias feature, when present, is the
+last index, ``n_features - 1``. Active indices come out array by array, tiling by tiling,
+then the bias: ``out[k * n_tilings + t]``. They are distinct within a step by construction.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numba
+import numpy as np
+from dynswitch.learn.errors import LearnError
+
+N_SIGNALS = 32
+"""Length of a rig observation: 4 positions, 16 per-servo signals, 4 sensors, 8 per-joint."""
+
+POSITION_COLUMNS = (0, 1, 2, 3)
+"""Servo positions (shoulder, elbow, wrist, hand): the first four axes of every paper array."""
+
+
+def _paper_arrays() -> tuple[tuple[int, ...], ...]:
+    return tuple((*POSITION_COLUMNS, column) for column in range(4, N_SIGNALS))
+
+
+@dataclass(frozen=True)
+class TileCoderConfig:
+    """Configuration of a tile coder; the defaults are the paper's.
+
+    Attributes:
+        n_bins: tiles per axis of every tiling.
+        n_tilings: tilings per array.
+        arrays: for each array, the observation columns it spans (distinct, in axis order).
+            Default: the paper's 28 arrays ``(0, 1, 2, 3, 4 + k)`` for ``k`` in 0..27.
+        bias: add one always-active feature.
+        seed: seed of ``np.random.default_rng`` drawing the tiling offsets.
+        n_inputs: length of one observation vector (32 for the rig).
+    """
+
+    n_bins: int = 6
+    n_tilings: int = 6
+    arrays: tuple[tuple[int, ...], ...] = field(default_factory=_paper_arrays)
+    bias: bool = True
+    seed: int = 0
+    n_inputs: int = N_SIGNALS
+
+    def __post_init__(self) -> None:
+        arrays = tuple(tuple(int(c) for c in array) for array in self.arrays)
+        object.__setattr__(self, "arrays", arrays)
+        for name in ("n_bins", "n_tilings", "seed", "n_inputs"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | np.integer):
+                raise LearnError(f"tile coder {name} must be an integer, got {value!r}")
+        if self.n_bins < 1 or self.n_tilings < 1 or self.n_inputs < 1:
+            raise LearnError("tile coder n_bins, n_tilings and n_inputs must be at least 1")
+        if not isinstance(self.bias, bool):
+            raise LearnError(f"tile coder bias must be a bool, got {self.bias!r}")
+        if not arrays and not self.bias:
+            raise LearnError("tile coder needs at least one array or the bias feature")
+        for array in arrays:
+            if not array:
+                raise LearnError("tile coder arrays must each span at least one column")
+            if len(set(array)) != len(array):
+                raise LearnError(f"tile coder array {array} repeats a column")
+            if min(array) < 0 or max(array) >= self.n_inputs:
+                raise LearnError(
+                    f"tile coder array {array} has a column outside 0..{self.n_inputs - 1}"
+                )
+        if self.n_features >= 2**62:
+            raise LearnError(f"tile coder has too many features ({self.n_features})")
+
+    @classmethod
+    def paper(cls) -> TileCoderConfig:
+        """The paper's coder: 28 five-axis arrays, 6 bins, 6 tilings, bias (1,306,369)."""
+        return cls()
+
+    @property
+    def n_features(self) -> int:
+        """Total number of binary features."""
+        return sum(self.n_tilings * self.n_bins ** len(a) for a in self.arrays) + int(self.bias)
+
+    @property
+    def n_active(self) -> int:
+        """Number of features active at every step."""
+        return len(self.arrays) * self.n_tilings + int(self.bias)
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dictionary (arrays as lists of lists)."""
+        d = asdict(self)
+        d["arrays"] = [list(a) for a in self.arrays]
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TileCoderConfig:
+        """Inverse of :meth:`to_dict`; raises LearnError on unknown or malformed fields."""
+        if not isinstance(d, dict):
+            raise LearnError("tile coder configuration must be a JSON object")
+        known = {"n_bins", "n_tilings", "arrays", "bias", "seed", "n_inputs"}
+        unknown = set(d) - known
+        if unknown:
+            raise LearnError(f"unknown tile coder configuration fields: {sorted(unknown)}")
+        kwargs = dict(d)
+        if "arrays" in kwargs:
+            try:
+                kwargs["arrays"] = tuple(tuple(a) for a in kwargs["arrays"])
+            except TypeError as exc:
+                raise LearnError("tile coder arrays must be a list of lists") from exc
+        return cls(**kwargs)
+
+    def to_json(self) -> str:
+        """JSON text of :meth:`to_dict`, with sorted keys."""
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> TileCoderConfig:
+        """Inverse of :meth:`to_json`."""
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise LearnError(f"tile coder configuration is not valid JSON: {exc}") from exc
+        return cls.from_dict(d)
+
+
+@numba.njit(cache=True)
+def encode_into(s, out, columns, dims, offsets, bases, n_bins, bias_index):
+    """Write the active indices of observation ``s`` into ``out``; return False on NaN.
+
+    ``s`` (n_inputs,) float64; ``out`` (n_active,) int64; ``columns`` (n_arrays, max_dims)
+    int64; ``dims`` (n_arrays,) int64; ``offsets`` (n_arrays, n_tilings, max_dims) float64
+    in tile widths; ``bases`` (n_arrays,) int64; ``bias_index`` -1 for no bias. ``out`` is
+    left unspecified when False is returned.
+    """
+    n_arrays = columns.shape[0]
+    n_tilings = offsets.shape[1]
+    top = n_bins - 1
+    for k in range(n_arrays):
+        for a in range(dims[k]):
+            if np.isnan(s[columns[k, a]]):
+                return False
+    j = 0
+    for k in range(n_arrays):
+        d = dims[k]
+        tiling_size = 1
+        for _ in range(d):
+            tiling_size *= n_bins
+        for t in range(n_tilings):
+            index = bases[k] + t * tiling_size
+            stride = 1
+            for a in range(d):
+                v = min(max(s[columns[k, a]], 0.0), 1.0)
+                c = int(np.floor(v * n_bins + offsets[k, t, a]))
+                if c > top:
+                    c = top
+                index += c * stride
+                stride *= n_bins
+            out[j] = index
+            j += 1
+    if bias_index >= 0:
+        out[j] = bias_index
+    return True
+
+
+@numba.njit(cache=True)
+def encode_batch_into(S, out, columns, dims, offsets, bases, n_bins, bias_index):
+    """Encode every row of ``S`` (T, n_inputs) into ``out`` (T, n_active); -1 or the bad row.
+
+    Returns -1 when all rows were encoded, else the index of the first row holding a NaN.
+    """
+    for t in range(S.shape[0]):
+        if not encode_into(S[t], out[t], columns, dims, offsets, bases, n_bins, bias_index):
+            return t
+    return -1
+
+
+class TileCoder:
+    """Tile coder for a :class:`TileCoderConfig` (see the module docstring for the layout).
+
+    Attributes:
+        config: the configuration.
+        n_features: total number of binary features.
+        n_active: number of active features per observation.
+        offsets: (n_arrays, n_tilings, max_dims) float64 tiling offsets in tile widths.
+        bases: (n_arrays,) int64 first index of each array's block.
+    """
+
+    def __init__(self, config: TileCoderConfig | None = None) -> None:
+        self.config = config if config is not None else TileCoderConfig()
+        cfg = self.config
+        self.n_features = cfg.n_features
+        self.n_active = cfg.n_active
+        n_arrays = len(cfg.arrays)
+        max_dims = max((len(a) for a in cfg.arrays), default=1)
+        self.columns = np.zeros((n_arrays, max_dims), dtype=np.int64)
+        self.dims = np.zeros(n_arrays, dtype=np.int64)
+        self.bases = np.zeros(n_arrays, dtype=np.int64)
+        base = 0
+        for k, array in enumerate(cfg.arrays):
+            self.columns[k, : len(array)] = array
+            self.dims[k] = len(array)
+            self.bases[k] = base
+            base += cfg.n_tilings * cfg.n_bins ** len(array)
+        rng = np.random.default_rng(cfg.seed)
+        self.offsets = rng.uniform(0.0, 1.0, size=(n_arrays, cfg.n_tilings, max_dims))
+        self.bias_index = base if cfg.bias else -1
+        self.used_columns = np.unique(self.columns[self.columns >= 0]) if n_arrays else []
+        for a in (self.columns, self.dims, self.bases, self.offsets):
+            a.setflags(write=False)
+
+    def kernel_args(self) -> tuple:
+        """The arrays and scalars :func:`encode_into` takes after ``s`` and ``out``."""
+        return (
+            self.columns,
+            self.dims,
+            self.offsets,
+            self.bases,
+            self.config.n_bins,
+            self.bias_index,
+        )
+
+    def check_observation(self, s: np.ndarray) -> np.ndarray:
+        """``s`` as a contiguous float64 (n_inputs,) array, or raise LearnError."""
+        s = np.ascontiguousarray(s, dtype=np.float64)
+        if s.shape != (self.config.n_inputs,):
+            raise LearnError(
+                f"observation must have shape ({self.config.n_inputs},), got {s.shape}"
+            )
+        return s
+
+    def encode(self, s: np.ndarray) -> np.ndarray:
+        """Active indices of one observation.
+
+        Args:
+            s: (n_inputs,) observation, normalised to [0, 1] (values outside are clipped).
+
+        Returns:
+            (n_active,) int64 distinct feature indices, in the order of the module docstring.
+
+        Raises:
+            LearnError: wrong shape, or NaN in a column the coder reads.
+        """
+        s = self.check_observation(s)
+        out = np.empty(self.n_active, dtype=np.int64)
+        if not encode_into(s, out, *self.kernel_args()):
+            raise LearnError("observation holds NaN in a tile-coded column")
+        return out
+
+    def encode_batch(self, S: np.ndarray) -> np.ndarray:
+        """Active indices of every observation of a trial.
+
+        Args:
+            S: (T, n_inputs) observations, normalised to [0, 1].
+
+        Returns:
+            (T, n_active) int64; row ``t`` equals ``encode(S[t])``.
+
+        Raises:
+            LearnError: wrong shape, or NaN in a column the coder reads (names the row).
+        """
+        S = np.ascontiguousarray(S, dtype=np.float64)
+        if S.ndim != 2 or S.shape[1] != self.config.n_inputs:
+            raise LearnError(
+                f"observations must have shape (T, {self.config.n_inputs}), got {S.shape}"
+            )
+        out = np.empty((S.shape[0], self.n_active), dtype=np.int64)
+        bad = encode_batch_into(S, out, *self.kernel_args())
+        if bad >= 0:
+            raise LearnError(f"observation {bad} holds NaN in a tile-coded column")
+        return out

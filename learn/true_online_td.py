@@ -1,0 +1,191 @@
+"""True online TD(lambda) (van Seijen and Sutton 2014) for a Horde of GVFs, exact and lazy.
+
+Per step, with x the previous feature vector, x' = approx(s') and r the cumulants seen with s'
+(Sutton and Barto 2018, section 12.5, with dutch traces):
+
+    v = w . x ;  v' = w . x'                                     (one per GVF)
+    delta = r + gamma * v' - v
+    e     = decay * e + (1 - alpha * decay * e . x) * x            (one shared dutch trace)
+    w    += alpha * (delta + v - v_old) * e - alpha * (v - v_old) * x
+    v_old = v' ;  x = x' ;  prediction = w . x
+
+``decay`` is gamma * lambda (the algorithm as published) or lambda alone when the Horde is
+configured like Algorithm 1 of the paper. The dutch trace depends only on x, alpha and
+decay, so one trace serves every GVF. ``v_old`` starts at 0 and the first step of an episode
+only sets x. A frozen step (``learn=False``) sets x and the prediction and nothing else.
+"""
+
+import numba
+import numpy as np
+from dynswitch.learn.lazy import (
+    BAD_CUMULANT,
+    BAD_OBSERVATION,
+    HAS_X,
+    N_STEPS,
+    NEED_HISTORY,
+    OK,
+    advance,
+    settle_sum,
+    write_active,
+)
+from dynswitch.learn.tiles import encode_into
+from dynswitch.learn.traces import DUTCH, active_trace
+
+
+@numba.njit(cache=True)
+def true_online_update(
+    x,
+    x_next,
+    r,
+    learn,
+    table,
+    epoch,
+    frame,
+    counters,
+    hist_z,
+    hist_d,
+    p,
+    v_old,
+    gamma,
+    decay,
+    alpha,
+    kind,
+):
+    """One step on active indices ``x_next`` (n_active,) and cumulants ``r`` (G,).
+
+    ``x`` holds the previous active indices and ``p`` (G,) holds v = w . x; both are updated.
+    ``v_old`` (G,) is the v' of the previous step. ``kind`` is unused (always dutch).
+    """
+    g = p.shape[0]
+    v_next = np.empty(g)
+    settle_sum(x_next, v_next, table, epoch, frame, counters, hist_z, hist_d)
+    if learn and counters[HAS_X] == 1:
+        v = p.copy()
+        delta = r + gamma * v_next - v
+        e_dot_x = 0.0
+        for n in range(x.shape[0]):
+            e_dot_x += table[x[n], 2 * g] * frame[0]
+        c = alpha * (delta + v - v_old)
+        correction = alpha * (v - v_old)
+        scale_before = advance(c, decay, frame, counters, hist_z, hist_d)
+        for n in range(x.shape[0]):
+            i = x[n]
+            e = table[i, 2 * g] * scale_before
+            e = active_trace(e, decay, DUTCH, alpha * decay * e_dot_x)
+            write_active(i, e, c * e - correction, table, epoch, frame, counters)
+        v_old[:] = v_next
+        settle_sum(x_next, p, table, epoch, frame, counters, hist_z, hist_d)
+    else:
+        p[:] = v_next
+    x[:] = x_next
+    counters[HAS_X] = 1
+    counters[N_STEPS] += 1
+
+
+@numba.njit(cache=True)
+def true_online_step(
+    s,
+    r,
+    learn,
+    columns,
+    dims,
+    offsets,
+    bases,
+    n_bins,
+    bias_index,
+    x,
+    x_next,
+    table,
+    epoch,
+    frame,
+    counters,
+    hist_z,
+    hist_d,
+    p,
+    v_old,
+    gamma,
+    decay,
+    alpha,
+    kind,
+):
+    """Encode observation ``s`` and take one step; returns a status code of ``lazy``.
+
+    Nothing changes unless the status is OK.
+    """
+    if counters[0] >= hist_d.shape[0]:
+        return NEED_HISTORY
+    for j in range(r.shape[0]):
+        if not np.isfinite(r[j]):
+            return BAD_CUMULANT
+    if not encode_into(s, x_next, columns, dims, offsets, bases, n_bins, bias_index):
+        return BAD_OBSERVATION
+    true_online_update(
+        x,
+        x_next,
+        r,
+        learn,
+        table,
+        epoch,
+        frame,
+        counters,
+        hist_z,
+        hist_d,
+        p,
+        v_old,
+        gamma,
+        decay,
+        alpha,
+        kind,
+    )
+    return OK
+
+
+@numba.njit(cache=True)
+def true_online_run(
+    X,
+    R,
+    learn,
+    P,
+    start,
+    x,
+    table,
+    epoch,
+    frame,
+    counters,
+    hist_z,
+    hist_d,
+    p,
+    v_old,
+    gamma,
+    decay,
+    alpha,
+    kind,
+):
+    """Steps ``start..T-1`` over indices ``X`` (T, n_active) and cumulants ``R`` (T, G).
+
+    Writes the predictions of step t into ``P[t]``. Returns the first step not taken: T, or
+    earlier when the epoch history is full (grow it and call again from there).
+    """
+    for t in range(start, X.shape[0]):
+        if counters[0] >= hist_d.shape[0]:
+            return t
+        true_online_update(
+            x,
+            X[t],
+            R[t],
+            learn,
+            table,
+            epoch,
+            frame,
+            counters,
+            hist_z,
+            hist_d,
+            p,
+            v_old,
+            gamma,
+            decay,
+            alpha,
+            kind,
+        )
+        P[t] = p
+    return X.shape[0]

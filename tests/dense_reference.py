@@ -1,0 +1,142 @@
+"""Dense reference learners and synthetic streams for the learner tests and benchmark.
+
+The reference is Algorithm 1 of Pilarski et al. (2012) (and true online TD(lambda)) written
+with dense numpy vectors, line by line, with no cleverness: it is the oracle the lazy learner
+must match. Feature vectors are built from the active indices the tile coder gives.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class DenseHorde:
+    """G GVFs over ``n_features`` binary features with dense weights (G, n) and trace (n,).
+
+    Same conventions as the lazy Horde: the first step (no previous x) only sets x; a
+    frozen step sets x and the predictions only; predictions are w . x after the step.
+    """
+
+    def __init__(
+        self,
+        n_features: int,
+        n_gvfs: int,
+        gamma: float = 0.992,
+        lambda_: float = 0.999,
+        alpha: float = 0.3 / 169,
+        trace: str = "replacing",
+        trace_decay: str = "gamma_lambda",
+        algorithm: str = "td_lambda",
+    ) -> None:
+        self.gamma, self.alpha = gamma, alpha
+        self.decay = gamma * lambda_ if trace_decay == "gamma_lambda" else lambda_
+        self.trace, self.algorithm = trace, algorithm
+        self.w = np.zeros((n_gvfs, n_features))
+        self.e = np.zeros(n_features)
+        self.x: np.ndarray | None = None
+        self.v_old = np.zeros(n_gvfs)
+        self.p = np.zeros(n_gvfs)
+
+    @classmethod
+    def like(cls, config, n_features: int | None = None) -> DenseHorde:
+        """A reference for a LearnerConfig (optionally over a compacted feature space)."""
+        return cls(
+            config.tiles.n_features if n_features is None else n_features,
+            config.n_gvfs,
+            config.gamma,
+            config.lambda_,
+            config.step_size,
+            config.trace,
+            config.trace_decay,
+            config.algorithm,
+        )
+
+    def step(self, active: np.ndarray, r: np.ndarray, learn: bool = True) -> np.ndarray:
+        x_next = np.zeros(self.e.shape[0])
+        x_next[active] = 1.0
+        if self.x is None or not learn:
+            self.x = x_next
+            self.p = self.w @ x_next
+            return self.p.copy()
+        x, w, e = self.x, self.w, self.e
+        gamma, lam_decay, alpha = self.gamma, self.decay, self.alpha
+        v = w @ x
+        v_next = w @ x_next
+        delta = r + gamma * v_next - v
+        if self.algorithm == "td_lambda":
+            if self.trace == "replacing":
+                e[:] = np.minimum(lam_decay * e + x, 1.0)
+            else:
+                e[:] = lam_decay * e + x
+            w += alpha * np.outer(delta, e)
+        else:
+            e[:] = lam_decay * e + (1.0 - alpha * lam_decay * (e @ x)) * x
+            w += alpha * np.outer(delta + v - self.v_old, e) - alpha * np.outer(v - self.v_old, x)
+            self.v_old = v_next
+        self.x = x_next
+        self.p = w @ x_next
+        return self.p.copy()
+
+    def run(self, X: np.ndarray, R: np.ndarray, learn: bool = True) -> np.ndarray:
+        return np.array([self.step(X[t], R[t], learn) for t in range(X.shape[0])])
+
+
+def compact(X: np.ndarray) -> tuple[np.ndarray, int]:
+    """Renumber the indices of X (T, n_active) as 0..k-1 over the k distinct ones.
+
+    Features never active keep zero weight and zero trace forever, so a dense learner over
+    the k touched features computes exactly the same predictions as over all features.
+    """
+    touched, compacted = np.unique(X, return_inverse=True)
+    return compacted.reshape(X.shape).astype(np.int64), touched.shape[0]
+
+
+def random_features(rng: np.random.Generator, T: int, n_features: int, n_active: int):
+    """T rows of ``n_active`` distinct random indices below ``n_features``."""
+    keys = rng.random((T, n_features))
+    return np.argsort(keys, axis=1)[:, :n_active].astype(np.int64)
+
+
+def rig_like_stream(T: int, seed: int = 0, n_cumulants: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """A synthetic rig-like trial: observations (T, 32) in [0, 1] and cumulants (T, G).
+
+    One joint at a time is selected for a few seconds and moves smoothly (runs of joint
+    activity), positions drift smoothly, the other signals follow the conventions of the
+    observation columns (velocities, loads, voltages, temperatures, force, EMG, control
+    states, activity traces). Cumulants are joint activity 0/1; G > 4 repeats the joints.
+    """
+    rng = np.random.default_rng(seed)
+    S = np.zeros((T, 32))
+    activity = np.zeros((T, 4))
+    position = rng.uniform(0.2, 0.8, 4)
+    trace = np.zeros(4)
+    temperature = rng.uniform(0.3, 0.5, 4)
+    joint, remaining, speed = 1, 0, 0.0
+    for t in range(T):
+        if remaining <= 0:
+            joint = int(rng.integers(4))
+            remaining = int(rng.integers(25, 150))
+            speed = rng.choice([-1.0, 1.0]) * rng.uniform(0.002, 0.01)
+        remaining -= 1
+        moving = remaining > 10
+        velocity = np.zeros(4)
+        if moving:
+            velocity[joint] = speed
+        position = np.clip(position + velocity + rng.normal(0.0, 0.0005, 4), 0.0, 1.0)
+        activity[t] = np.abs(velocity) > 0
+        trace = 0.99 * trace + 0.01 * activity[t]
+        temperature = np.clip(temperature + rng.normal(0.0, 0.0005, 4), 0.0, 1.0)
+        S[t, 0:4] = position
+        for j in range(4):
+            S[t, 4 + 4 * j] = 0.5 + 25.0 * velocity[j]
+            S[t, 5 + 4 * j] = np.clip(0.3 + 0.2 * activity[t, j] + rng.normal(0.0, 0.02), 0, 1)
+            S[t, 6 + 4 * j] = np.clip(0.8 + rng.normal(0.0, 0.01), 0.0, 1.0)
+            S[t, 7 + 4 * j] = temperature[j]
+        S[t, 20] = np.clip(position[3] * 0.5 + rng.normal(0.0, 0.02), 0.0, 1.0)
+        S[t, 21] = float(remaining < 10) * rng.uniform(0.5, 1.0)
+        S[t, 22] = max(speed, 0.0) * 80.0 * moving + rng.uniform(0.0, 0.05)
+        S[t, 23] = max(-speed, 0.0) * 80.0 * moving + rng.uniform(0.0, 0.05)
+        S[t, 24 + (3 - joint)] = 1.0
+        S[t, 28:32] = trace[::-1]
+    R = np.tile(activity, (1, -(-n_cumulants // 4)))[:, :n_cumulants]
+    return np.clip(S, 0.0, 1.0), R
