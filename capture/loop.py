@@ -208,9 +208,9 @@ class RigLoop:
                 prev_activity = activity
                 self._update_display()
 
-                rec.write(
+                rec.write_bytes(
                     topics.SIGNALS,
-                    messages.signals(step, raw, norm, activity, valid, status),
+                    messages.signals_bytes(step, raw, norm, activity, valid, status),
                     log_ns, log_ns,
                 )
                 rec.write(

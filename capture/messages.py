@@ -13,7 +13,8 @@ from ..schemas import (
     servos_pb2,
     signals_pb2,
 )
-from ..schemas.catalogue import JOINTS, SIGNAL_NAMES
+from ..schemas import wire
+from ..schemas.catalogue import SIGNAL_NAMES
 from . import ax12
 from .devices import ServoReading
 
@@ -59,6 +60,13 @@ def signals(
         valid=valid,
         status=status,
     )
+
+
+def signals_bytes(
+    step: int, raw: np.ndarray, norm: np.ndarray, activity: np.ndarray, valid: bool, status: int
+) -> bytes:
+    """The serialized form of :func:`signals`, built by the fast wire encoder."""
+    return wire.encode_signals(step, raw, norm, activity, valid, status)
 
 
 def servos(step: int, readings: list[ServoReading], bus: dict[str, int]) -> servos_pb2.Servos:

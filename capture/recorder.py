@@ -76,7 +76,12 @@ class Recorder:
         self.finished = False
 
     def write(self, topic: str, message: Any, log_time_ns: int, publish_time_ns: int) -> None:
-        """Append one message; closes the chunk when ``flush_interval_s`` of log time passed."""
+        """Append one protobuf message (see :meth:`write_bytes`)."""
+        self.write_bytes(topic, message.SerializeToString(), log_time_ns, publish_time_ns)
+
+    def write_bytes(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
+        """Append one serialized message; closes the chunk when ``flush_interval_s`` of log
+        time has passed since the chunk began."""
         if self._next_flush_ns is None:
             self._next_flush_ns = log_time_ns + self._flush_ns
         elif log_time_ns >= self._next_flush_ns:
@@ -88,7 +93,7 @@ class Recorder:
         self._writer.add_message(
             channel_id=self._channels[topic],
             log_time=log_time_ns,
-            data=message.SerializeToString(),
+            data=data,
             publish_time=publish_time_ns,
             sequence=seq,
         )

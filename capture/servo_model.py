@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import ax12
+from .noise import NormalStream
 
 POS_UNITS_PER_SPEED_UNIT = ax12.RPM_PER_SPEED_UNIT * 6.0 / ax12.DEG_PER_UNIT  # (units/s) / unit
 
@@ -47,7 +48,7 @@ class SimServo:
         self, params: ServoParams, position: float, temperature_c: float, rng: np.random.Generator
     ) -> None:
         self.params = params
-        self.rng = rng
+        self.noise = NormalStream(rng)
         self.position = float(position)  # position units (float, true)
         self.velocity = 0.0  # position units per second (true)
         self.temperature_c = float(temperature_c)
@@ -118,14 +119,13 @@ class SimServo:
         Speed and load carry the AX-12 direction bit; voltage is in 0.1 V; temperature in C.
         """
         p = self.params
-        rng = self.rng
-        noise = rng.standard_normal(3)
-        pos = int(round(self.position + p.position_noise * noise[0]))
+        take = self.noise.take
+        pos = round(self.position + p.position_noise * take())
         pos = min(max(pos, 0), 1023)
         speed = ax12.encode_signed(
-            round(self.velocity / POS_UNITS_PER_SPEED_UNIT + p.speed_noise * noise[1])
+            round(self.velocity / POS_UNITS_PER_SPEED_UNIT + p.speed_noise * take())
         )
-        load = ax12.encode_signed(round(self.load + p.load_noise * noise[2]))
+        load = ax12.encode_signed(round(self.load + p.load_noise * take()))
         volt = int(round(self.voltage_v * 10.0))
         temp = int(round(self.temperature_c))
         return pos, speed, load, volt, temp, int(self.moving)

@@ -94,3 +94,54 @@ def record_sim_trial(
 
 def host() -> str:
     return platform.node()
+
+
+def _record_one(args: tuple[RecordConfig, str, bool]) -> tuple[str, LoopResult]:
+    config, path, force = args
+    return path, record_sim_trial(config, path, force=force)
+
+
+def record_sim_trials(
+    configs: list[RecordConfig],
+    out_dir: str | Path,
+    force: bool = False,
+    jobs: int = 1,
+    on_trial: Callable[[str, LoopResult], None] | None = None,
+) -> list[tuple[str, LoopResult]]:
+    """Record several simulated trials to ``out_dir/trial-NN.mcap``, ``jobs`` at a time.
+
+    Every output is checked before any is written, so a refused overwrite writes nothing.
+    Trials are independent (each seeds its own generators), so running them in parallel
+    gives the same bytes as running them in turn.
+    """
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise RecordingError(f"{out} exists and is not a directory")
+    paths = [trial_path(out, c.trial) for c in configs]
+    if not force:
+        existing = [p for p in paths if p.exists()]
+        if existing:
+            raise RecordingError(
+                f"{existing[0]} exists ({len(existing)} of {len(paths)} outputs do); "
+                "use --force to overwrite"
+            )
+    out.mkdir(parents=True, exist_ok=True)
+    work = [(c, str(p), force) for c, p in zip(configs, paths, strict=True)]
+    results: list[tuple[str, LoopResult]] = []
+    if jobs <= 1 or len(work) == 1:
+        for item in work:
+            r = _record_one(item)
+            results.append(r)
+            if on_trial is not None:
+                on_trial(*r)
+        return results
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = mp.get_context("spawn")  # no inherited state: each worker starts clean
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+        for r in pool.map(_record_one, work):
+            results.append(r)
+            if on_trial is not None:
+                on_trial(*r)
+    return results

@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .noise import NormalStream
+
 SHOULDER_LEFT = 360
 SHOULDER_RIGHT = 660
 SHOULDER_BARRIER = 510
@@ -55,12 +57,12 @@ class BoxAndBlocks:
 
     def __init__(self, n_balls: int, rng: np.random.Generator) -> None:
         self.rng = rng
+        self.normal = NormalStream(rng)
         balls = []
         for i in range(n_balls):
-            wrist = WRIST_FLEXED if rng.random() < 0.5 else WRIST_NEUTRAL
-            balls.append(
-                Ball(i + 1, SHOULDER_LEFT + rng.uniform(-18, 18), wrist + rng.uniform(-8, 8))
-            )
+            # where a ball lies sets the wrist angle the gripper needs to take it
+            wrist = rng.uniform(WRIST_FLEXED - 40, WRIST_NEUTRAL + 60)
+            balls.append(Ball(i + 1, SHOULDER_LEFT + rng.uniform(-18, 18), wrist))
         self.state = TaskState(balls=balls)
         self.grasp_quality = 1.0
         self._slip_armed = False
@@ -107,7 +109,7 @@ class BoxAndBlocks:
                 wrist_err = abs(wrist - ball.wrist)
                 shoulder_err = abs(shoulder - ball.shoulder)
                 self.grasp_quality = max(0.0, 1.0 - wrist_err / 90.0 - shoulder_err / 60.0)
-                self._slip_armed = rng.random() < slip_chance + 0.35 * (1 - self.grasp_quality)
+                self._slip_armed = rng.random() < slip_chance + 0.2 * (1 - self.grasp_quality)
                 s.events.append(("grasped", ball.number, ""))
         if s.held is not None:
             s.squeeze = max(0.0, hand - HAND_CONTACT)
@@ -126,7 +128,7 @@ class BoxAndBlocks:
             elif self._slip_armed and elbow > REACH_ELBOW + 40:
                 # a poor grasp gives way as the ball is lifted
                 self._drop(shoulder, "slipped from the gripper while lifting")
-            elif shoulder > SHOULDER_LEFT + 60 and rng.random() < 0.0015:
+            elif shoulder > SHOULDER_LEFT + 60 and rng.random() < 0.0006:
                 self._drop(shoulder, "dropped in transport")
         if s.held is not None:
             obstacle = float(HAND_CONTACT + HAND_SQUEEZE_MAX)
@@ -134,7 +136,7 @@ class BoxAndBlocks:
         else:
             obstacle = None
             force = 0.0
-        force += FSR_NOISE_V * abs(rng.standard_normal())
+        force += FSR_NOISE_V * abs(self.normal.take())
         return obstacle, min(force, 5.0)
 
     def _drop(self, shoulder: float, why: str) -> None:

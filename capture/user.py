@@ -23,6 +23,7 @@ import numpy as np
 from ..schemas.catalogue import JOINTS
 from . import ax12, task
 from .control import ControlConfig
+from .noise import NormalStream
 
 SHOULDER, ELBOW, WRIST, HAND = range(4)
 
@@ -38,15 +39,15 @@ class UserConfig:
     press_s: float = 0.14  # duration of one switch contraction
     press_activation: float = 0.55
     weak_press_chance: float = 0.03  # a press too weak for the detector
-    max_speed: tuple[float, float, float, float] = (175.0, 150.0, 120.0, 160.0)
+    max_speed: tuple[float, float, float, float] = (160.0, 135.0, 110.0, 150.0)
     speed_sigma: float = 0.2  # lognormal sigma of per-movement speed
     approach_gain_per_s: float = 3.5  # slows the arm near the target
     tolerance: tuple[float, float, float, float] = (10.0, 10.0, 10.0, 8.0)
     aim_sd: tuple[float, float, float, float] = (11.0, 8.0, 6.0, 3.0)
-    wrist_first_chance: float = 0.3
+    wrist_first_chance: float = 0.15
     hesitation_chance: float = 0.06
     long_pause_chance: float = 0.08
-    slip_chance: float = 0.10
+    slip_chance: float = 0.05
     give_up_s: float = 5.0
 
 
@@ -73,6 +74,7 @@ class SimUser:
         self.full_mav = full_activation_mav_v
         self.task = the_task
         self.rng = rng
+        self.normal = NormalStream(rng)
         self.phase = "pause"
         self.until_s = 0.6  # a moment to settle at the start of a trial
         self.movement: Movement | None = None
@@ -144,7 +146,7 @@ class SimUser:
                     0.15 if self.rng.random() < c.weak_press_chance else c.press_activation
                 )
             if t_s < self.press_end_s:
-                act[2] = self._press_strength * (1.0 + 0.1 * self.rng.standard_normal())
+                act[2] = self._press_strength * (1.0 + 0.1 * self.normal.take())
             elif not self.press_times and t_s >= self.start_move_s:
                 assert self.movement is not None
                 if selected == self.movement.joint:
@@ -200,7 +202,7 @@ class SimUser:
         if m.joint == HAND:
             gain *= self.control.hand_close_gain if err > 0 else self.control.hand_open_gain
         mav_needed = self.control.threshold_v + rad_s / gain
-        a = mav_needed / self.full_mav * (1.0 + 0.06 * self.rng.standard_normal())
+        a = mav_needed / self.full_mav * (1.0 + 0.06 * self.normal.take())
         out = np.array([0.01, 0.01])
         out[0 if err > 0 else 1] = a
         return out

@@ -1,0 +1,124 @@
+"""Movements, switching cases and the switching metric of Sec. IV-C and V.
+
+Definitions (PAPER-NOTES.md, "Our definitions where the paper is silent"):
+
+- a *movement* of joint j is a maximal run of steps with r_j = 1; gaps shorter than the merge
+  window do not end it;
+- a *switching case* is a pair of consecutive movements of different joints; its *decision
+  point* is the step at which the first movement ends;
+- under a fixed cyclic list the cost of a case is the forward distance from the current joint
+  to the next one (1-3 presses); under the learned order it is the rank of the next joint in
+  the order formed at the decision point, current joint last (1-3);
+- the best fixed order is the best of the 3! = 6 distinct cyclic orders of the four joints.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+DEFAULT_MERGE_STEPS = 5  # 0.1 s at 50 Hz
+SWITCH_COST_S = (1.09, 1.75, 2.21)  # Sec. V: mean switching time for 1, 2, 3 switch actions
+
+
+@dataclass(frozen=True)
+class Movement:
+    joint: int
+    start: int  # first step with activity
+    end: int  # last step with activity (inclusive)
+
+
+@dataclass(frozen=True)
+class SwitchingCase:
+    current: int  # joint of the movement that ended
+    next: int  # joint the user moved next
+    decision: int  # step at which the current movement ended
+
+
+def movements(activity: np.ndarray, merge_steps: int = DEFAULT_MERGE_STEPS) -> list[Movement]:
+    """Movements from joint activity (T, J) in {0, 1}, ordered by start (then joint)."""
+    act = np.asarray(activity) > 0.5
+    out: list[Movement] = []
+    for j in range(act.shape[1]):
+        a = act[:, j].astype(np.int8)
+        d = np.diff(np.concatenate(([0], a, [0])))
+        starts = np.flatnonzero(d == 1)
+        ends = np.flatnonzero(d == -1) - 1
+        if len(starts) == 0:
+            continue
+        s0, e0 = starts[0], ends[0]
+        for s, e in zip(starts[1:], ends[1:], strict=True):
+            if s - e0 - 1 < merge_steps:
+                e0 = e
+            else:
+                out.append(Movement(j, int(s0), int(e0)))
+                s0, e0 = s, e
+        out.append(Movement(j, int(s0), int(e0)))
+    out.sort(key=lambda m: (m.start, m.joint))
+    return out
+
+
+def switching_cases(moves: list[Movement]) -> list[SwitchingCase]:
+    """Consecutive movements of different joints."""
+    return [
+        SwitchingCase(a.joint, b.joint, a.end)
+        for a, b in itertools.pairwise(moves)
+        if a.joint != b.joint
+    ]
+
+
+def fixed_rank(order: tuple[int, ...], current: int, nxt: int) -> int:
+    """Presses needed to walk the cyclic ``order`` from ``current`` to ``nxt`` (1-3)."""
+    n = len(order)
+    return (order.index(nxt) - order.index(current)) % n
+
+
+def learned_rank(predictions: np.ndarray, current: int, nxt: int) -> int:
+    """Rank (1-3) of ``nxt`` when joints are ordered by |p_j| descending, current last."""
+    others = [j for j in range(len(predictions)) if j != current]
+    others.sort(key=lambda j: (-abs(float(predictions[j])), j))
+    return others.index(nxt) + 1
+
+
+def cyclic_orders(n_joints: int = 4) -> list[tuple[int, ...]]:
+    """The (n-1)! distinct cyclic orders, each written starting at joint 0."""
+    return [(0, *p) for p in itertools.permutations(range(1, n_joints))]
+
+
+def rank_histogram(ranks: list[int] | np.ndarray, n_ranks: int = 3) -> np.ndarray:
+    """Counts of rank 1..n_ranks."""
+    r = np.asarray(ranks, dtype=np.int64)
+    return np.array([int(np.sum(r == k)) for k in range(1, n_ranks + 1)])
+
+
+def expected_transition_s(
+    histogram: np.ndarray, costs_s: tuple[float, ...] = SWITCH_COST_S
+) -> float:
+    """Mean switching time of a rank histogram: sum_k p_k cost_k. NaN for no cases."""
+    h = np.asarray(histogram, dtype=np.float64)
+    total = h.sum()
+    if total == 0:
+        return float("nan")
+    return float(np.dot(h, costs_s[: len(h)]) / total)
+
+
+def total_transition_s(histogram: np.ndarray, costs_s: tuple[float, ...] = SWITCH_COST_S) -> float:
+    """Cumulative switching time of a rank histogram, seconds."""
+    return float(np.dot(np.asarray(histogram, dtype=np.float64), costs_s[: len(histogram)]))
+
+
+def best_fixed_order(
+    cases: list[SwitchingCase], costs_s: tuple[float, ...] = SWITCH_COST_S, n_joints: int = 4
+) -> tuple[tuple[int, ...], np.ndarray]:
+    """The cyclic order with the least total switching time on ``cases`` (ties: more cases
+    ranked first, then the first order in ``cyclic_orders``); returns (order, histogram)."""
+    best: tuple[tuple[float, int, int], tuple[int, ...], np.ndarray] | None = None
+    for i, order in enumerate(cyclic_orders(n_joints)):
+        h = rank_histogram([fixed_rank(order, c.current, c.next) for c in cases])
+        key = (round(total_transition_s(h, costs_s), 9), -int(h[0]), i)
+        if best is None or key < best[0]:
+            best = (key, order, h)
+    assert best is not None
+    return best[1], best[2]

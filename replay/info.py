@@ -1,0 +1,79 @@
+"""What a recording holds, for `dynswitch info`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from ..schemas import emg_pb2, topics
+from .recording import validate
+from .scan import scan
+
+
+def describe(path: str | Path) -> dict[str, Any]:
+    """A JSON-ready description of one recording (see README, `dynswitch info --json`)."""
+    res = scan(path)
+    by_topic = validate(res, required=())
+    counts: dict[int, int] = {}
+    first: dict[int, int] = {}
+    last: dict[int, int] = {}
+    for m in res.messages:
+        c = m.channel_id
+        counts[c] = counts.get(c, 0) + 1
+        if c not in first or m.log_time < first[c]:
+            first[c] = m.log_time
+        if c not in last or m.log_time > last[c]:
+            last[c] = m.log_time
+    topic_info: dict[str, Any] = {}
+    for cid, ch in sorted(res.channels.items(), key=lambda kv: kv[1].topic):
+        n = counts.get(cid, 0)
+        span = (last[cid] - first[cid]) / 1e9 if n > 1 else 0.0
+        schema = res.schemas.get(ch.schema_id)
+        topic_info[ch.topic] = {
+            "messages": n,
+            "schema": schema.name if schema is not None else "",
+            "encoding": ch.message_encoding,
+            "rate_hz": round((n - 1) / span, 3) if span > 0 else None,
+        }
+    sig = by_topic.get(topics.SIGNALS)
+    steps = counts.get(sig, 0) if sig is not None else 0
+    duration = steps * topics.STEP_NS / 1e9
+    emg_samples = 0
+    emg_gaps = 0
+    emg_gap_samples = 0
+    emg_rate = None
+    emg_channels: list[str] = []
+    cid = by_topic.get(topics.EMG)
+    if cid is not None:
+        expected = None
+        block = emg_pb2.EmgBlock()
+        for m in sorted((m for m in res.messages if m.channel_id == cid), key=lambda m: m.log_time):
+            block.ParseFromString(m.data)
+            if emg_rate is None:
+                emg_rate = block.sample_rate_hz
+                emg_channels = list(block.channel_names)
+            if block.gap_samples or (expected is not None and block.first_sample_index != expected):
+                emg_gaps += 1
+                emg_gap_samples += block.gap_samples or abs(block.first_sample_index - expected)
+            emg_samples += block.samples_per_channel
+            expected = block.first_sample_index + block.samples_per_channel
+    meta = res.metadata.get("dynswitch", {})
+    return {
+        "path": str(res.path),
+        "size_bytes": res.size,
+        "steps": steps,
+        "duration_s": round(duration, 3),
+        "start_ns": min(first.values()) if first else None,
+        "topics": topic_info,
+        "emg_samples": emg_samples,
+        "emg_gaps": emg_gaps,
+        "emg_gap_samples": emg_gap_samples,
+        "emg_rate_hz": emg_rate,
+        "emg_channels": emg_channels,
+        "chunks": res.chunks,
+        "damaged": res.damaged,
+        "problems": res.problems,
+        "metadata": {k: v for k, v in sorted(res.metadata.items()) if k != "config"},
+        "trial": meta.get("trial"),
+        "seed": meta.get("seed"),
+    }

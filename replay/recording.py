@@ -1,0 +1,280 @@
+"""Opening a recording: validate what it is, then decode it into per-step arrays."""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..schemas import catalogue, topics
+from ..schemas.errors import ReadError
+from .scan import ScanResult, scan
+
+log = logging.getLogger(__name__)
+
+REQUIRED_TOPICS = (topics.SIGNALS, topics.CONTROL)
+"""Without these a recording cannot be replayed; the others are decoded when present."""
+
+_JOINT_FROM_ENUM = np.array([-1, 0, 1, 2, 3])
+
+
+@dataclass
+class Trial:
+    """One recording decoded into arrays of T steps (one row per /rig/signals message)."""
+
+    path: Path
+    metadata: dict[str, dict[str, str]]
+    log_time_ns: np.ndarray  # (T,) int64
+    step: np.ndarray  # (T,) int64
+    raw: np.ndarray  # (T, 32) in catalogue units
+    signals: np.ndarray  # (T, 32) normalised to [0, 1]
+    activity: np.ndarray  # (T, 4) joint activity r_j
+    valid: np.ndarray  # (T,) bool
+    selected: np.ndarray  # (T,) int joint index in force at each step
+    order_in_force: np.ndarray  # (T, 4) the switching list in force, from the selected joint
+    presses: np.ndarray  # (T,) switch presses detected
+    velocity: np.ndarray  # (T, 4) commanded rad/s
+    lateness_ns: np.ndarray  # (T,)
+    overruns: np.ndarray  # (T,)
+    emg: np.ndarray | None = None  # (channels, N) float32 volts
+    emg_first_index: np.ndarray | None = None  # (blocks,) first sample index per block
+    emg_gaps: np.ndarray | None = None  # (blocks,) samples lost before each block
+    emg_block_time_ns: np.ndarray | None = None  # (blocks,) log time of each block
+    emg_rate_hz: float = topics.EMG_RATE_HZ
+    emg_channels: tuple[str, ...] = ()
+    servo_registers: np.ndarray | None = None  # (T, 4, 8) pos, speed, load, volt, temp, ...
+    events: list[tuple[int, int, str, int, str]] = field(default_factory=list)
+    predictions: np.ndarray | None = None  # (T, 4) if a learner ran
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def steps(self) -> int:
+        return int(self.log_time_ns.shape[0])
+
+    @property
+    def duration_s(self) -> float:
+        return self.steps * topics.STEP_NS / 1e9
+
+    @property
+    def config(self) -> dict[str, Any]:
+        text = self.metadata.get("config", {}).get("json")
+        return json.loads(text) if text else {}
+
+    @property
+    def name(self) -> str:
+        return self.path.name
+
+
+def expected_schema(topic: str) -> str:
+    return topics.MESSAGE_TYPES[topic].DESCRIPTOR.full_name
+
+
+def validate(res: ScanResult, required: tuple[str, ...] = REQUIRED_TOPICS) -> dict[str, int]:
+    """Check the schemas and topics of a scanned file; returns topic -> channel id."""
+    p = res.path
+    by_topic: dict[str, int] = {}
+    ours = False
+    for cid, ch in sorted(res.channels.items()):
+        schema = res.schemas.get(ch.schema_id)
+        name = schema.name if schema is not None else ""
+        if name.startswith("dynswitch.") or ch.topic in topics.MESSAGE_TYPES:
+            ours = True
+        if ch.topic not in topics.MESSAGE_TYPES:
+            continue
+        want = expected_schema(ch.topic)
+        if name != want:
+            if name.startswith("dynswitch.") and not name.startswith(topics.SCHEMA_PACKAGE + "."):
+                raise ReadError(
+                    f"{p}: schema version {name.split('.')[1]!r} of {ch.topic} is not one this "
+                    f"dynswitch knows ({topics.SCHEMA_PACKAGE})"
+                )
+            raise ReadError(f"{p}: topic {ch.topic} has schema {name!r}, expected {want!r}")
+        if ch.message_encoding != "protobuf":
+            raise ReadError(f"{p}: topic {ch.topic} is not protobuf-encoded")
+        by_topic[ch.topic] = cid
+    version = res.metadata.get("dynswitch", {}).get("schema_version")
+    if version is not None and version != str(topics.SCHEMA_VERSION):
+        raise ReadError(
+            f"{p}: recording schema version {version} is not one this dynswitch knows "
+            f"({topics.SCHEMA_VERSION})"
+        )
+    if not ours:
+        if not res.channels and res.truncated_at is not None:
+            raise ReadError(f"{p}: damaged beyond use ({res.problems[0]})")
+        found = ", ".join(sorted({c.topic for c in res.channels.values()})) or "none"
+        raise ReadError(f"{p}: not a dynswitch recording (topics: {found})")
+    missing = [t for t in required if t not in by_topic]
+    if missing:
+        raise ReadError(f"{p}: missing topic {', '.join(missing)}")
+    return by_topic
+
+
+def load(path: str | Path, required: tuple[str, ...] = REQUIRED_TOPICS) -> Trial:
+    """Scan, validate and decode one recording. Damage is reported in ``Trial.warnings``."""
+    res = scan(path)
+    by_topic = validate(res, required)
+    per_topic: dict[int, list] = {cid: [] for cid in by_topic.values()}
+    for m in res.messages:
+        lst = per_topic.get(m.channel_id)
+        if lst is not None:
+            lst.append(m)
+    for lst in per_topic.values():
+        lst.sort(key=lambda m: (m.log_time, m.sequence))  # stable: file order on ties
+    warnings = list(res.problems)
+    if res.damaged:
+        warnings.append("the recording is damaged; `dynswitch recover` rebuilds a clean copy")
+
+    def decoded(topic: str) -> tuple[np.ndarray, list[Any]]:
+        cid = by_topic.get(topic)
+        if cid is None:
+            return np.zeros(0, dtype=np.int64), []
+        cls = topics.MESSAGE_TYPES[topic]
+        msgs = per_topic[cid]
+        out = []
+        for m in msgs:
+            obj = cls()
+            try:
+                obj.ParseFromString(m.data)
+            except Exception:  # noqa: BLE001 - protobuf raises DecodeError and others
+                raise ReadError(
+                    f"{res.path}: a {topic} message at {m.log_time} ns does not decode"
+                ) from None
+            out.append(obj)
+        return np.array([m.log_time for m in msgs], dtype=np.int64), out
+
+    t_sig, sig = decoded(topics.SIGNALS)
+    if len(sig) == 0:
+        raise ReadError(f"{res.path}: no {topics.SIGNALS} messages")
+    t_unique, first = np.unique(t_sig, return_index=True)
+    if len(t_unique) != len(t_sig):
+        warnings.append(f"{len(t_sig) - len(t_unique)} duplicated {topics.SIGNALS} log times")
+        sig = [sig[i] for i in first]
+        t_sig = t_unique
+    names = catalogue.SIGNAL_NAMES
+    raw = np.array([[getattr(m.raw, n) for n in names] for m in sig], dtype=np.float64)
+    norm = np.array([[getattr(m.normalised, n) for n in names] for m in sig], dtype=np.float64)
+    act = np.array(
+        [[m.activity.shoulder, m.activity.elbow, m.activity.wrist, m.activity.hand] for m in sig]
+    )
+    if not np.all(np.isfinite(norm)) or not np.all(np.isfinite(act)):
+        bad = int(np.sum(~np.isfinite(norm).all(axis=1) | ~np.isfinite(act).all(axis=1)))
+        warnings.append(f"{bad} steps hold NaN or infinite signals; they are treated as invalid")
+    valid = np.array([m.valid for m in sig], dtype=bool) & np.isfinite(norm).all(axis=1)
+    valid &= np.isfinite(act).all(axis=1)
+    norm = np.nan_to_num(norm, nan=0.0, posinf=1.0, neginf=0.0)
+    act = np.nan_to_num(act, nan=0.0, posinf=1.0, neginf=0.0)
+    if np.any((norm < 0) | (norm > 1)):
+        warnings.append("normalised signals outside [0, 1] were clipped")
+        norm = np.clip(norm, 0.0, 1.0)
+    steps = np.array([m.step for m in sig], dtype=np.int64)
+    T = len(sig)
+
+    t_ctl, ctl = decoded(topics.CONTROL)
+    idx = _align(t_sig, t_ctl)
+    selected = np.full(T, -1, dtype=np.int64)
+    order = np.full((T, 4), -1, dtype=np.int64)
+    presses = np.zeros(T, dtype=np.int64)
+    vel = np.zeros((T, 4))
+    late = np.zeros(T, dtype=np.int64)
+    over = np.zeros(T, dtype=np.int64)
+    for i, k in enumerate(idx):
+        if k < 0:
+            continue
+        c = ctl[k]
+        selected[i] = _JOINT_FROM_ENUM[min(max(c.selected_joint, 0), 4)]
+        o = [_JOINT_FROM_ENUM[min(max(j, 0), 4)] for j in c.switching_order][:4]
+        order[i, : len(o)] = o
+        presses[i] = c.switch_presses
+        v = c.commanded_velocity_rad_s
+        vel[i] = (v.shoulder, v.elbow, v.wrist, v.hand)
+        late[i] = c.timing.lateness_ns
+        over[i] = c.timing.overruns
+    if np.any(idx < 0):
+        warnings.append(f"{int(np.sum(idx < 0))} steps have no {topics.CONTROL} message")
+        _fill_forward(selected)
+
+    trial = Trial(
+        path=res.path,
+        metadata=res.metadata,
+        log_time_ns=t_sig,
+        step=steps,
+        raw=raw,
+        signals=norm,
+        activity=act,
+        valid=valid,
+        selected=selected,
+        order_in_force=order,
+        presses=presses,
+        velocity=vel,
+        lateness_ns=late,
+        overruns=over,
+        warnings=warnings,
+    )
+
+    t_emg, emg = decoded(topics.EMG)
+    if emg:
+        trial.emg_channels = tuple(emg[0].channel_names)
+        trial.emg_rate_hz = emg[0].sample_rate_hz
+        n_ch = len(trial.emg_channels)
+        blocks = []
+        for b in emg:
+            a = np.asarray(b.samples, dtype=np.float32)
+            if n_ch == 0 or a.size != n_ch * b.samples_per_channel:
+                raise ReadError(f"{res.path}: an EMG block's size does not match its header")
+            blocks.append(a.reshape(n_ch, b.samples_per_channel))
+        trial.emg = np.concatenate(blocks, axis=1)
+        trial.emg_first_index = np.array([b.first_sample_index for b in emg], dtype=np.int64)
+        trial.emg_gaps = np.array([b.gap_samples for b in emg], dtype=np.int64)
+        trial.emg_block_time_ns = t_emg
+
+    t_srv, srv = decoded(topics.SERVOS)
+    if srv:
+        regs = np.zeros((T, 4, 8), dtype=np.int64)
+        for i, k in enumerate(_align(t_sig, t_srv)):
+            if k < 0:
+                continue
+            for j, s in enumerate(srv[k].servos[:4]):
+                regs[i, j] = (
+                    s.present_position, s.present_speed, s.present_load, s.present_voltage,
+                    s.present_temperature, int(s.moving), s.error_bits, int(s.ok),
+                )
+        trial.servo_registers = regs
+
+    t_ev, evs = decoded(topics.EVENTS)
+    from ..schemas import events_pb2
+
+    for t, e in zip(t_ev, evs, strict=True):
+        kind = events_pb2.TaskEventKind.Name(e.kind).removeprefix("TASK_EVENT_KIND_").lower()
+        trial.events.append((int(t), int(e.step), kind, int(e.ball), e.text))
+
+    t_pr, prs = decoded(topics.PREDICTIONS)
+    if prs:
+        p = np.full((T, 4), np.nan)
+        for i, k in enumerate(_align(t_sig, t_pr)):
+            if k >= 0:
+                v = prs[k].prediction
+                p[i] = (v.shoulder, v.elbow, v.wrist, v.hand)
+        trial.predictions = p
+    return trial
+
+
+def _align(t_ref: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """For each reference time the index of the message with the same log time, or -1."""
+    if len(t) == 0:
+        return np.full(len(t_ref), -1, dtype=np.int64)
+    k = np.searchsorted(t, t_ref)
+    k = np.clip(k, 0, len(t) - 1)
+    return np.where(t[k] == t_ref, k, -1)
+
+
+def _fill_forward(a: np.ndarray) -> None:
+    last = 0
+    for i in range(len(a)):
+        if a[i] < 0:
+            a[i] = last
+        else:
+            last = a[i]
