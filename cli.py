@@ -47,31 +47,79 @@ def _order_option(value: str) -> tuple[str, ...]:
 
 
 @main.command()
-@click.option("--rig", type=click.Choice(["sim"]), default="sim", show_default=True,
-              help="Which rig to record from: 'sim' is the simulated MTT arm, task and user.")
-@click.option("--trials", type=click.IntRange(1, 999), default=1, show_default=True,
-              help="Number of trials to record, one file each.")
-@click.option("--first-trial", type=click.IntRange(1, 999), default=1, show_default=True,
-              help="Number of the first trial (files are trial-NN.mcap).")
-@click.option("--seed", type=int, default=0, show_default=True,
-              help="Seed of the simulated rig; the same seed gives byte-identical files.")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
-              required=True, help="Directory for the recordings.")
-@click.option("--order", default="elbow,wrist,hand,shoulder", show_default=True,
-              help="Fixed switching list the user walks with the switch channel.")
+@click.option(
+    "--rig",
+    type=click.Choice(["sim"]),
+    default="sim",
+    show_default=True,
+    help="Which rig to record from: 'sim' is the simulated MTT arm, task and user.",
+)
+@click.option(
+    "--trials",
+    type=click.IntRange(1, 999),
+    default=1,
+    show_default=True,
+    help="Number of trials to record, one file each.",
+)
+@click.option(
+    "--first-trial",
+    type=click.IntRange(1, 999),
+    default=1,
+    show_default=True,
+    help="Number of the first trial (files are trial-NN.mcap).",
+)
+@click.option(
+    "--seed",
+    type=int,
+    default=0,
+    show_default=True,
+    help="Seed of the simulated rig; the same seed gives byte-identical files.",
+)
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="Directory for the recordings.",
+)
+@click.option(
+    "--order",
+    default="elbow,wrist,hand,shoulder",
+    show_default=True,
+    help="Fixed switching list the user walks with the switch channel.",
+)
 @click.option("--realtime", is_flag=True, help="Pace the loop at 50 Hz on the wall clock.")
-@click.option("--duration", "duration_s", type=click.FloatRange(0.02, 86400.0), default=None,
-              help="End each trial after this many seconds of rig time, even if balls remain.")
+@click.option(
+    "--duration",
+    "duration_s",
+    type=click.FloatRange(0.02, 86400.0),
+    default=None,
+    help="End each trial after this many seconds of rig time, even if balls remain.",
+)
 @click.option("--subject", default="sim-subject", show_default=True, help="Subject id.")
-@click.option("--session", "session_name", default="sim-session", show_default=True,
-              help="Session id.")
-@click.option("--jobs", type=click.IntRange(1, 64), default=None,
-              help="Trials recorded in parallel (default: one per core; 1 with --realtime).")
+@click.option(
+    "--session", "session_name", default="sim-session", show_default=True, help="Session id."
+)
+@click.option(
+    "--jobs",
+    type=click.IntRange(1, 64),
+    default=None,
+    help="Trials recorded in parallel (default: one per core; 1 with --realtime).",
+)
 @click.option("--force", is_flag=True, help="Overwrite existing recordings.")
 def record(
-    rig: str, trials: int, first_trial: int, seed: int, out_dir: Path, order: str,
-    realtime: bool, duration_s: float | None, subject: str, session_name: str,
-    jobs: int | None, force: bool,
+    rig: str,
+    trials: int,
+    first_trial: int,
+    seed: int,
+    out_dir: Path,
+    order: str,
+    realtime: bool,
+    duration_s: float | None,
+    subject: str,
+    session_name: str,
+    jobs: int | None,
+    force: bool,
 ) -> None:
     """Record trials to OUT/trial-NN.mcap (one MCAP file per trial).
 
@@ -85,8 +133,15 @@ def record(
     order_t = _order_option(order)
     configs = [
         RecordConfig(
-            rig=rig, seed=seed, trial=first_trial + i, subject=subject, session=session_name,
-            duration_s=duration_s, order=order_t, realtime=realtime, fsync=realtime,
+            rig=rig,
+            seed=seed,
+            trial=first_trial + i,
+            subject=subject,
+            session=session_name,
+            duration_s=duration_s,
+            order=order_t,
+            realtime=realtime,
+            fsync=realtime,
         )
         for i in range(trials)
     ]
@@ -135,8 +190,10 @@ def _format_info(d: dict[str, Any]) -> str:
             f"({meta.get('rig', '?')} rig, seed {meta.get('seed', '?')}, "
             f"{meta.get('switching', '?')} order {meta.get('switching_order', '?')})"
         )
-        lines.append(f"  software   dynswitch {meta.get('software_version', '?')}, "
-                     f"schema v{meta.get('schema_version', '?')}")
+        lines.append(
+            f"  software   dynswitch {meta.get('software_version', '?')}, "
+            f"schema v{meta.get('schema_version', '?')}"
+        )
     lines.append("  topics")
     for t, ti in d["topics"].items():
         rate = f"{ti['rate_hz']:.2f} Hz" if ti["rate_hz"] else "-"

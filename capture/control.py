@@ -52,7 +52,9 @@ class SwitchingList:
     """The cyclic switching list in force and the selected joint (indices into ``JOINTS``)."""
 
     def __init__(self, order: tuple[int, ...] | None = None, selected: int | None = None) -> None:
-        self.order = tuple(order) if order is not None else tuple(JOINTS.index(j) for j in EXPERT_ORDER)
+        self.order = (
+            tuple(order) if order is not None else tuple(JOINTS.index(j) for j in EXPERT_ORDER)
+        )
         self.selected = self.order[0] if selected is None else selected
 
     def set_order(self, order: tuple[int, ...]) -> None:

@@ -131,8 +131,10 @@ class RigLoop:
         last_start = t0
         step = 0
         rec.write(
-            topics.EVENTS, messages.event(0, "trial_start", text=f"trial {cfg.trial}"),
-            start_ns, start_ns,
+            topics.EVENTS,
+            messages.event(0, "trial_start", text=f"trial {cfg.trial}"),
+            start_ns,
+            start_ns,
         )
         try:
             while step < max_steps and not self.stop_requested:
@@ -200,10 +202,9 @@ class RigLoop:
                         self.switching.set_order(order)
                     rec.write(
                         topics.PREDICTIONS,
-                        messages.predictions(
-                            step, p, p * (1.0 - self.learner.gamma), order, sel
-                        ),
-                        log_ns, log_ns,
+                        messages.predictions(step, p, p * (1.0 - self.learner.gamma), order, sel),
+                        log_ns,
+                        log_ns,
                     )
                 prev_activity = activity
                 self._update_display()
@@ -211,20 +212,27 @@ class RigLoop:
                 rec.write_bytes(
                     topics.SIGNALS,
                     messages.signals_bytes(step, raw, norm, activity, valid, status),
-                    log_ns, log_ns,
+                    log_ns,
+                    log_ns,
                 )
                 rec.write(
                     topics.SERVOS,
                     messages.servos(step, readings, self.bus.status()),
-                    log_ns, log_ns,
+                    log_ns,
+                    log_ns,
                 )
                 rec.write(
                     topics.EMG,
                     messages.emg_block(
-                        step, block.samples, block.first_index, block.gap,
-                        self.emg.sample_rate_hz, tuple(self.emg.channel_names),
+                        step,
+                        block.samples,
+                        block.first_index,
+                        block.gap,
+                        self.emg.sample_rate_hz,
+                        tuple(self.emg.channel_names),
                     ),
-                    log_ns, log_ns,
+                    log_ns,
+                    log_ns,
                 )
                 compute = (time.monotonic_ns() - started) if cfg.realtime else 0
                 if cfg.realtime and lateness + compute > topics.STEP_NS:
@@ -232,10 +240,17 @@ class RigLoop:
                 rec.write(
                     topics.CONTROL,
                     messages.control(
-                        step, sel, self.switching.in_force(), presses, switched, velocity, mode,
+                        step,
+                        sel,
+                        self.switching.in_force(),
+                        presses,
+                        switched,
+                        velocity,
+                        mode,
                         (period, lateness, compute, res.overruns),
                     ),
-                    log_ns, log_ns,
+                    log_ns,
+                    log_ns,
                 )
                 self._write_events(step, log_ns)
                 res.presses += presses
@@ -262,7 +277,8 @@ class RigLoop:
             rec.write(
                 topics.EVENTS,
                 messages.event(max(step - 1, 0), "trial_end", res.balls, res.reason),
-                end_ns, end_ns,
+                end_ns,
+                end_ns,
             )
             self.bus.stop()
             self.emg.stop()

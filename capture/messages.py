@@ -12,8 +12,8 @@ from ..schemas import (
     predictions_pb2,
     servos_pb2,
     signals_pb2,
+    wire,
 )
-from ..schemas import wire
 from ..schemas.catalogue import SIGNAL_NAMES
 from . import ax12
 from .devices import ServoReading
@@ -170,4 +170,3 @@ def predictions(
         selected_joint=JOINT_ENUM[selected],
         **{"pass": pass_number},  # `pass` is a Python keyword
     )
-

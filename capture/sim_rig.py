@@ -135,7 +135,14 @@ class SimServoBus:
             pos, speed, load, volt, temp, moving = s.read_state()
             out.append(
                 ServoReading(
-                    sid, pos, speed, load, volt, temp, bool(moving), s.goal_position,
+                    sid,
+                    pos,
+                    speed,
+                    load,
+                    volt,
+                    temp,
+                    bool(moving),
+                    s.goal_position,
                     s.moving_speed,
                 )
             )

@@ -126,7 +126,9 @@ class SimUser:
         return aim(HAND, task.HAND_CONTACT + 18)
 
     # -- acting -------------------------------------------------------------------------
-    def act(self, t_s: float, pos: np.ndarray, selected: int, in_force: tuple[int, ...]) -> np.ndarray:
+    def act(
+        self, t_s: float, pos: np.ndarray, selected: int, in_force: tuple[int, ...]
+    ) -> np.ndarray:
         """Muscle activations (extensor, flexor, switch) in [0, 1] for the coming step.
 
         ``pos`` holds the true joint positions (what the user sees), ``selected`` and

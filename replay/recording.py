@@ -239,8 +239,14 @@ def load(path: str | Path, required: tuple[str, ...] = REQUIRED_TOPICS) -> Trial
                 continue
             for j, s in enumerate(srv[k].servos[:4]):
                 regs[i, j] = (
-                    s.present_position, s.present_speed, s.present_load, s.present_voltage,
-                    s.present_temperature, int(s.moving), s.error_bits, int(s.ok),
+                    s.present_position,
+                    s.present_speed,
+                    s.present_load,
+                    s.present_voltage,
+                    s.present_temperature,
+                    int(s.moving),
+                    s.error_bits,
+                    int(s.ok),
                 )
         trial.servo_registers = regs
 

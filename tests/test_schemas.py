@@ -1,0 +1,51 @@
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dynswitch.capture import messages
+from dynswitch.schemas import generate, signals_pb2, topics
+
+SCHEMA_DIR = Path(generate.__file__).parent
+
+
+def test_generated_modules_are_up_to_date(tmp_path):
+    pytest.importorskip("grpc_tools")
+    written = generate.generate(tmp_path)
+    assert {p.name for p in written} == {p.stem + "_pb2.py" for p in generate.proto_sources()}
+    for p in written:
+        committed = SCHEMA_DIR / p.name
+        assert committed.exists(), f"{p.name} is not committed"
+        assert committed.read_text() == p.read_text(), (
+            f"{p.name} is stale: run python -m dynswitch.schemas.generate"
+        )
+
+
+def test_every_topic_uses_the_versioned_package():
+    for topic, cls in topics.MESSAGE_TYPES.items():
+        assert cls.DESCRIPTOR.full_name.startswith("dynswitch.v1."), topic
+        assert cls.DESCRIPTOR.file.name.startswith("dynswitch/v1/")
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    step=st.integers(0, 2**63 - 1),
+    raw=st.lists(finite, min_size=32, max_size=32),
+    norm=st.lists(st.floats(0, 1), min_size=32, max_size=32),
+    act=st.lists(st.sampled_from([0.0, 1.0]), min_size=4, max_size=4),
+    valid=st.booleans(),
+    status=st.integers(0, 2**32 - 1),
+)
+def test_fast_signals_encoder_decodes_to_the_protobuf_message(step, raw, norm, act, valid, status):
+    raw_a, norm_a, act_a = np.array(raw), np.array(norm), np.array(act)
+    data = messages.signals_bytes(step, raw_a, norm_a, act_a, valid, status)
+    decoded = signals_pb2.Signals()
+    decoded.ParseFromString(data)
+    assert decoded == messages.signals(step, raw_a, norm_a, act_a, valid, status)
+    # and -0.0 / explicit zeros survive as values, not as missing fields
+    assert decoded.raw.shoulder_position == raw[0]
