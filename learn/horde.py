@@ -77,7 +77,7 @@ class Horde:
         # One tuple per kernel, built once: a step call then unpacks a single tuple.
         st = self._state
         learner = (
-            st["table"], st["epoch"], st["frame"], st["counters"],
+            st["table"], st["frame"], st["counters"],
             st["hist_z"], st["hist_d"], st["p"], st["v_old"],
         )  # fmt: skip
         self._step_args = (
@@ -214,7 +214,7 @@ class Horde:
     def _settled(self) -> tuple[np.ndarray, np.ndarray]:
         st = self._state
         return lazy.settled_values(
-            st["table"], st["epoch"], st["frame"], st["counters"], st["hist_z"], st["hist_d"]
+            st["table"], st["frame"], st["counters"], st["hist_z"], st["hist_d"]
         )
 
     @property
@@ -265,7 +265,6 @@ class Horde:
             state[key][:] = arrays[key]
         rows = arrays["touched"]
         state["table"][rows] = arrays["rows"]
-        state["epoch"][rows] = arrays["row_epochs"]
         n_closed = arrays["hist_d"].shape[0]
         capacity = max(64, 1 << int(n_closed).bit_length())
         state["hist_z"] = np.zeros((capacity, horde.n_gvfs))

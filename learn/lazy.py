@@ -24,9 +24,10 @@ so this walk is bounded (about 110 epochs for 2**-10) and nothing is ever thresh
 step ever visits all features, so no step is slow: there is no global rebase.
 
 Memory layout, for G GVFs:
-    table:  (n_features, 2G + 1) float64, row i = [W[i, 0..G-1], Zs[i, 0..G-1], ehat[i]]
-            (a feature's weights are contiguous, and one row is all a step touches).
-    epoch:  (n_features,) int64, epoch of the last settle.
+    table:  (n_features, 2G + 2) float64, row i = [W[i, 0..G-1], Zs[i, 0..G-1], ehat[i],
+            epoch[i]]: a feature's weights are contiguous and one row is all a step touches
+            (the epoch is stored as a float, exact below 2**53; an int array beside the
+            table was measured ten times slower in the compiled step).
     frame:  (G + 1,) float64, [D, Z[0..G-1]] of the current epoch.
     hist_z: (capacity, G) float64, final Z of closed epochs; hist_d: (capacity,), final D.
     counters: (4,) int64, [current epoch, steps in the epoch, has previous x, steps seen].
@@ -34,6 +35,7 @@ Memory layout, for G GVFs:
 
 import numba
 import numpy as np
+from dynswitch.learn.traces import active_trace
 
 MIN_SCALE = 2.0**-10
 """An epoch closes when the scale D falls below this (error grows like 1 / MIN_SCALE)."""
@@ -58,8 +60,7 @@ def new_state(n_features: int, n_gvfs: int, history_capacity: int = 64) -> dict:
     frame = np.zeros(n_gvfs + 1)
     frame[0] = 1.0
     return {
-        "table": np.zeros((n_features, 2 * n_gvfs + 1)),
-        "epoch": np.zeros(n_features, dtype=np.int64),
+        "table": np.zeros((n_features, 2 * n_gvfs + 2)),
         "frame": frame,
         "hist_z": np.zeros((history_capacity, n_gvfs)),
         "hist_d": np.zeros(history_capacity),
@@ -68,48 +69,45 @@ def new_state(n_features: int, n_gvfs: int, history_capacity: int = 64) -> dict:
 
 
 @numba.njit(cache=True)
-def settle(i, table, epoch, frame, counters, hist_z, hist_d):
-    """Bring feature ``i`` up to date in the current epoch (its weights become exact)."""
-    g = frame.shape[0] - 1
-    m = counters[EPOCH]
-    ehat = table[i, 2 * g]
-    k = epoch[i]
-    if k == m:
-        if ehat != 0.0:
-            for j in range(g):
-                table[i, j] += ehat * (frame[1 + j] - table[i, g + j])
-    else:
-        if ehat != 0.0:
-            # rest of the epoch it was last settled in
-            for j in range(g):
-                table[i, j] += ehat * (hist_z[k, j] - table[i, g + j])
-            e = ehat * hist_d[k]
-            # whole closed epochs in between, until the trace underflows to zero
-            q = k + 1
-            while q < m and e != 0.0:
-                for j in range(g):
-                    table[i, j] += e * hist_z[q, j]
-                e *= hist_d[q]
-                q += 1
-            # the current epoch so far (its scale started at 1, so ehat = e)
-            if e != 0.0:
-                for j in range(g):
-                    table[i, j] += e * frame[1 + j]
-            table[i, 2 * g] = e
-        epoch[i] = m
-    for j in range(g):
-        table[i, g + j] = frame[1 + j]
+def settle_sum(indices, out, table, frame, counters, hist_z, hist_d):
+    """Settle the features ``indices`` (n,) in the current epoch; ``out`` (G,) <- w . x.
 
-
-@numba.njit(cache=True)
-def settle_sum(indices, out, table, epoch, frame, counters, hist_z, hist_d):
-    """Settle every feature of ``indices``; ``out`` (G,) <- the sum of their weights (w . x)."""
+    Settling makes a feature's stored weights exact and records it in the current epoch.
+    (The per-feature code is written out in this loop rather than in a helper: a compiled
+    helper taking arrays, called per feature, was measured ten times slower.)
+    """
     g = out.shape[0]
+    m = counters[EPOCH]
     out[:] = 0.0
     for n in range(indices.shape[0]):
         i = indices[n]
-        settle(i, table, epoch, frame, counters, hist_z, hist_d)
+        ehat = table[i, 2 * g]
+        k = int(table[i, 2 * g + 1])
+        if k == m:
+            if ehat != 0.0:
+                for j in range(g):
+                    table[i, j] += ehat * (frame[1 + j] - table[i, g + j])
+        else:
+            if ehat != 0.0:
+                # rest of the epoch it was last settled in
+                for j in range(g):
+                    table[i, j] += ehat * (hist_z[k, j] - table[i, g + j])
+                e = ehat * hist_d[k]
+                # whole closed epochs in between, until the trace underflows to zero
+                q = k + 1
+                while q < m and e != 0.0:
+                    for j in range(g):
+                        table[i, j] += e * hist_z[q, j]
+                    e *= hist_d[q]
+                    q += 1
+                # the current epoch so far (its scale started at 1, so ehat = e)
+                if e != 0.0:
+                    for j in range(g):
+                        table[i, j] += e * frame[1 + j]
+                table[i, 2 * g] = e
+            table[i, 2 * g + 1] = m
         for j in range(g):
+            table[i, g + j] = frame[1 + j]
             out[j] += table[i, j]
 
 
@@ -141,33 +139,39 @@ def advance(c, decay, frame, counters, hist_z, hist_d):
 
 
 @numba.njit(cache=True)
-def write_active(i, e_new, delta_w, table, epoch, frame, counters):
-    """Store feature ``i`` (settled before the last :func:`advance`) explicitly updated.
+def update_active(x, c, correction, scale_before, decay, kind, alpha_ex, table, frame, counters):
+    """Explicit update of the active features ``x`` (settled before the last :func:`advance`).
 
-    Its weights get ``delta_w`` (G,) and its trace becomes ``e_new``; it is then recorded in
-    the current epoch, so the implicit update of :func:`advance` does not apply to it.
+    For each: ``e <- active_trace(e, decay, kind, alpha_ex)`` (traces.py), then
+    ``W += c * e - correction`` (c, correction (G,)); the feature is then recorded in the
+    current epoch, so the implicit update of :func:`advance` does not apply to it.
+    ``scale_before`` is the scale its stored trace refers to (returned by ``advance``).
     """
-    g = delta_w.shape[0]
-    for j in range(g):
-        table[i, j] += delta_w[j]
-        table[i, g + j] = frame[1 + j]
-    table[i, 2 * g] = e_new / frame[0]
-    epoch[i] = counters[EPOCH]
+    g = c.shape[0]
+    m = counters[EPOCH]
+    scale = frame[0]
+    for n in range(x.shape[0]):
+        i = x[n]
+        e = active_trace(table[i, 2 * g] * scale_before, decay, kind, alpha_ex)
+        for j in range(g):
+            table[i, j] += c[j] * e - correction[j]
+            table[i, g + j] = frame[1 + j]
+        table[i, 2 * g] = e / scale
+        table[i, 2 * g + 1] = m
 
 
-@numba.njit(cache=True)
-def settled_values(table, epoch, frame, counters, hist_z, hist_d):
-    """Exact weights (n_features, G) and traces (n_features,) of every feature, read only."""
-    n = table.shape[0]
+def settled_values(
+    table: np.ndarray,
+    frame: np.ndarray,
+    counters: np.ndarray,
+    hist_z: np.ndarray,
+    hist_d: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact weights (n_features, G) and traces (n_features,) of every feature (copies)."""
     g = frame.shape[0] - 1
-    weights = np.empty((n, g))
-    traces = np.empty(n)
-    row = np.empty((1, table.shape[1]))
-    one = np.zeros(1, dtype=np.int64)
-    for i in range(n):
-        row[0, :] = table[i, :]
-        one[0] = epoch[i]
-        settle(0, row, one, frame, counters, hist_z, hist_d)
-        weights[i, :] = row[0, :g]
-        traces[i] = row[0, 2 * g] * frame[0]
-    return weights, traces
+    settled = table.copy()
+    settle_sum(
+        np.arange(table.shape[0], dtype=np.int64), np.zeros(g), settled, frame, counters,
+        hist_z, hist_d,
+    )  # fmt: skip
+    return settled[:, :g].copy(), settled[:, 2 * g] * frame[0]

@@ -10,8 +10,7 @@ Keys (G GVFs, n_active active features, k stored rows, m closed epochs):
     format_version  () int64            FORMAT_VERSION
     config_json     () str              LearnerConfig.to_json()
     touched         (k,) int64          stored feature indices, increasing
-    rows            (k, 2G + 1) float64 their table rows [W, Zs, ehat]
-    row_epochs      (k,) int64          their epochs
+    rows            (k, 2G + 2) float64 their table rows [W, Zs, ehat, epoch]
     hist_z          (m, G) float64      final accumulator of each closed epoch
     hist_d          (m,) float64        final scale of each closed epoch
     frame           (G + 1,) float64    scale and accumulator of the current epoch
@@ -39,15 +38,14 @@ def write_state(
     path: str | PathLike[str], config: LearnerConfig, state: dict[str, np.ndarray]
 ) -> None:
     """Write ``state`` (the arrays of a Horde) and ``config`` to ``path`` exactly as named."""
-    table, epoch = state["table"], state["epoch"]
-    touched = np.flatnonzero((epoch != 0) | np.any(table != 0.0, axis=1))
+    table = state["table"]
+    touched = np.flatnonzero(np.any(table != 0.0, axis=1))
     m = int(state["counters"][lazy.EPOCH])
     arrays = {
         "format_version": np.array(FORMAT_VERSION, dtype=np.int64),
         "config_json": np.array(config.to_json()),
         "touched": touched.astype(np.int64),
         "rows": table[touched],
-        "row_epochs": epoch[touched],
         "hist_z": state["hist_z"][:m],
         "hist_d": state["hist_d"][:m],
         "frame": state["frame"],
@@ -65,8 +63,7 @@ def _expected(config: LearnerConfig, k: int, m: int) -> dict[str, tuple[tuple[in
     return {
         "format_version": ((), "int64"),
         "touched": ((k,), "int64"),
-        "rows": ((k, 2 * g + 1), "float64"),
-        "row_epochs": ((k,), "int64"),
+        "rows": ((k, 2 * g + 2), "float64"),
         "hist_z": ((m, g), "float64"),
         "hist_d": ((m,), "float64"),
         "frame": ((g + 1,), "float64"),
@@ -130,8 +127,8 @@ def read_state(
     counters = arrays["counters"]
     if counters[lazy.EPOCH] != m or np.any(counters < 0) or counters[lazy.HAS_X] > 1:
         raise LearnError(f"{path}: inconsistent counters {counters.tolist()}")
-    epochs = arrays["row_epochs"]
-    if k and (epochs.min() < 0 or epochs.max() > m):
+    epochs = arrays["rows"][:, -1]
+    if k and (epochs.min() < 0 or epochs.max() > m or np.any(epochs != np.floor(epochs))):
         raise LearnError(f"{path}: feature epochs outside [0, {m}]")
     for key in ("rows", "hist_z", "hist_d", "frame", "p", "v_old"):
         if not np.isfinite(arrays[key]).all():

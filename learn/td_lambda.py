@@ -26,20 +26,18 @@ from dynswitch.learn.lazy import (
     OK,
     advance,
     settle_sum,
-    write_active,
+    update_active,
 )
 from dynswitch.learn.tiles import encode_into
-from dynswitch.learn.traces import active_trace
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def td_lambda_update(
     x,
     x_next,
     r,
     learn,
     table,
-    epoch,
     frame,
     counters,
     hist_z,
@@ -59,17 +57,17 @@ def td_lambda_update(
     """
     g = p.shape[0]
     v_next = np.empty(g)
-    settle_sum(x_next, v_next, table, epoch, frame, counters, hist_z, hist_d)
+    settle_sum(x_next, v_next, table, frame, counters, hist_z, hist_d)
     if learn and counters[HAS_X] == 1:
         delta = r + gamma * v_next - p
         c = alpha * delta
+        # every feature: e <- decay * e ; w += alpha * delta * e (lazily, in O(1))
         scale_before = advance(c, decay, frame, counters, hist_z, hist_d)
-        for n in range(x.shape[0]):
-            i = x[n]
-            e = table[i, 2 * g] * scale_before
-            e = active_trace(e, decay, kind, 0.0)
-            write_active(i, e, c * e, table, epoch, frame, counters)
-        settle_sum(x_next, p, table, epoch, frame, counters, hist_z, hist_d)
+        # active features x: their trace gets x (replacing or accumulating), explicitly
+        update_active(
+            x, c, np.zeros(g), scale_before, decay, kind, 0.0, table, frame, counters
+        )
+        settle_sum(x_next, p, table, frame, counters, hist_z, hist_d)
     else:
         p[:] = v_next
     x[:] = x_next
@@ -91,7 +89,6 @@ def td_lambda_step(
     x,
     x_next,
     table,
-    epoch,
     frame,
     counters,
     hist_z,
@@ -120,7 +117,6 @@ def td_lambda_step(
         r,
         learn,
         table,
-        epoch,
         frame,
         counters,
         hist_z,
@@ -144,7 +140,6 @@ def td_lambda_run(
     start,
     x,
     table,
-    epoch,
     frame,
     counters,
     hist_z,
@@ -170,7 +165,6 @@ def td_lambda_run(
             R[t],
             learn,
             table,
-            epoch,
             frame,
             counters,
             hist_z,

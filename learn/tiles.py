@@ -142,7 +142,7 @@ class TileCoderConfig:
         return cls.from_dict(d)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def encode_into(s, out, columns, dims, offsets, bases, n_bins, bias_index):
     """Write the active indices of observation ``s`` into ``out``; return False on NaN.
 

@@ -26,20 +26,19 @@ from dynswitch.learn.lazy import (
     OK,
     advance,
     settle_sum,
-    write_active,
+    update_active,
 )
 from dynswitch.learn.tiles import encode_into
-from dynswitch.learn.traces import DUTCH, active_trace
+from dynswitch.learn.traces import DUTCH
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def true_online_update(
     x,
     x_next,
     r,
     learn,
     table,
-    epoch,
     frame,
     counters,
     hist_z,
@@ -58,7 +57,7 @@ def true_online_update(
     """
     g = p.shape[0]
     v_next = np.empty(g)
-    settle_sum(x_next, v_next, table, epoch, frame, counters, hist_z, hist_d)
+    settle_sum(x_next, v_next, table, frame, counters, hist_z, hist_d)
     if learn and counters[HAS_X] == 1:
         v = p.copy()
         delta = r + gamma * v_next - v
@@ -67,14 +66,15 @@ def true_online_update(
             e_dot_x += table[x[n], 2 * g] * frame[0]
         c = alpha * (delta + v - v_old)
         correction = alpha * (v - v_old)
+        # every feature: e <- decay * e ; w += alpha * (delta + v - v_old) * e (lazily)
         scale_before = advance(c, decay, frame, counters, hist_z, hist_d)
-        for n in range(x.shape[0]):
-            i = x[n]
-            e = table[i, 2 * g] * scale_before
-            e = active_trace(e, decay, DUTCH, alpha * decay * e_dot_x)
-            write_active(i, e, c * e - correction, table, epoch, frame, counters)
+        # active features x: e += (1 - alpha * decay * e . x) ; w -= alpha * (v - v_old)
+        update_active(
+            x, c, correction, scale_before, decay, DUTCH, alpha * decay * e_dot_x,
+            table, frame, counters,
+        )  # fmt: skip
         v_old[:] = v_next
-        settle_sum(x_next, p, table, epoch, frame, counters, hist_z, hist_d)
+        settle_sum(x_next, p, table, frame, counters, hist_z, hist_d)
     else:
         p[:] = v_next
     x[:] = x_next
@@ -96,7 +96,6 @@ def true_online_step(
     x,
     x_next,
     table,
-    epoch,
     frame,
     counters,
     hist_z,
@@ -125,7 +124,6 @@ def true_online_step(
         r,
         learn,
         table,
-        epoch,
         frame,
         counters,
         hist_z,
@@ -149,7 +147,6 @@ def true_online_run(
     start,
     x,
     table,
-    epoch,
     frame,
     counters,
     hist_z,
@@ -175,7 +172,6 @@ def true_online_run(
             R[t],
             learn,
             table,
-            epoch,
             frame,
             counters,
             hist_z,

@@ -3,8 +3,9 @@
 ``Signals`` (68 doubles) dominates the recorder's cost when built field by field through the
 protobuf runtime (about 2.5x slower, measured). This encoder writes the same message straight
 to the protobuf wire format from precomputed layouts: every field is written, zeros included
-(valid proto3: a parser reads an explicit zero like an absent field), in field-number order. Any protobuf decoder reads the bytes back to the message the protobuf runtime would build;
-``tests/test_wire.py`` checks that on random values.
+(valid proto3: a parser reads an explicit zero like an absent field), in field-number order.
+Any protobuf decoder reads the bytes back to the message the protobuf runtime would build;
+``tests/test_schemas.py`` checks that on random values.
 """
 
 from __future__ import annotations

@@ -140,3 +140,17 @@ def rig_like_stream(T: int, seed: int = 0, n_cumulants: int = 4) -> tuple[np.nda
         S[t, 28:32] = trace[::-1]
     R = np.tile(activity, (1, -(-n_cumulants // 4)))[:, :n_cumulants]
     return np.clip(S, 0.0, 1.0), R
+
+
+def abstract_config(n_bins: int, n_active: int, **learner):
+    """A LearnerConfig over ``n_active * n_bins`` features with ``n_active`` active.
+
+    Its tile coder is a placeholder (``n_active`` one-axis arrays): tests feed the learner
+    arbitrary distinct indices through ``Horde.run_features``.
+    """
+    from dynswitch.learn import LearnerConfig, TileCoderConfig
+
+    tiles = TileCoderConfig(
+        n_bins=n_bins, n_tilings=1, arrays=((0,),) * n_active, bias=False, n_inputs=1
+    )
+    return LearnerConfig(tiles=tiles, **learner)
