@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
 
-@dataclass(frozen=True)
-class ServoReading:
-    """One servo's registers 36-46 (and the goal last written) as read this step."""
+class ServoReading(NamedTuple):
+    """One servo's registers 36-46 (and the goal last written) as read this step.
+
+    A named tuple: the loop makes four of these every 20 ms.
+    """
 
     servo_id: int
     present_position: int

@@ -44,6 +44,7 @@ class BandLimitedNoise:
         self.n_channels = n_channels
         self.rng = rng
         self._segment = np.zeros((n_channels, 0))
+        self._white = np.zeros((n_channels, 0))
         self._pos = 0
         n = int(config.segment_s * config.sample_rate_hz)
         f = np.fft.rfftfreq(n, 1.0 / config.sample_rate_hz)
@@ -58,20 +59,29 @@ class BandLimitedNoise:
         shaped = np.fft.irfft(np.fft.rfft(white, axis=1) * self._mask, n=self._n, axis=1)
         shaped /= shaped.std(axis=1, keepdims=True)
         self._segment = shaped
+        # the amplifier's own (white) noise, drawn in bulk alongside
+        self._white = self.rng.standard_normal((self.n_channels, self._n))
         self._pos = 0
 
-    def take(self, n: int) -> np.ndarray:
-        """The next ``n`` samples per channel, shape (channels, n)."""
-        out = np.empty((self.n_channels, n))
+    def take(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """The next ``n`` samples per channel of band-limited and of white unit noise,
+        each (channels, n)."""
+        if self._pos + n <= self._segment.shape[1]:  # the common case: one slice
+            a = self._pos
+            self._pos += n
+            return self._segment[:, a : a + n], self._white[:, a : a + n]
+        band = np.empty((self.n_channels, n))
+        white = np.empty((self.n_channels, n))
         filled = 0
         while filled < n:
             if self._pos >= self._segment.shape[1]:
                 self._refill()
             k = min(n - filled, self._segment.shape[1] - self._pos)
-            out[:, filled : filled + k] = self._segment[:, self._pos : self._pos + k]
+            band[:, filled : filled + k] = self._segment[:, self._pos : self._pos + k]
+            white[:, filled : filled + k] = self._white[:, self._pos : self._pos + k]
             self._pos += k
             filled += k
-        return out
+        return band, white
 
 
 class EmgSynth:
@@ -96,6 +106,5 @@ class EmgSynth:
         act = np.clip(np.asarray(activation, dtype=np.float64), 0.0, 1.0)
         env = self._prev[:, None] + (act - self._prev)[:, None] * self._ramp[None, :]
         self._prev = act
-        muscle = self.noise.take(n_samples) * (env * cfg.full_activation_rms_v)
-        baseline = self.rng.standard_normal(muscle.shape) * cfg.baseline_rms_v
-        return muscle + baseline
+        band, white = self.noise.take(n_samples)
+        return band * (env * cfg.full_activation_rms_v) + white * cfg.baseline_rms_v

@@ -138,7 +138,9 @@ def record_sim_trials(
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
-    ctx = mp.get_context("spawn")  # no inherited state: each worker starts clean
+    # fork where there is one: the workers start with the modules already imported
+    method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+    ctx = mp.get_context(method)
     with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
         for r in pool.map(_record_one, work):
             results.append(r)

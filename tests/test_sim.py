@@ -81,7 +81,7 @@ def test_emg_mav_drives_the_recorded_mav_signals(trial):
 
 def test_emg_spectrum_is_band_limited():
     rng = np.random.default_rng(0)
-    noise = emg.BandLimitedNoise(emg.EmgSynthConfig(), 1, rng).take(2**15)[0]
+    noise = emg.BandLimitedNoise(emg.EmgSynthConfig(), 1, rng).take(2**15)[0][0]
     spec = np.abs(np.fft.rfft(noise)) ** 2
     f = np.fft.rfftfreq(noise.size, 1 / 2000.0)
     # 20-450 Hz with a 10 Hz raised-cosine roll-off centred on each edge
