@@ -10,6 +10,7 @@ from __future__ import annotations
 from os import PathLike
 
 import numpy as np
+
 from dynswitch.learn import lazy
 from dynswitch.learn.config import LearnerConfig
 from dynswitch.learn.errors import LearnError

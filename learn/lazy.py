@@ -35,6 +35,7 @@ Memory layout, for G GVFs:
 
 import numba
 import numpy as np
+
 from dynswitch.learn.traces import active_trace
 
 MIN_SCALE = 2.0**-10

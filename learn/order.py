@@ -8,6 +8,7 @@ pointless); equal magnitudes keep the lower joint index first.
 from __future__ import annotations
 
 import numpy as np
+
 from dynswitch.learn.errors import LearnError
 
 NO_JOINT = -1

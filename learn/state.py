@@ -27,6 +27,7 @@ import zipfile
 from os import PathLike
 
 import numpy as np
+
 from dynswitch.learn import lazy
 from dynswitch.learn.config import LearnerConfig
 from dynswitch.learn.errors import LearnError

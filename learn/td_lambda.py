@@ -17,6 +17,7 @@ A frozen step (``learn=False``) sets x and the prediction and changes nothing el
 
 import numba
 import numpy as np
+
 from dynswitch.learn.lazy import (
     BAD_CUMULANT,
     BAD_OBSERVATION,
@@ -64,9 +65,7 @@ def td_lambda_update(
         # every feature: e <- decay * e ; w += alpha * delta * e (lazily, in O(1))
         scale_before = advance(c, decay, frame, counters, hist_z, hist_d)
         # active features x: their trace gets x (replacing or accumulating), explicitly
-        update_active(
-            x, c, np.zeros(g), scale_before, decay, kind, 0.0, table, frame, counters
-        )
+        update_active(x, c, np.zeros(g), scale_before, decay, kind, 0.0, table, frame, counters)
         settle_sum(x_next, p, table, frame, counters, hist_z, hist_d)
     else:
         p[:] = v_next

@@ -31,6 +31,7 @@ from typing import Any
 
 import numba
 import numpy as np
+
 from dynswitch.learn.errors import LearnError
 
 N_SIGNALS = 32

@@ -17,6 +17,7 @@ only sets x. A frozen step (``learn=False``) sets x and the prediction and nothi
 
 import numba
 import numpy as np
+
 from dynswitch.learn.lazy import (
     BAD_CUMULANT,
     BAD_OBSERVATION,

@@ -97,49 +97,52 @@ def random_features(rng: np.random.Generator, T: int, n_features: int, n_active:
     return np.argsort(keys, axis=1)[:, :n_active].astype(np.int64)
 
 
+def _fold(y: np.ndarray) -> np.ndarray:
+    """Reflect values into [0, 1] (a smooth walk bounces off the ends of its range)."""
+    return 1.0 - np.abs(1.0 - np.mod(y, 2.0))
+
+
 def rig_like_stream(T: int, seed: int = 0, n_cumulants: int = 4) -> tuple[np.ndarray, np.ndarray]:
     """A synthetic rig-like trial: observations (T, 32) in [0, 1] and cumulants (T, G).
 
-    One joint at a time is selected for a few seconds and moves smoothly (runs of joint
-    activity), positions drift smoothly, the other signals follow the conventions of the
-    observation columns (velocities, loads, voltages, temperatures, force, EMG, control
+    One joint at a time is selected for 0.5-3 s and moves smoothly for most of it (runs of
+    joint activity); positions drift smoothly; the other signals follow the conventions of
+    the observation columns (velocities, loads, voltages, temperatures, force, EMG, control
     states, activity traces). Cumulants are joint activity 0/1; G > 4 repeats the joints.
     """
     rng = np.random.default_rng(seed)
-    S = np.zeros((T, 32))
-    activity = np.zeros((T, 4))
-    position = rng.uniform(0.2, 0.8, 4)
-    trace = np.zeros(4)
-    temperature = rng.uniform(0.3, 0.5, 4)
-    joint, remaining, speed = 1, 0, 0.0
+    n_segments = T // 25 + 2
+    lengths = rng.integers(25, 150, n_segments)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    segment = np.searchsorted(starts, np.arange(T), side="right") - 1
+    joint = rng.integers(0, 4, n_segments)[segment]
+    speed = (rng.choice([-1.0, 1.0], n_segments) * rng.uniform(0.002, 0.01, n_segments))[segment]
+    remaining = lengths[segment] - (np.arange(T) - starts[segment]) - 1
+    moving = remaining > 10
+    velocity = np.zeros((T, 4))
+    velocity[np.arange(T), joint] = speed * moving
+    activity = (velocity != 0.0).astype(float)
+    position = _fold(
+        rng.uniform(0.2, 0.8, 4) + np.cumsum(velocity + rng.normal(0, 5e-4, (T, 4)), 0)
+    )
+    temperature = _fold(rng.uniform(0.3, 0.5, 4) + np.cumsum(rng.normal(0, 5e-4, (T, 4)), 0))
+    trace = np.zeros((T, 4))
     for t in range(T):
-        if remaining <= 0:
-            joint = int(rng.integers(4))
-            remaining = int(rng.integers(25, 150))
-            speed = rng.choice([-1.0, 1.0]) * rng.uniform(0.002, 0.01)
-        remaining -= 1
-        moving = remaining > 10
-        velocity = np.zeros(4)
-        if moving:
-            velocity[joint] = speed
-        position = np.clip(position + velocity + rng.normal(0.0, 0.0005, 4), 0.0, 1.0)
-        activity[t] = np.abs(velocity) > 0
-        trace = 0.99 * trace + 0.01 * activity[t]
-        temperature = np.clip(temperature + rng.normal(0.0, 0.0005, 4), 0.0, 1.0)
-        S[t, 0:4] = position
-        for j in range(4):
-            S[t, 4 + 4 * j] = 0.5 + 25.0 * velocity[j]
-            S[t, 5 + 4 * j] = np.clip(0.3 + 0.2 * activity[t, j] + rng.normal(0.0, 0.02), 0, 1)
-            S[t, 6 + 4 * j] = np.clip(0.8 + rng.normal(0.0, 0.01), 0.0, 1.0)
-            S[t, 7 + 4 * j] = temperature[j]
-        S[t, 20] = np.clip(position[3] * 0.5 + rng.normal(0.0, 0.02), 0.0, 1.0)
-        S[t, 21] = float(remaining < 10) * rng.uniform(0.5, 1.0)
-        S[t, 22] = max(speed, 0.0) * 80.0 * moving + rng.uniform(0.0, 0.05)
-        S[t, 23] = max(-speed, 0.0) * 80.0 * moving + rng.uniform(0.0, 0.05)
-        S[t, 24 + (3 - joint)] = 1.0
-        S[t, 28:32] = trace[::-1]
+        trace[t] = 0.99 * trace[t - 1] + 0.01 * activity[t] if t else 0.01 * activity[t]
+    S = np.zeros((T, 32))
+    S[:, 0:4] = position
+    S[:, 4:20:4] = 0.5 + 25.0 * velocity
+    S[:, 5:20:4] = 0.3 + 0.2 * activity + rng.normal(0.0, 0.02, (T, 4))
+    S[:, 6:20:4] = 0.8 + rng.normal(0.0, 0.01, (T, 4))
+    S[:, 7:20:4] = temperature
+    S[:, 20] = 0.5 * position[:, 3] + rng.normal(0.0, 0.02, T)
+    S[:, 21] = (remaining < 10) * rng.uniform(0.5, 1.0, T)
+    S[:, 22] = np.maximum(speed, 0.0) * 80.0 * moving + rng.uniform(0.0, 0.05, T)
+    S[:, 23] = np.maximum(-speed, 0.0) * 80.0 * moving + rng.uniform(0.0, 0.05, T)
+    S[np.arange(T), 24 + (3 - joint)] = 1.0
+    S[:, 28:32] = trace[:, ::-1]
     R = np.tile(activity, (1, -(-n_cumulants // 4)))[:, :n_cumulants]
-    return np.clip(S, 0.0, 1.0), R
+    return np.clip(S, 0.0, 1.0), np.ascontiguousarray(R)
 
 
 def abstract_config(n_bins: int, n_active: int, **learner):
