@@ -210,6 +210,18 @@ class Horde:
         state["table"][:, : self.n_gvfs] = kept
         self._set_state(state)
 
+    def copy(self) -> Horde:
+        """An independent learner with this configuration and state (O(n_features)).
+
+        Cross-validation tests a copy after each pass so that learning on the test trial
+        does not reach the next pass.
+        """
+        other = Horde.__new__(Horde)
+        other.__dict__.update(self.__dict__)
+        other._x_next = np.zeros_like(self._x_next)
+        other._set_state({k: v.copy() for k, v in self._state.items()})
+        return other
+
     # -- reading ----------------------------------------------------------------------------
 
     def _settled(self) -> tuple[np.ndarray, np.ndarray]:
