@@ -143,54 +143,38 @@ class TileCoderConfig:
         return cls.from_dict(d)
 
 
-@numba.njit(cache=True, inline="always")
-def encode_into(s, out, columns, dims, offsets, bases, n_bins, bias_index):
-    """Write the active indices of observation ``s`` into ``out``; return False on NaN.
-
-    ``s`` (n_inputs,) float64; ``out`` (n_active,) int64; ``columns`` (n_arrays, max_dims)
-    int64; ``dims`` (n_arrays,) int64; ``offsets`` (n_arrays, n_tilings, max_dims) float64
-    in tile widths; ``bases`` (n_arrays,) int64; ``bias_index`` -1 for no bias. ``out`` is
-    left unspecified when False is returned.
-    """
-    n_arrays = columns.shape[0]
-    n_tilings = offsets.shape[1]
-    top = n_bins - 1
-    for k in range(n_arrays):
-        for a in range(dims[k]):
-            if np.isnan(s[columns[k, a]]):
-                return False
-    j = 0
-    for k in range(n_arrays):
-        d = dims[k]
-        tiling_size = 1
-        for _ in range(d):
-            tiling_size *= n_bins
-        for t in range(n_tilings):
-            index = bases[k] + t * tiling_size
-            stride = 1
-            for a in range(d):
-                v = min(max(s[columns[k, a]], 0.0), 1.0)
-                c = int(np.floor(v * n_bins + offsets[k, t, a]))
-                if c > top:
-                    c = top
-                index += c * stride
-                stride *= n_bins
-            out[j] = index
-            j += 1
-    if bias_index >= 0:
-        out[j] = bias_index
-    return True
-
-
 @numba.njit(cache=True)
-def encode_batch_into(S, out, columns, dims, offsets, bases, n_bins, bias_index):
-    """Encode every row of ``S`` (T, n_inputs) into ``out`` (T, n_active); -1 or the bad row.
+def encode_rows(S, out, columns, dims, offsets, tile_bases, strides, used, n_bins, bias_index):
+    """Write the active indices of each row of ``S`` into ``out``; -1, or the first NaN row.
 
-    Returns -1 when all rows were encoded, else the index of the first row holding a NaN.
+    ``S`` (T, n_inputs) float64; ``out`` (T, n_active) int64; ``columns`` (n_arrays,
+    max_dims) int64; ``dims`` (n_arrays,) int64; ``offsets`` (n_arrays, n_tilings,
+    max_dims) float64 in tile widths; ``tile_bases`` (n_arrays, n_tilings) int64 first
+    index of each tiling; ``strides`` (max_dims,) int64 = n_bins ** axis; ``used``
+    int64 the columns read; ``bias_index`` -1 for no bias. Rows from the returned one on
+    are left unspecified.
     """
+    n_arrays, n_tilings = tile_bases.shape
+    top = n_bins - 1
+    scaled = np.empty(S.shape[1])
     for t in range(S.shape[0]):
-        if not encode_into(S[t], out[t], columns, dims, offsets, bases, n_bins, bias_index):
-            return t
+        for n in range(used.shape[0]):
+            v = S[t, used[n]]
+            if np.isnan(v):
+                return t
+            scaled[used[n]] = min(max(v, 0.0), 1.0) * n_bins
+        j = 0
+        for k in range(n_arrays):
+            for tiling in range(n_tilings):
+                index = tile_bases[k, tiling]
+                for a in range(dims[k]):
+                    # scaled + offset >= 0, so truncation is the floor
+                    c = int(scaled[columns[k, a]] + offsets[k, tiling, a])
+                    index += min(c, top) * strides[a]
+                out[t, j] = index
+                j += 1
+        if bias_index >= 0:
+            out[t, j] = bias_index
     return -1
 
 
@@ -224,17 +208,27 @@ class TileCoder:
         rng = np.random.default_rng(cfg.seed)
         self.offsets = rng.uniform(0.0, 1.0, size=(n_arrays, cfg.n_tilings, max_dims))
         self.bias_index = base if cfg.bias else -1
-        self.used_columns = np.unique(self.columns[self.columns >= 0]) if n_arrays else []
-        for a in (self.columns, self.dims, self.bases, self.offsets):
+        sizes = cfg.n_bins**self.dims
+        self.tile_bases = self.bases[:, None] + np.arange(cfg.n_tilings)[None, :] * sizes[:, None]
+        self.strides = cfg.n_bins ** np.arange(max_dims, dtype=np.int64)
+        self.used_columns = np.unique(
+            np.concatenate([np.array(a, dtype=np.int64) for a in cfg.arrays] or [[0]])
+        ).astype(np.int64)
+        for a in (
+            self.columns, self.dims, self.bases, self.offsets, self.tile_bases, self.strides,
+            self.used_columns,
+        ):  # fmt: skip
             a.setflags(write=False)
 
     def kernel_args(self) -> tuple:
-        """The arrays and scalars :func:`encode_into` takes after ``s`` and ``out``."""
+        """The arrays and scalars :func:`encode_rows` takes after ``S`` and ``out``."""
         return (
             self.columns,
             self.dims,
             self.offsets,
-            self.bases,
+            self.tile_bases,
+            self.strides,
+            self.used_columns,
             self.config.n_bins,
             self.bias_index,
         )
@@ -261,10 +255,10 @@ class TileCoder:
             LearnError: wrong shape, or NaN in a column the coder reads.
         """
         s = self.check_observation(s)
-        out = np.empty(self.n_active, dtype=np.int64)
-        if not encode_into(s, out, *self.kernel_args()):
+        out = np.empty((1, self.n_active), dtype=np.int64)
+        if encode_rows(s[None, :], out, *self.kernel_args()) >= 0:
             raise LearnError("observation holds NaN in a tile-coded column")
-        return out
+        return out[0]
 
     def encode_batch(self, S: np.ndarray) -> np.ndarray:
         """Active indices of every observation of a trial.
@@ -284,7 +278,7 @@ class TileCoder:
                 f"observations must have shape (T, {self.config.n_inputs}), got {S.shape}"
             )
         out = np.empty((S.shape[0], self.n_active), dtype=np.int64)
-        bad = encode_batch_into(S, out, *self.kernel_args())
+        bad = encode_rows(S, out, *self.kernel_args())
         if bad >= 0:
             raise LearnError(f"observation {bad} holds NaN in a tile-coded column")
         return out

@@ -29,7 +29,7 @@ from dynswitch.learn.lazy import (
     settle_sum,
     update_active,
 )
-from dynswitch.learn.tiles import encode_into
+from dynswitch.learn.tiles import encode_rows
 from dynswitch.learn.traces import DUTCH
 
 
@@ -91,7 +91,9 @@ def true_online_step(
     columns,
     dims,
     offsets,
-    bases,
+    tile_bases,
+    strides,
+    used,
     n_bins,
     bias_index,
     x,
@@ -117,7 +119,14 @@ def true_online_step(
     for j in range(r.shape[0]):
         if not np.isfinite(r[j]):
             return BAD_CUMULANT
-    if not encode_into(s, x_next, columns, dims, offsets, bases, n_bins, bias_index):
+    n_inputs, n_active = s.shape[0], x_next.shape[0]
+    if (
+        encode_rows(
+            s.reshape((1, n_inputs)), x_next.reshape((1, n_active)), columns, dims, offsets,
+            tile_bases, strides, used, n_bins, bias_index,
+        )
+        >= 0
+    ):  # fmt: skip
         return BAD_OBSERVATION
     true_online_update(
         x,
