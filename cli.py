@@ -177,6 +177,296 @@ def info(files: tuple[Path, ...], as_json: bool) -> None:
         click.echo(_format_info(d))
 
 
+def _learner_config(path: Path | None, trace_decay: str | None = None) -> Any:
+    from .learn import LearnerConfig, LearnError
+
+    if path is None:
+        cfg = LearnerConfig()
+    else:
+        try:
+            cfg = LearnerConfig.from_json(path.read_text())
+        except (OSError, ValueError, TypeError, KeyError, LearnError) as e:
+            raise click.ClickException(f"{path}: not a learner configuration ({e})") from None
+    if trace_decay is not None:
+        import dataclasses
+
+        cfg = dataclasses.replace(cfg, trace_decay=trace_decay)
+    return cfg
+
+
+_learner_opt = click.option(
+    "--learner",
+    "learner_path",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="Learner configuration as JSON (default: the paper's).",
+)
+_decay_opt = click.option(
+    "--trace-decay",
+    type=click.Choice(["gamma_lambda", "lambda"]),
+    default=None,
+    help="Trace decay: gamma*lambda (standard TD(lambda), default) or lambda alone "
+    "(Algorithm 1 as printed).",
+)
+
+
+@main.command()
+@click.argument("files", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    required=True,
+    help="Predictions MCAP to write.",
+)
+@_learner_opt
+@_decay_opt
+@click.option(
+    "--passes",
+    type=click.IntRange(1, 1000),
+    default=1,
+    show_default=True,
+    help="Passes over the recordings; the last pass's predictions are written.",
+)
+@click.option(
+    "--rate",
+    type=click.FloatRange(min=0.001),
+    default=None,
+    help="Pace the replay at RATE x real time (default: as fast as possible).",
+)
+@click.option(
+    "--start",
+    "start_s",
+    type=click.FloatRange(min=0.0),
+    default=None,
+    help="Start this many seconds into each recording.",
+)
+@click.option(
+    "--end",
+    "end_s",
+    type=click.FloatRange(min=0.0),
+    default=None,
+    help="End this many seconds into each recording.",
+)
+@click.option(
+    "--learner-state",
+    "state_in",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="Start from a saved learner state (.npz).",
+)
+@click.option(
+    "--save-state",
+    "state_out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Save the learner state (.npz) at the end.",
+)
+@click.option("--force", is_flag=True, help="Overwrite existing outputs.")
+def replay(
+    files: tuple[Path, ...],
+    out: Path,
+    learner_path: Path | None,
+    trace_decay: str | None,
+    passes: int,
+    rate: float | None,
+    start_s: float | None,
+    end_s: float | None,
+    state_in: Path | None,
+    state_out: Path | None,
+    force: bool,
+) -> None:
+    """Run the GVF learner over recordings (in order) and write /learn/predictions.
+
+    The recordings are never modified. The output holds, for every step of every recording,
+    the predictions, their time-normalised values and the dynamic switching order, with the
+    source's log time.
+
+    \b
+    Example:
+      dynswitch replay data/trial-*.mcap --out predictions.mcap --passes 5
+    """
+    from .analysis.pipeline import recordings_in
+    from .analysis.predict import replay_predictions
+    from .learn import Horde, LearnError
+
+    sources = recordings_in(list(files))
+    cfg = _learner_config(learner_path, trace_decay)
+    if state_out is not None and state_out.exists() and not force:
+        raise click.ClickException(f"{state_out} exists; use --force to overwrite it")
+    try:
+        initial = Horde.load(state_in) if state_in is not None else None
+        total = passes * len(sources)
+        with click.progressbar(length=total, label="replaying", file=sys.stderr) as bar:
+            horde = replay_predictions(
+                sources,
+                out,
+                cfg if initial is None else initial.config,
+                passes=passes,
+                force=force,
+                rate=rate,
+                start_s=start_s,
+                end_s=end_s,
+                initial=initial,
+                on_trial=lambda name, p: bar.update(1),
+            )
+        if state_out is not None:
+            horde.save(state_out)
+    except LearnError as e:
+        raise click.ClickException(str(e)) from None
+    click.echo(f"{out}: predictions for {len(sources)} recordings, pass {passes} of {passes}")
+
+
+@main.command()
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option(
+    "--folds",
+    type=click.IntRange(2, 1000),
+    default=10,
+    show_default=True,
+    help="Cross-validation folds (10 folds of 10 trials: leave one trial out).",
+)
+@click.option(
+    "--passes",
+    type=click.IntRange(1, 1000),
+    default=5,
+    show_default=True,
+    help="Passes over the training trials.",
+)
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="Report directory (report.json, report.md, fig4/5/7.png).",
+)
+@_learner_opt
+@_decay_opt
+@click.option(
+    "--frozen-test",
+    is_flag=True,
+    help="Freeze the learner on the test trial (default: it keeps learning, as on the rig).",
+)
+@click.option(
+    "--jobs",
+    type=click.IntRange(1, 64),
+    default=None,
+    help="Folds evaluated in parallel (default: one per core).",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@click.option("--force", is_flag=True, help="Overwrite an existing report.")
+def evaluate(
+    inputs: tuple[Path, ...],
+    folds: int,
+    passes: int,
+    out: Path,
+    learner_path: Path | None,
+    trace_decay: str | None,
+    frozen_test: bool,
+    jobs: int | None,
+    as_json: bool,
+    force: bool,
+) -> None:
+    """Cross-validate the learned switching order against the expert and best fixed orders.
+
+    INPUTS are recordings or directories of them. Prints the headline table of the paper's
+    Sec. V and writes report.json, report.md and the figures into OUT.
+    """
+    from .analysis import pipeline
+    from .analysis.evaluate import EvalConfig, default_jobs
+    from .analysis.report import headline_table
+
+    cfg = EvalConfig(folds=folds, passes=passes, test_learning=not frozen_test)
+    with click.progressbar(length=folds, label="cross-validating", file=sys.stderr) as bar:
+        rep = pipeline.evaluate(
+            list(inputs),
+            out,
+            _learner_config(learner_path, trace_decay),
+            cfg,
+            jobs=jobs or default_jobs(),
+            force=force,
+            on_fold=lambda f: bar.update(1),
+        )
+    if as_json:
+        click.echo(
+            json.dumps(
+                {"summary": rep["summary"], "savings": rep["savings"]}, indent=2, sort_keys=True
+            )
+        )
+    else:
+        click.echo(headline_table(rep))
+        click.echo(f"report: {out / 'report.md'}")
+
+
+@main.command()
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="Directory for the recordings (OUT/data) and the report (OUT/report).",
+)
+@click.option("--seed", type=int, default=7, show_default=True, help="Seed of the simulation.")
+@click.option("--trials", type=click.IntRange(2, 100), default=10, show_default=True)
+@click.option(
+    "--folds", type=click.IntRange(2, 100), default=None, help="Folds (default: one per trial)."
+)
+@click.option("--passes", type=click.IntRange(1, 100), default=5, show_default=True)
+@_decay_opt
+@click.option("--force", is_flag=True, help="Overwrite an earlier reproduction in OUT.")
+def reproduce(
+    out: Path,
+    seed: int,
+    trials: int,
+    folds: int | None,
+    passes: int,
+    trace_decay: str | None,
+    force: bool,
+) -> None:
+    """The paper's experiment end to end: record simulated trials, cross-validate, report.
+
+    Records TRIALS simulated trials, evaluates them with leave-one-trial-out
+    cross-validation and PASSES passes, writes the report and prints our figures beside the
+    paper's (70% ranked first; 1.32 / 1.57 / 1.55 s).
+    """
+    import time
+
+    from .analysis import pipeline
+    from .analysis.evaluate import EvalConfig, default_jobs
+    from .analysis.report import check_outputs, headline_table
+    from .capture.config import RecordConfig
+    from .capture.session import record_sim_trials
+
+    t0 = time.perf_counter()
+    data_dir, report_dir = out / "data", out / "report"
+    check_outputs(report_dir, force)
+    configs = [RecordConfig(seed=seed, trial=i + 1) for i in range(trials)]
+    jobs = default_jobs()
+    with click.progressbar(length=trials, label="recording", file=sys.stderr) as bar:
+        record_sim_trials(
+            configs,
+            data_dir,
+            force=force,
+            jobs=min(jobs, trials),
+            on_trial=lambda p, r: bar.update(1),
+        )
+    t1 = time.perf_counter()
+    cfg = EvalConfig(folds=folds or trials, passes=passes)
+    with click.progressbar(length=cfg.folds, label="cross-validating", file=sys.stderr) as bar:
+        rep = pipeline.evaluate(
+            [data_dir],
+            report_dir,
+            _learner_config(None, trace_decay),
+            cfg,
+            jobs=jobs,
+            force=force,
+            on_fold=lambda f: bar.update(1),
+        )
+    t2 = time.perf_counter()
+    click.echo(headline_table(rep))
+    click.echo(
+        f"recorded {trials} trials in {t1 - t0:.1f} s, evaluated in {t2 - t1:.1f} s; "
+        f"report: {report_dir / 'report.md'}"
+    )
+
+
 def _format_info(d: dict[str, Any]) -> str:
     lines = [
         f"{d['path']}",

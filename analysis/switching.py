@@ -75,11 +75,9 @@ def fixed_rank(order: tuple[int, ...], current: int, nxt: int) -> int:
     return (order.index(nxt) - order.index(current)) % n
 
 
-def learned_rank(predictions: np.ndarray, current: int, nxt: int) -> int:
-    """Rank (1-3) of ``nxt`` when joints are ordered by |p_j| descending, current last."""
-    others = [j for j in range(len(predictions)) if j != current]
-    others.sort(key=lambda j: (-abs(float(predictions[j])), j))
-    return others.index(nxt) + 1
+def order_rank(order: tuple[int, ...] | np.ndarray, nxt: int) -> int:
+    """Rank (1-3) of ``nxt`` in a switching order that lists the current joint last."""
+    return list(order).index(nxt) + 1
 
 
 def cyclic_orders(n_joints: int = 4) -> list[tuple[int, ...]]:

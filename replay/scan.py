@@ -8,12 +8,16 @@ lost is counted, so no caller can mistake a damaged file for a whole one.
 from __future__ import annotations
 
 import os
+import struct
+import zlib
 from dataclasses import dataclass, field
+from io import BytesIO
 from pathlib import Path
 
+import zstandard
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
-from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.records import Channel, Header, Metadata, Schema
 
 from ..schemas.errors import ReadError
 
@@ -56,22 +60,6 @@ class ScanResult:
         return ch.topic if ch is not None else ""
 
 
-class _CountingFile:
-    """A file wrapper that knows how far the reader got."""
-
-    def __init__(self, f) -> None:  # noqa: ANN001
-        self._f = f
-
-    def read(self, n: int = -1) -> bytes:
-        return self._f.read(n)
-
-    def tell(self) -> int:
-        return self._f.tell()
-
-    def readable(self) -> bool:
-        return True
-
-
 def check_path(path: str | Path) -> Path:
     """Fail with a one-line reason unless ``path`` is a readable regular file."""
     p = Path(path)
@@ -85,78 +73,160 @@ def check_path(path: str | Path) -> Path:
 
 
 def scan(path: str | Path) -> ScanResult:
-    """Read all records of ``path``. Raises ReadError when it is not an MCAP file at all."""
+    """Read all records of ``path``. Raises ReadError when it is not an MCAP file at all.
+
+    Records are walked with ``struct`` over the file's bytes rather than through the mcap
+    library's stream reader: message and message-index records are the bulk of a recording
+    and need no objects of their own (about 10x faster), and damage is found record by
+    record. Schema, channel, metadata and header records are parsed by the mcap library.
+    """
     p = check_path(path)
     size = p.stat().st_size
     res = ScanResult(path=p, size=size)
     with open(p, "rb") as f:
-        head = f.read(len(MAGIC))
-        if len(head) == 0:
-            raise ReadError(f"{p}: empty file, not an MCAP recording")
-        if head != MAGIC:
-            raise ReadError(f"{p}: not an MCAP file (bad magic bytes)")
-        f.seek(0)
-        cf = _CountingFile(f)
-        reader = StreamReader(cf, emit_chunks=True, validate_crcs=False, record_size_limit=size)
-        last_good = len(MAGIC)
+        buf = f.read()
+    if len(buf) == 0:
+        raise ReadError(f"{p}: empty file, not an MCAP recording")
+    if buf[: len(MAGIC)] != MAGIC:
+        raise ReadError(f"{p}: not an MCAP file (bad magic bytes)")
+    pos = len(MAGIC)
+    n = len(buf)
+    while pos < n:
+        if pos + 9 > n:
+            res.truncated_at = pos
+            res.problems.append(f"the file ends inside a record header at byte {pos} of {n}")
+            break
+        opcode, length = _OP_LEN.unpack_from(buf, pos)
+        start = pos + 9
+        end = start + length
+        if end > n:
+            res.truncated_at = pos
+            res.problems.append(
+                f"the file ends inside a record (opcode 0x{opcode:02x}) at byte {pos} of {n}"
+            )
+            break
+        body = memoryview(buf)[start:end]
         try:
-            for record in reader.records:
-                last_good = cf.tell()
-                if isinstance(record, Chunk):
-                    res.chunks += 1
-                    _read_chunk(record, res)
-                elif isinstance(record, Message):
-                    _add_message(record, res)
-                elif isinstance(record, Schema):
-                    res.schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    res.channels[record.id] = record
-                elif isinstance(record, Metadata):
-                    res.metadata[record.name] = dict(record.metadata)
-                elif isinstance(record, Header):
-                    res.header = record
-                elif isinstance(record, DataEnd):
-                    res.data_end = True
-                elif isinstance(record, Footer):
-                    res.complete = True
-        except (McapError, EOFError, ValueError, KeyError, IndexError, OverflowError) as e:
-            res.truncated_at = last_good
-            res.problems.append(f"reading stopped at byte {last_good} of {size}: {_why(e)}")
-        except Exception as e:  # noqa: BLE001 - any decoding failure of a damaged file
-            res.truncated_at = last_good
-            res.problems.append(f"reading stopped at byte {last_good} of {size}: {_why(e)}")
+            if opcode == OP_CHUNK:
+                res.chunks += 1
+                _read_chunk(body, res)
+            elif opcode == OP_MESSAGE:
+                _read_records(body, res, top_level_message=True)
+            elif opcode in (OP_SCHEMA, OP_CHANNEL, OP_METADATA, OP_HEADER):
+                _read_meta_record(opcode, bytes(body), res)
+            elif opcode == OP_DATA_END:
+                res.data_end = True
+            elif opcode == OP_FOOTER:
+                res.complete = True
+                pos = end
+                break
+            elif opcode == 0 or opcode > 0x0F:
+                raise ValueError(f"unknown record opcode 0x{opcode:02x}")
+        except (ValueError, struct.error, UnicodeDecodeError, McapError) as e:
+            res.truncated_at = pos
+            res.problems.append(f"reading stopped at byte {pos} of {n}: {_why(e)}")
+            break
+        pos = end
+    if res.complete and buf[pos : pos + len(MAGIC)] != MAGIC:
+        res.problems.append("the footer is not followed by the closing magic bytes")
     if not res.complete and res.truncated_at is None:
-        res.truncated_at = size
+        res.truncated_at = n
         res.problems.append("the file ends without a footer")
     return res
+
+
+OP_HEADER = 0x01
+OP_FOOTER = 0x02
+OP_SCHEMA = 0x03
+OP_CHANNEL = 0x04
+OP_MESSAGE = 0x05
+OP_CHUNK = 0x06
+OP_METADATA = 0x0C
+OP_DATA_END = 0x0F
+_OP_LEN = struct.Struct("<BQ")
+_MSG_HEAD = struct.Struct("<HIQQ")
+_CHUNK_HEAD = struct.Struct("<QQQI")
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
 
 
 def _why(e: BaseException) -> str:
     name = type(e).__name__
     text = str(e).splitlines()[0] if str(e) else ""
-    if name in ("EndOfFile", "EOFError") or "end of file" in text.lower():
-        return "the file ends inside a record"
     return f"{name}: {text}"[:160]
 
 
-def _read_chunk(chunk: Chunk, res: ScanResult) -> None:
+def _read_meta_record(opcode: int, body: bytes, res: ScanResult) -> None:
+    stream = ReadDataStream(BytesIO(body))
+    if opcode == OP_SCHEMA:
+        r = Schema.read(stream)
+        res.schemas[r.id] = r
+    elif opcode == OP_CHANNEL:
+        c = Channel.read(stream)
+        res.channels[c.id] = c
+    elif opcode == OP_METADATA:
+        m = Metadata.read(stream)
+        res.metadata[m.name] = dict(m.metadata)
+    elif opcode == OP_HEADER:
+        res.header = Header.read(stream)
+
+
+def _read_chunk(body: memoryview, res: ScanResult) -> None:
+    t_start, t_end, usize, ucrc = _CHUNK_HEAD.unpack_from(body, 0)
+    off = _CHUNK_HEAD.size
+    (clen,) = _U32.unpack_from(body, off)
+    compression = bytes(body[off + 4 : off + 4 + clen]).decode()
+    off += 4 + clen
+    (rlen,) = _U64.unpack_from(body, off)
+    off += 8
+    if off + rlen > len(body):
+        raise ValueError("a chunk's records run past the chunk")
+    data = body[off : off + rlen]
     try:
-        records = breakup_chunk(chunk, validate_crc=True)
-    except Exception as e:  # noqa: BLE001 - zstd, CRC or record errors inside one chunk
+        if compression == "zstd":
+            raw = zstandard.ZstdDecompressor().decompress(bytes(data), max_output_size=usize)
+        elif compression == "":
+            raw = bytes(data)
+        elif compression == "lz4":
+            import lz4.frame
+
+            raw = lz4.frame.decompress(bytes(data))
+        else:
+            raise ValueError(f"unsupported compression {compression!r}")
+        if len(raw) != usize:
+            raise ValueError("decompressed size differs from the chunk's record of it")
+        if ucrc != 0 and zlib.crc32(raw) != ucrc:
+            raise ValueError("CRC mismatch")
+        before = len(res.messages)
+        try:
+            _read_records(memoryview(raw), res, top_level_message=False)
+        except (ValueError, struct.error, UnicodeDecodeError, McapError):
+            del res.messages[before:]
+            raise
+    except (ValueError, struct.error, UnicodeDecodeError, McapError, zstandard.ZstdError) as e:
         res.bad_chunks += 1
-        res.problems.append(
-            f"skipped a damaged chunk ({chunk.message_start_time}..{chunk.message_end_time} ns): "
-            f"{_why(e)}"
-        )
+        res.problems.append(f"skipped a damaged chunk ({t_start}..{t_end} ns): {_why(e)}")
+
+
+def _read_records(body: memoryview, res: ScanResult, top_level_message: bool) -> None:
+    if top_level_message:
+        cid, seq, log_t, pub_t = _MSG_HEAD.unpack_from(body, 0)
+        res.messages.append(RawMessage(cid, log_t, pub_t, seq, bytes(body[_MSG_HEAD.size :])))
         return
-    for r in records:
-        if isinstance(r, Message):
-            _add_message(r, res)
-        elif isinstance(r, Schema):
-            res.schemas[r.id] = r
-        elif isinstance(r, Channel):
-            res.channels[r.id] = r
-
-
-def _add_message(m: Message, res: ScanResult) -> None:
-    res.messages.append(RawMessage(m.channel_id, m.log_time, m.publish_time, m.sequence, m.data))
+    pos = 0
+    n = len(body)
+    add = res.messages.append
+    unpack_head = _OP_LEN.unpack_from
+    unpack_msg = _MSG_HEAD.unpack_from
+    while pos < n:
+        opcode, length = unpack_head(body, pos)
+        start = pos + 9
+        end = start + length
+        if end > n:
+            raise ValueError("a record runs past the end of its chunk")
+        if opcode == OP_MESSAGE:
+            cid, seq, log_t, pub_t = unpack_msg(body, start)
+            add(RawMessage(cid, log_t, pub_t, seq, bytes(body[start + 22 : end])))
+        elif opcode in (OP_SCHEMA, OP_CHANNEL):
+            _read_meta_record(opcode, bytes(body[start:end]), res)
+        pos = end

@@ -1,0 +1,243 @@
+"""Leave-trials-out cross-validation of the learned switching order (Sec. IV-C, V).
+
+For each fold the learner starts fresh, learns incrementally over the training trials for P
+passes, and is tested on the held-out trials: with learning on, as it would run on the rig
+(the default), or frozen. After every pass the test predictions are compared with the true
+returns (Fig. 7); after the last pass the switching cases of the test trials are ranked under
+the learned order and under the fixed orders (Fig. 4).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..learn import Horde, LearnerConfig, switching_orders
+from ..replay.recording import Trial
+from ..schemas.catalogue import EXPERT_ORDER, JOINTS
+from ..schemas.errors import ConfigError
+from . import switching as sw
+from .returns import mean_abs_normalised_error, true_returns
+
+log = logging.getLogger(__name__)
+
+EXPERT = tuple(JOINTS.index(j) for j in EXPERT_ORDER)
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """How to evaluate: folds, passes, test mode, switching costs, movement merge window."""
+
+    folds: int = 10
+    passes: int = 5
+    test_learning: bool = True  # learn on the test trial too, as on the rig
+    switch_cost_s: tuple[float, float, float] = sw.SWITCH_COST_S
+    merge_steps: int = sw.DEFAULT_MERGE_STEPS
+    reset_trace_between_trials: bool = True
+
+
+@dataclass
+class TrialData:
+    """What a fold needs of one recording: features, cumulants, returns, cases."""
+
+    name: str
+    X: np.ndarray  # (T, n_active) int64 active features
+    R: np.ndarray  # (T, 4) joint activity
+    G: np.ndarray  # (T, 4) true returns
+    selected: np.ndarray  # (T,)
+    cases: list[sw.SwitchingCase]
+    duration_s: float
+    measured_transition_s: float  # time from each decision point to the next movement
+
+
+@dataclass
+class FoldResult:
+    fold: int
+    test: list[int]
+    errors: list[float]  # mean |normalised error| on the test trials after each pass
+    predictions: list[np.ndarray]  # final-pass predictions per test trial, (T, 4)
+    learned_ranks: list[int] = field(default_factory=list)
+    expert_ranks: list[int] = field(default_factory=list)
+    cases: list[tuple[int, int, int, int]] = field(default_factory=list)  # trial, cur, next, t
+
+
+def prepare(trials: list[Trial], learner: LearnerConfig, cfg: EvalConfig) -> list[TrialData]:
+    """Encode every trial once and find its switching cases."""
+    from ..learn import TileCoder
+
+    coder = TileCoder(learner.tiles)
+    out = []
+    for t in trials:
+        moves = sw.movements(t.activity, cfg.merge_steps)
+        cases = sw.switching_cases(moves)
+        starts = {}
+        for a, b in zip(moves, moves[1:], strict=False):
+            if a.joint != b.joint:
+                starts[a.end] = b.start
+        transition = sum(starts[c.decision] - c.decision for c in cases) / 50.0
+        out.append(
+            TrialData(
+                name=t.name,
+                X=coder.encode_batch(t.signals),
+                R=np.ascontiguousarray(t.activity, dtype=np.float64),
+                G=true_returns(t.activity, learner.gamma),
+                selected=t.selected.astype(np.int64),
+                cases=cases,
+                duration_s=t.duration_s,
+                measured_transition_s=transition,
+            )
+        )
+    return out
+
+
+def fold_split(n_trials: int, folds: int) -> list[list[int]]:
+    """Test trials of each fold: contiguous groups, as equal as possible, in trial order."""
+    if folds < 2 or folds > n_trials:
+        raise ConfigError(f"--folds must lie between 2 and the number of trials ({n_trials})")
+    bounds = np.linspace(0, n_trials, folds + 1).round().astype(int)
+    return [list(range(bounds[k], bounds[k + 1])) for k in range(folds)]
+
+
+_DATA: list[TrialData] = []  # set before forking worker processes
+
+
+def run_fold(fold: int, test: list[int], learner: LearnerConfig, cfg: EvalConfig) -> FoldResult:
+    """Train on all trials but ``test`` for ``cfg.passes`` passes, test after each pass."""
+    data = _DATA
+    train = [i for i in range(len(data)) if i not in test]
+    h = Horde(learner)
+    errors: list[float] = []
+    finals: list[np.ndarray] = []
+    for _ in range(cfg.passes):
+        for i in train:
+            if cfg.reset_trace_between_trials:
+                h.reset(weights=False)
+            h.run_features(data[i].X, data[i].R, learn=True)
+        tester = h.copy() if cfg.test_learning else h
+        preds = []
+        for i in test:
+            tester.reset(weights=False)
+            preds.append(tester.run_features(data[i].X, data[i].R, learn=cfg.test_learning))
+        err = [
+            mean_abs_normalised_error(p, data[i].G, learner.gamma)
+            for p, i in zip(preds, test, strict=True)
+        ]
+        errors.append(float(np.mean(err)))
+        finals = preds
+    res = FoldResult(fold=fold, test=list(test), errors=errors, predictions=finals)
+    for P, i in zip(finals, test, strict=True):
+        d = data[i]
+        orders = switching_orders(P, d.selected)
+        for c in d.cases:
+            # the learned order formed at the decision point, the joint just moved last
+            row = orders[c.decision]
+            if row[-1] != c.current:
+                row = switching_orders(P[c.decision][None, :], np.array([c.current]))[0]
+            res.learned_ranks.append(sw.order_rank(tuple(row), c.next))
+            res.expert_ranks.append(sw.fixed_rank(EXPERT, c.current, c.next))
+            res.cases.append((i, c.current, c.next, c.decision))
+    return res
+
+
+def cross_validate(
+    data: list[TrialData],
+    learner: LearnerConfig,
+    cfg: EvalConfig,
+    jobs: int = 1,
+    on_fold: Callable[[FoldResult], None] | None = None,
+) -> list[FoldResult]:
+    """All folds, in fold order; ``jobs`` > 1 runs folds in parallel processes (fork)."""
+    global _DATA
+    _DATA = data
+    splits = fold_split(len(data), cfg.folds)
+    results: list[FoldResult] = []
+    if jobs <= 1:
+        for k, test in enumerate(splits):
+            r = run_fold(k, test, learner, cfg)
+            results.append(r)
+            if on_fold is not None:
+                on_fold(r)
+        return results
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
+    if ctx is None:  # without fork the workers could not see the encoded trials
+        return cross_validate(data, learner, cfg, jobs=1, on_fold=on_fold)
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+        futures = [pool.submit(run_fold, k, t, learner, cfg) for k, t in enumerate(splits)]
+        for f in futures:
+            r = f.result()
+            results.append(r)
+            if on_fold is not None:
+                on_fold(r)
+    return results
+
+
+def default_jobs() -> int:
+    return max(1, min(os.cpu_count() or 1, 8))
+
+
+def summarise(data: list[TrialData], folds: list[FoldResult], cfg: EvalConfig) -> dict[str, object]:
+    """The figures of Sec. V over all test cases: learned vs expert vs best fixed order."""
+    costs = cfg.switch_cost_s
+    all_cases = [sw.SwitchingCase(cur, nxt, t) for f in folds for (_i, cur, nxt, t) in f.cases]
+    learned = sw.rank_histogram([r for f in folds for r in f.learned_ranks])
+    expert = sw.rank_histogram([r for f in folds for r in f.expert_ranks])
+    best_order, best = sw.best_fixed_order(all_cases, costs)
+    tested = sorted({i for f in folds for i in f.test})
+    total_s = sum(data[i].duration_s for i in tested)
+    transition_s = sum(data[i].measured_transition_s for i in tested)
+
+    def block(h: np.ndarray, order: tuple[int, ...] | None) -> dict[str, object]:
+        n = int(h.sum())
+        out: dict[str, object] = {
+            "switching_cases": n,
+            "rank_counts": [int(v) for v in h],
+            "first_rank_pct": round(100.0 * h[0] / n, 6) if n else None,
+            "expected_transition_s": round(sw.expected_transition_s(h, costs), 9) if n else None,
+            "total_transition_cost_s": round(sw.total_transition_s(h, costs), 9),
+        }
+        if order is not None:
+            out["order"] = [JOINTS[j] for j in order]
+        return out
+
+    summary = {
+        "learned": block(learned, None),
+        "expert": block(expert, EXPERT),
+        "best_fixed": block(best, best_order),
+    }
+    savings = {}
+    for other in ("expert", "best_fixed"):
+        saved_s = (
+            summary[other]["total_transition_cost_s"]
+            - summary["learned"]["total_transition_cost_s"]
+        )
+        savings[f"vs_{other}"] = {
+            "minutes": round(saved_s / 60.0, 9),
+            "pct_of_total_time": round(100.0 * saved_s / total_s, 6) if total_s else None,
+            "pct_of_transition_time": (
+                round(100.0 * saved_s / transition_s, 6) if transition_s else None
+            ),
+            "pct_of_fixed_order_cost": round(
+                100.0 * saved_s / summary[other]["total_transition_cost_s"], 6
+            )
+            if summary[other]["total_transition_cost_s"]
+            else None,
+        }
+    passes = len(folds[0].errors) if folds else 0
+    error_by_pass = [round(float(np.mean([f.errors[p] for f in folds])), 12) for p in range(passes)]
+    return {
+        "summary": summary,
+        "savings": savings,
+        "experiment": {
+            "test_trials": len(tested),
+            "total_time_min": round(total_s / 60.0, 6),
+            "measured_transition_time_min": round(transition_s / 60.0, 6),
+        },
+        "error_by_pass": error_by_pass,
+    }

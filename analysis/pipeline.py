@@ -1,0 +1,128 @@
+"""From recordings to a report: load, cross-validate, summarise, draw, write."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..learn import LearnerConfig, switching_orders
+from ..replay.recording import load
+from ..schemas.errors import ReadError
+from . import figures, report
+from .evaluate import EvalConfig, FoldResult, cross_validate, prepare, summarise
+
+
+def recordings_in(paths: list[Path]) -> list[Path]:
+    """FILES or a DIR of ``*.mcap`` recordings (sorted), predictions files left out."""
+    out: list[Path] = []
+    for p in paths:
+        if p.is_dir():
+            found = sorted(q for q in p.glob("*.mcap") if not q.name.startswith("predictions"))
+            if not found:
+                raise ReadError(f"{p}: no .mcap recordings in this directory")
+            out.extend(found)
+        else:
+            out.append(p)
+    return out
+
+
+def evaluate(
+    paths: list[Path],
+    out_dir: Path,
+    learner: LearnerConfig,
+    cfg: EvalConfig,
+    jobs: int = 1,
+    force: bool = False,
+    on_fold: Callable[[FoldResult], None] | None = None,
+    on_stage: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Evaluate the recordings and write the report files into ``out_dir``."""
+    report.check_outputs(out_dir, force)
+    files = recordings_in(paths)
+    if len(files) < 2:
+        raise ReadError("cross-validation needs at least two recordings")
+    t0 = time.perf_counter()
+    trials = [load(p) for p in files]
+    warnings = [f"{t.name}: {w}" for t in trials for w in t.warnings]
+    if on_stage:
+        on_stage("encoding")
+    data = prepare(trials, learner, cfg)
+    t1 = time.perf_counter()
+    folds = cross_validate(data, learner, cfg, jobs=jobs, on_fold=on_fold)
+    t2 = time.perf_counter()
+    result = summarise(data, folds, cfg)
+    rep: dict[str, Any] = {
+        **result,
+        "config": {
+            "learner": learner.to_dict(),
+            "evaluation": dataclasses.asdict(cfg),
+        },
+        "versions": report.versions(),
+        "recordings": [
+            {
+                "path": p.name,
+                "steps": int(t.steps),
+                "duration_s": t.duration_s,
+                "switching_cases": len(d.cases),
+            }
+            for p, t, d in zip(files, trials, data, strict=True)
+        ],
+        "folds": [
+            {
+                "fold": f.fold,
+                "test": [files[i].name for i in f.test],
+                "error_by_pass": [round(e, 12) for e in f.errors],
+                "learned_rank_counts": [int(f.learned_ranks.count(k)) for k in (1, 2, 3)],
+                "expert_rank_counts": [int(f.expert_ranks.count(k)) for k in (1, 2, 3)],
+            }
+            for f in folds
+        ],
+        "paper": report.PAPER,
+        "warnings": warnings,
+    }
+    if on_stage:
+        on_stage("figures")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    figures.fig4(rep["summary"], out_dir / "fig4.png")
+    f0 = folds[0]
+    i0 = f0.test[0]
+    P = f0.predictions[0]
+    d0 = data[i0]
+    orders = switching_orders(P, d0.selected)
+    decisions = [(c.decision, int(orders[c.decision][0])) for c in d0.cases]
+    # the window of Fig. 5: 30 s around the middle of the held-out trial
+    start = max(0, P.shape[0] // 2 - 750)
+    figures.fig5(
+        d0.R,
+        P * (1.0 - learner.gamma),
+        decisions,
+        out_dir / "fig5.png",
+        start=start,
+        title=f"Fig. 5: held-out {files[i0].name} after {cfg.passes} passes",
+    )
+    figures.fig7(rep["error_by_pass"], out_dir / "fig7.png")
+    t3 = time.perf_counter()
+    rep["timing"] = {
+        "load_and_encode_s": round(t1 - t0, 3),
+        "cross_validation_s": round(t2 - t1, 3),
+        "figures_s": round(t3 - t2, 3),
+        "learning_steps": int(
+            sum(
+                cfg.passes * sum(len(d.R) for i, d in enumerate(data) if i not in f.test)
+                for f in folds
+            )
+        ),
+    }
+    report.write_atomic(out_dir / "report.json", report.dumps(rep))
+    report.write_atomic(out_dir / "report.md", report.markdown(rep).encode())
+    return rep
+
+
+def fold_predictions(folds: list[FoldResult]) -> dict[int, np.ndarray]:
+    """Test trial index -> its final-pass predictions."""
+    return {i: p for f in folds for i, p in zip(f.test, f.predictions, strict=True)}

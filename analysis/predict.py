@@ -1,0 +1,127 @@
+"""`dynswitch replay`: run the learner over recordings in order, write /learn/predictions.
+
+The recordings are only read. The predictions file carries, per step of every source, the
+predictions p_j, the time-normalised p_j (1 - gamma) and the dynamic switching order, with the
+source step's log time; its metadata names the sources, their SHA-256 and the learner.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..capture import messages
+from ..capture.recorder import Recorder
+from ..learn import Horde, LearnerConfig, switching_orders
+from ..replay.frames import Pacer, time_slice
+from ..replay.recording import Trial, load
+from ..schemas import topics
+from ..schemas.errors import RecordingError
+
+
+def sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def replay_predictions(
+    sources: list[Path],
+    out: Path,
+    learner: LearnerConfig,
+    passes: int = 1,
+    force: bool = False,
+    rate: float | None = None,
+    start_s: float | None = None,
+    end_s: float | None = None,
+    initial: Horde | None = None,
+    on_trial: Callable[[str, int], None] | None = None,
+    on_step: Callable[[Trial, int, np.ndarray], None] | None = None,
+) -> Horde:
+    """Learn over ``sources`` ``passes`` times in order; write the last pass's predictions.
+
+    Unpaced, each trial is learned in one compiled call; with ``rate`` (or ``on_step``) the
+    learner is stepped frame by frame at that multiple of real time. Both give the same
+    numbers. Returns the learner, for saving its state.
+    """
+    resolved = {p.resolve() for p in sources}
+    if out.resolve() in resolved:
+        raise RecordingError(f"{out} is one of the recordings; it is never modified")
+    if out.exists() and not force:
+        raise RecordingError(f"{out} exists; use --force to overwrite it")
+    if passes < 1:
+        raise RecordingError("--passes must be at least 1")
+    trials = [load(p) for p in sources]
+    horde = initial if initial is not None else Horde(learner)
+    gamma = horde.config.gamma
+    meta = {
+        "dynswitch": {
+            "schema_version": str(topics.SCHEMA_VERSION),
+            "software_version": __version__,
+            "kind": "predictions",
+            "passes": str(passes),
+        },
+        "sources": {
+            "json": json.dumps(
+                [
+                    {"path": str(p), "name": p.name, "sha256": sha256(p), "steps": t.steps}
+                    for p, t in zip(sources, trials, strict=True)
+                ],
+                sort_keys=True,
+            )
+        },
+        "learner": {"json": horde.config.to_json()},
+    }
+    tmp = out.with_name(f".{out.name}.partial")
+    rec = Recorder(tmp, meta, topic_names=(topics.PREDICTIONS,), force=True)
+    pacer = Pacer(rate) if rate is not None else None
+    try:
+        for p in range(1, passes + 1):
+            last = p == passes
+            for trial in trials:
+                rows = time_slice(trial, start_s, end_s)
+                S = trial.signals[rows]
+                R = np.ascontiguousarray(trial.activity[rows])
+                horde.reset(weights=False)
+                if pacer is None and on_step is None:
+                    P = horde.run(S, R, learn=True)
+                else:
+                    P = np.empty((S.shape[0], horde.n_gvfs))
+                    for i in range(S.shape[0]):
+                        if pacer is not None and last:
+                            pacer.wait(int(trial.log_time_ns[rows][i]))
+                        P[i] = horde.step(np.ascontiguousarray(S[i]), R[i], learn=True)
+                        if on_step is not None and last:
+                            on_step(trial, rows.start + i, P[i])
+                if last:
+                    _write(rec, trial, rows, P, gamma, p)
+                if on_trial is not None:
+                    on_trial(trial.name, p)
+        rec.finish()
+        tmp.replace(out)
+    except BaseException:
+        rec.abort()
+        tmp.unlink(missing_ok=True)
+        raise
+    return horde
+
+
+def _write(rec: Recorder, trial: Trial, rows: slice, P: np.ndarray, gamma: float, p: int) -> None:
+    sel = trial.selected[rows]
+    orders = switching_orders(P, sel)
+    norm = P * (1.0 - gamma)
+    times = trial.log_time_ns[rows]
+    steps = trial.step[rows]
+    for i in range(P.shape[0]):
+        t = int(times[i])
+        msg = messages.predictions(
+            int(steps[i]), P[i], norm[i], tuple(int(j) for j in orders[i]), int(sel[i]), p
+        )
+        rec.write(topics.PREDICTIONS, msg, t, t)
