@@ -284,3 +284,59 @@ def _fill_forward(a: np.ndarray) -> None:
             a[i] = last
         else:
             last = a[i]
+
+
+@dataclass
+class PredictionTrack:
+    """A /learn/predictions topic decoded into arrays of T steps."""
+
+    path: Path
+    metadata: dict[str, dict[str, str]]
+    log_time_ns: np.ndarray  # (T,) int64, the source steps' log times
+    step: np.ndarray  # (T,)
+    prediction: np.ndarray  # (T, 4) p_j
+    normalised: np.ndarray  # (T, 4) p_j (1 - gamma)
+    order: np.ndarray  # (T, 4) dynamic switching order, first offered in column 0
+    selected: np.ndarray  # (T,)
+    pass_number: np.ndarray  # (T,)
+    warnings: list[str] = field(default_factory=list)
+
+
+def load_predictions(path: str | Path) -> PredictionTrack:
+    """Decode the /learn/predictions topic of a file (from `dynswitch replay` or the rig)."""
+    res = scan(path)
+    by_topic = validate(res, required=(topics.PREDICTIONS,))
+    cid = by_topic[topics.PREDICTIONS]
+    msgs = sorted((m for m in res.messages if m.channel_id == cid), key=lambda m: m.log_time)
+    cls = topics.MESSAGE_TYPES[topics.PREDICTIONS]
+    rows = []
+    for m in msgs:
+        obj = cls()
+        try:
+            obj.ParseFromString(m.data)
+        except Exception:  # noqa: BLE001 - protobuf raises DecodeError and others
+            raise ReadError(f"{res.path}: a prediction at {m.log_time} ns does not decode") from None
+        rows.append(obj)
+    n = len(rows)
+
+    def jv(v: Any) -> tuple[float, float, float, float]:
+        return (v.shoulder, v.elbow, v.wrist, v.hand)
+
+    order = np.full((n, 4), -1, dtype=np.int64)
+    for i, r in enumerate(rows):
+        o = [_JOINT_FROM_ENUM[min(max(j, 0), 4)] for j in r.switching_order][:4]
+        order[i, : len(o)] = o
+    return PredictionTrack(
+        path=res.path,
+        metadata=res.metadata,
+        log_time_ns=np.array([m.log_time for m in msgs], dtype=np.int64),
+        step=np.array([r.step for r in rows], dtype=np.int64),
+        prediction=np.array([jv(r.prediction) for r in rows]).reshape(n, 4),
+        normalised=np.array([jv(r.normalised) for r in rows]).reshape(n, 4),
+        order=order,
+        selected=np.array(
+            [_JOINT_FROM_ENUM[min(max(r.selected_joint, 0), 4)] for r in rows], dtype=np.int64
+        ),
+        pass_number=np.array([getattr(r, "pass") for r in rows], dtype=np.int64),
+        warnings=list(res.problems),
+    )
