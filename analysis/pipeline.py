@@ -12,6 +12,7 @@ import numpy as np
 
 from ..learn import LearnerConfig, switching_orders
 from ..replay.recording import load
+from ..replay.scan import check_path
 from ..schemas.errors import ReadError
 from . import figures, report
 from .evaluate import EvalConfig, FoldResult, cross_validate, prepare, summarise
@@ -27,7 +28,7 @@ def recordings_in(paths: list[Path]) -> list[Path]:
                 raise ReadError(f"{p}: no .mcap recordings in this directory")
             out.extend(found)
         else:
-            out.append(p)
+            out.append(check_path(p))
     return out
 
 
