@@ -23,11 +23,17 @@ underflowed to exactly zero. Each closed epoch shrinks the trace by at least ``M
 so this walk is bounded (about 110 epochs for 2**-10) and nothing is ever thresholded. No
 step ever visits all features, so no step is slow: there is no global rebase.
 
+A step visits each active feature twice: once to settle x' and x (and sum w . x'), once,
+after the global update, to apply the active features' own trace increment to x. The new
+predictions w . x' then follow without a third visit: every feature of x' received
+``c * e(t)``, so ``w . x' += c * sum_{x'} e(t)``, and that sum is the decayed trace sum of x'
+plus the increments of the features in both x and x' (found by a per-step stamp).
+
 Memory layout, for G GVFs:
-    table:  (n_features, 2G + 2) float64, row i = [W[i, 0..G-1], Zs[i, 0..G-1], ehat[i],
-            epoch[i]]: a feature's weights are contiguous and one row is all a step touches
-            (the epoch is stored as a float, exact below 2**53; an int array beside the
-            table was measured ten times slower in the compiled step).
+    table:  (n_features, 2G + 3) float64, row i = [W[i, 0..G-1], Zs[i, 0..G-1], ehat[i],
+            epoch[i], stamp[i]]: a feature's weights are contiguous and one row is all a
+            step touches (epoch and stamp are stored as floats, exact below 2**53; an int
+            array beside the table was measured ten times slower in the compiled step).
     frame:  (G + 1,) float64, [D, Z[0..G-1]] of the current epoch.
     hist_z: (capacity, G) float64, final Z of closed epochs; hist_d: (capacity,), final D.
     counters: (4,) int64, [current epoch, steps in the epoch, has previous x, steps seen].
@@ -61,7 +67,7 @@ def new_state(n_features: int, n_gvfs: int, history_capacity: int = 64) -> dict:
     frame = np.zeros(n_gvfs + 1)
     frame[0] = 1.0
     return {
-        "table": np.zeros((n_features, 2 * n_gvfs + 2)),
+        "table": np.zeros((n_features, 2 * n_gvfs + 3)),
         "frame": frame,
         "hist_z": np.zeros((history_capacity, n_gvfs)),
         "hist_d": np.zeros(history_capacity),
@@ -70,18 +76,27 @@ def new_state(n_features: int, n_gvfs: int, history_capacity: int = 64) -> dict:
 
 
 @numba.njit(cache=True)
-def settle_sum(indices, out, table, frame, counters, hist_z, hist_d):
-    """Settle the features ``indices`` (n,) in the current epoch; ``out`` (G,) <- w . x.
+def settle_step(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_d):
+    """Settle the features of ``x_next`` and ``x`` in the current epoch; return e . x'.
 
-    Settling makes a feature's stored weights exact and records it in the current epoch.
+    Settling makes a feature's stored weights and trace exact and records it in the current
+    epoch. The features of ``x_next`` (n_active,) are stamped with ``stamp`` and summed:
+    ``v_next`` (G,) <- w . x'. Pass an empty ``x`` to settle ``x_next`` alone.
     (The per-feature code is written out in this loop rather than in a helper: a compiled
     helper taking arrays, called per feature, was measured ten times slower.)
     """
-    g = out.shape[0]
+    g = v_next.shape[0]
     m = counters[EPOCH]
-    out[:] = 0.0
-    for n in range(indices.shape[0]):
-        i = indices[n]
+    n_next = x_next.shape[0]
+    v_next[:] = 0.0
+    trace_sum = 0.0
+    for n in range(n_next + x.shape[0]):
+        if n < n_next:
+            i = x_next[n]
+        else:
+            i = x[n - n_next]
+            if table[i, 2 * g + 2] == stamp:
+                continue  # also in x_next: settled already
         ehat = table[i, 2 * g]
         k = int(table[i, 2 * g + 1])
         if k == m:
@@ -109,7 +124,12 @@ def settle_sum(indices, out, table, frame, counters, hist_z, hist_d):
             table[i, 2 * g + 1] = m
         for j in range(g):
             table[i, g + j] = frame[1 + j]
-            out[j] += table[i, j]
+        if n < n_next:
+            table[i, 2 * g + 2] = stamp
+            trace_sum += table[i, 2 * g]
+            for j in range(g):
+                v_next[j] += table[i, j]
+    return trace_sum * frame[0]
 
 
 @numba.njit(cache=True)
@@ -140,25 +160,37 @@ def advance(c, decay, frame, counters, hist_z, hist_d):
 
 
 @numba.njit(cache=True)
-def update_active(x, c, correction, scale_before, decay, kind, alpha_ex, table, frame, counters):
+def update_active(
+    x, c, correction, scale_before, decay, kind, alpha_ex, stamp, table, frame, counters
+):
     """Explicit update of the active features ``x`` (settled before the last :func:`advance`).
 
     For each: ``e <- active_trace(e, decay, kind, alpha_ex)`` (traces.py), then
     ``W += c * e - correction`` (c, correction (G,)); the feature is then recorded in the
     current epoch, so the implicit update of :func:`advance` does not apply to it.
     ``scale_before`` is the scale its stored trace refers to (returned by ``advance``).
+
+    Returns, over the features also in x' (stamped ``stamp``), the sum of their trace
+    increments beyond the decay, ``e(t) - decay * e(t-1)``, and their number.
     """
     g = c.shape[0]
     m = counters[EPOCH]
     scale = frame[0]
+    increment_sum = 0.0
+    n_both = 0
     for n in range(x.shape[0]):
         i = x[n]
-        e = active_trace(table[i, 2 * g] * scale_before, decay, kind, alpha_ex)
+        e_before = table[i, 2 * g] * scale_before
+        e = active_trace(e_before, decay, kind, alpha_ex)
         for j in range(g):
             table[i, j] += c[j] * e - correction[j]
             table[i, g + j] = frame[1 + j]
         table[i, 2 * g] = e / scale
         table[i, 2 * g + 1] = m
+        if table[i, 2 * g + 2] == stamp:
+            increment_sum += e - decay * e_before
+            n_both += 1
+    return increment_sum, n_both
 
 
 def settled_values(
@@ -171,8 +203,7 @@ def settled_values(
     """Exact weights (n_features, G) and traces (n_features,) of every feature (copies)."""
     g = frame.shape[0] - 1
     settled = table.copy()
-    settle_sum(
-        np.arange(table.shape[0], dtype=np.int64), np.zeros(g), settled, frame, counters,
-        hist_z, hist_d,
-    )  # fmt: skip
+    every = np.arange(table.shape[0], dtype=np.int64)
+    none = np.zeros(0, dtype=np.int64)
+    settle_step(every, none, -1.0, np.zeros(g), settled, frame, counters, hist_z, hist_d)
     return settled[:, :g].copy(), settled[:, 2 * g] * frame[0]

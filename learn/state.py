@@ -10,7 +10,7 @@ Keys (G GVFs, n_active active features, k stored rows, m closed epochs):
     format_version  () int64            FORMAT_VERSION
     config_json     () str              LearnerConfig.to_json()
     touched         (k,) int64          stored feature indices, increasing
-    rows            (k, 2G + 2) float64 their table rows [W, Zs, ehat, epoch]
+    rows            (k, 2G + 3) float64 their table rows [W, Zs, ehat, epoch, stamp]
     hist_z          (m, G) float64      final accumulator of each closed epoch
     hist_d          (m,) float64        final scale of each closed epoch
     frame           (G + 1,) float64    scale and accumulator of the current epoch
@@ -64,7 +64,7 @@ def _expected(config: LearnerConfig, k: int, m: int) -> dict[str, tuple[tuple[in
     return {
         "format_version": ((), "int64"),
         "touched": ((k,), "int64"),
-        "rows": ((k, 2 * g + 2), "float64"),
+        "rows": ((k, 2 * g + 3), "float64"),
         "hist_z": ((m, g), "float64"),
         "hist_d": ((m,), "float64"),
         "frame": ((g + 1,), "float64"),
@@ -128,7 +128,7 @@ def read_state(
     counters = arrays["counters"]
     if counters[lazy.EPOCH] != m or np.any(counters < 0) or counters[lazy.HAS_X] > 1:
         raise LearnError(f"{path}: inconsistent counters {counters.tolist()}")
-    epochs = arrays["rows"][:, -1]
+    epochs = arrays["rows"][:, 2 * saved.n_gvfs + 1]
     if k and (epochs.min() < 0 or epochs.max() > m or np.any(epochs != np.floor(epochs))):
         raise LearnError(f"{path}: feature epochs outside [0, {m}]")
     for key in ("rows", "hist_z", "hist_d", "frame", "p", "v_old"):

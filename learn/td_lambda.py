@@ -26,7 +26,7 @@ from dynswitch.learn.lazy import (
     NEED_HISTORY,
     OK,
     advance,
-    settle_sum,
+    settle_step,
     update_active,
 )
 from dynswitch.learn.tiles import encode_rows
@@ -57,18 +57,27 @@ def td_lambda_update(
     The caller guarantees room in the history for one more epoch.
     """
     g = p.shape[0]
-    v_next = np.empty(g)
-    settle_sum(x_next, v_next, table, frame, counters, hist_z, hist_d)
+    stamp = float(counters[N_STEPS] + 1)
     if learn and counters[HAS_X] == 1:
-        delta = r + gamma * v_next - p
-        c = alpha * delta
+        work = np.zeros((3, g))  # v_next, c, no correction: one allocation per step
+        v_next, c = work[0], work[1]
+        # w . x' (and x, x' exact); the trace sum e . x' before this step's update
+        e_next = settle_step(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_d)
+        for j in range(g):
+            delta = r[j] + gamma * v_next[j] - p[j]
+            c[j] = alpha * delta
         # every feature: e <- decay * e ; w += alpha * delta * e (lazily, in O(1))
         scale_before = advance(c, decay, frame, counters, hist_z, hist_d)
         # active features x: their trace gets x (replacing or accumulating), explicitly
-        update_active(x, c, np.zeros(g), scale_before, decay, kind, 0.0, table, frame, counters)
-        settle_sum(x_next, p, table, frame, counters, hist_z, hist_d)
+        increments, _ = update_active(
+            x, c, work[2], scale_before, decay, kind, 0.0, stamp, table, frame, counters
+        )
+        # w . x' after the update: each feature of x' received alpha * delta * e(t)
+        received = decay * e_next + increments
+        for j in range(g):
+            p[j] = v_next[j] + c[j] * received
     else:
-        p[:] = v_next
+        settle_step(x_next, x[:0], stamp, p, table, frame, counters, hist_z, hist_d)
     x[:] = x_next
     counters[HAS_X] = 1
     counters[N_STEPS] += 1

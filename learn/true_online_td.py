@@ -26,7 +26,7 @@ from dynswitch.learn.lazy import (
     NEED_HISTORY,
     OK,
     advance,
-    settle_sum,
+    settle_step,
     update_active,
 )
 from dynswitch.learn.tiles import encode_rows
@@ -57,27 +57,35 @@ def true_online_update(
     ``v_old`` (G,) is the v' of the previous step. ``kind`` is unused (always dutch).
     """
     g = p.shape[0]
-    v_next = np.empty(g)
-    settle_sum(x_next, v_next, table, frame, counters, hist_z, hist_d)
+    stamp = float(counters[N_STEPS] + 1)
     if learn and counters[HAS_X] == 1:
-        v = p.copy()
-        delta = r + gamma * v_next - v
+        work = np.zeros((3, g))  # v_next, c, correction: one allocation per step
+        v_next, c, correction = work[0], work[1], work[2]
+        # v' = w . x' (and x, x' exact); the trace sum e . x' before this step's update
+        e_next = settle_step(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_d)
         e_dot_x = 0.0
         for n in range(x.shape[0]):
-            e_dot_x += table[x[n], 2 * g] * frame[0]
-        c = alpha * (delta + v - v_old)
-        correction = alpha * (v - v_old)
+            e_dot_x += table[x[n], 2 * g]
+        e_dot_x *= frame[0]
+        for j in range(g):
+            v = p[j]
+            delta = r[j] + gamma * v_next[j] - v
+            c[j] = alpha * (delta + v - v_old[j])
+            correction[j] = alpha * (v - v_old[j])
         # every feature: e <- decay * e ; w += alpha * (delta + v - v_old) * e (lazily)
         scale_before = advance(c, decay, frame, counters, hist_z, hist_d)
         # active features x: e += (1 - alpha * decay * e . x) ; w -= alpha * (v - v_old)
-        update_active(
-            x, c, correction, scale_before, decay, DUTCH, alpha * decay * e_dot_x,
+        increments, n_both = update_active(
+            x, c, correction, scale_before, decay, DUTCH, alpha * decay * e_dot_x, stamp,
             table, frame, counters,
         )  # fmt: skip
-        v_old[:] = v_next
-        settle_sum(x_next, p, table, frame, counters, hist_z, hist_d)
+        # w . x' after the update, from what each feature of x' received; v_old = v'
+        received = decay * e_next + increments
+        for j in range(g):
+            p[j] = v_next[j] + c[j] * received - correction[j] * n_both
+            v_old[j] = v_next[j]
     else:
-        p[:] = v_next
+        settle_step(x_next, x[:0], stamp, p, table, frame, counters, hist_z, hist_d)
     x[:] = x_next
     counters[HAS_X] = 1
     counters[N_STEPS] += 1
