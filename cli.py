@@ -474,7 +474,13 @@ def _format_info(d: dict[str, Any]) -> str:
         f"{d['chunks']} chunks",
     ]
     meta = d["metadata"].get("dynswitch", {})
-    if meta:
+    if meta.get("kind") == "predictions":
+        sources = json.loads(d["metadata"].get("sources", {}).get("json", "[]"))
+        lines.append(
+            f"  predictions from {len(sources)} recordings "
+            f"({', '.join(s['name'] for s in sources)}), pass {meta.get('passes', '?')}"
+        )
+    elif meta:
         lines.append(
             f"  trial      {meta.get('trial', '?')} of {meta.get('subject', '?')} "
             f"({meta.get('rig', '?')} rig, seed {meta.get('seed', '?')}, "

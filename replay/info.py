@@ -5,37 +5,44 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..schemas import emg_pb2, topics
 from .recording import validate
 from .scan import scan
+
+
+def _rate_hz(log_times: list[int]) -> float | None:
+    """Messages per second from the median interval (robust to the gap between trials)."""
+    if len(log_times) < 2:
+        return None
+    d = np.diff(np.sort(np.asarray(log_times, dtype=np.int64)))
+    d = d[d > 0]
+    return round(1e9 / float(np.median(d)), 3) if d.size else None
 
 
 def describe(path: str | Path) -> dict[str, Any]:
     """A JSON-ready description of one recording (see README, `dynswitch info --json`)."""
     res = scan(path)
     by_topic = validate(res, required=())
-    counts: dict[int, int] = {}
-    first: dict[int, int] = {}
-    last: dict[int, int] = {}
+    times: dict[int, list[int]] = {}
     for m in res.messages:
-        c = m.channel_id
-        counts[c] = counts.get(c, 0) + 1
-        if c not in first or m.log_time < first[c]:
-            first[c] = m.log_time
-        if c not in last or m.log_time > last[c]:
-            last[c] = m.log_time
+        times.setdefault(m.channel_id, []).append(m.log_time)
+    counts = {c: len(t) for c, t in times.items()}
+    first = {c: min(t) for c, t in times.items()}
     topic_info: dict[str, Any] = {}
     for cid, ch in sorted(res.channels.items(), key=lambda kv: kv[1].topic):
         n = counts.get(cid, 0)
-        span = (last[cid] - first[cid]) / 1e9 if n > 1 else 0.0
         schema = res.schemas.get(ch.schema_id)
         topic_info[ch.topic] = {
             "messages": n,
             "schema": schema.name if schema is not None else "",
             "encoding": ch.message_encoding,
-            "rate_hz": round((n - 1) / span, 3) if span > 0 else None,
+            "rate_hz": _rate_hz(times.get(cid, [])),
         }
-    sig = by_topic.get(topics.SIGNALS)
+    # a rig recording counts its steps in /rig/signals, a predictions file in its predictions
+    step_topic = topics.SIGNALS if topics.SIGNALS in by_topic else topics.PREDICTIONS
+    sig = by_topic.get(step_topic)
     steps = counts.get(sig, 0) if sig is not None else 0
     duration = steps * topics.STEP_NS / 1e9
     emg_samples = 0
