@@ -12,14 +12,11 @@ import os
 from pathlib import Path
 from typing import Any
 
-from mcap.writer import CompressionType, Writer
 
 from ..schemas import topics
 from ..schemas.errors import RecordingError
 from ..schemas.registry import file_descriptor_set
-
-_NO_SIZE_LIMIT = 1 << 40
-
+from .mcap_writer import ChunkWriter
 
 class Recorder:
     """Writes dynswitch topics to one MCAP file.
@@ -47,12 +44,7 @@ class Recorder:
             self._file = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
         except OSError as e:
             raise RecordingError(f"cannot write {self.path}: {e.strerror}") from None
-        self._writer = Writer(
-            self._file,
-            chunk_size=_NO_SIZE_LIMIT,
-            compression=CompressionType.ZSTD,
-            enable_crcs=True,
-        )
+        self._writer = ChunkWriter(self._file)
         self._writer.start(profile=topics.PROFILE, library=_library())
         self._channels: dict[str, int] = {}
         self._seq: dict[str, int] = {}
@@ -102,6 +94,7 @@ class Recorder:
     def flush(self) -> None:
         """Finish the chunk in progress and hand it to the OS (and the disk, with fsync)."""
         self._writer.flush()
+        self._file.flush()
         if self._fsync:
             os.fsync(self._file.fileno())
 
