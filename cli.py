@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
 import sys
 from pathlib import Path
 from typing import Any
@@ -35,6 +37,29 @@ def main() -> None:
     Every signal of the rig is recorded to MCAP; learning, evaluation and viewing are
     deterministic replays of those files.
     """
+
+
+@contextlib.contextmanager
+def _stop_on_signals(event: Any) -> Any:
+    """SIGINT and SIGTERM set ``event`` (the recorder then finishes its file) instead of
+    killing the process mid-write; the previous handlers come back afterwards."""
+
+    caught: list[int] = []
+
+    def handler(signum: int, frame: Any) -> None:
+        caught.append(signum)
+        event.set()
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        if caught:
+            event.clear()
+            click.echo("stopped by a signal; the recording in progress was finished", err=True)
+            sys.exit(128 + caught[0])
 
 
 def _order_option(value: str) -> tuple[str, ...]:
@@ -128,7 +153,7 @@ def record(
       dynswitch record --rig sim --trials 10 --seed 7 --out data/
     """
     from .capture.config import RecordConfig
-    from .capture.session import record_sim_trials
+    from .capture.session import STOP, record_sim_trials
 
     order_t = _order_option(order)
     configs = [
@@ -141,7 +166,7 @@ def record(
             duration_s=duration_s,
             order=order_t,
             realtime=realtime,
-            fsync=realtime,
+            fsync_interval_s=0.0 if realtime else 1.0,
         )
         for i in range(trials)
     ]
@@ -154,7 +179,8 @@ def record(
             done.append((path, res))
             bar.update(1)
 
-        record_sim_trials(configs, out_dir, force=force, jobs=jobs, on_trial=on_trial)
+        with _stop_on_signals(STOP):
+            record_sim_trials(configs, out_dir, force=force, jobs=jobs, on_trial=on_trial)
     for path, res in done:
         click.echo(
             f"{path}: {res.steps} steps ({res.steps / 50:.1f} s), {res.balls} balls, "
@@ -465,6 +491,43 @@ def reproduce(
         f"recorded {trials} trials in {t1 - t0:.1f} s, evaluated in {t2 - t1:.1f} s; "
         f"report: {report_dir / 'report.md'}"
     )
+
+
+@main.command()
+@click.argument("src", type=click.Path(path_type=Path))
+@click.argument("dst", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print what was kept and lost as JSON.")
+@click.option("--force", is_flag=True, help="Overwrite DST.")
+def recover(src: Path, dst: Path, as_json: bool, force: bool) -> None:
+    """Rebuild a valid, indexed MCAP (DST) from a truncated or damaged one (SRC).
+
+    Keeps every whole chunk with a good CRC, skips damaged chunks and the unreadable tail,
+    and reports what was kept and lost. SRC is not changed.
+    """
+    import dataclasses
+
+    from .replay.recover import recover as do_recover
+
+    rep = do_recover(src, dst, force=force)
+    if as_json:
+        d = dataclasses.asdict(rep)
+        d["kept_s"] = rep.kept_s
+        click.echo(json.dumps(d, indent=2, sort_keys=True))
+        return
+    total = sum(rep.messages.values())
+    click.echo(
+        f"{dst}: kept {total} messages, {rep.kept_s:.2f} s of log time "
+        f"({', '.join(f'{t} {n}' for t, n in sorted(rep.messages.items()))})"
+    )
+    if rep.was_complete:
+        click.echo("the source was whole; nothing was lost")
+    else:
+        click.echo(
+            f"lost: {rep.chunks_damaged} damaged chunks, {rep.bytes_skipped} damaged "
+            f"bytes skipped, {rep.bytes_unread} bytes unreadable at the end"
+        )
+        for p in rep.problems:
+            click.echo(f"  {p}")
 
 
 def _format_info(d: dict[str, Any]) -> str:

@@ -36,7 +36,7 @@ class RecordConfig:
     order: tuple[str, ...] = EXPERT_ORDER
     realtime: bool = False
     flush_interval_s: float = 1.0  # finished chunks reach the file at least this often
-    fsync: bool = False  # also fsync at every flush (on by default at real time)
+    fsync_interval_s: float = 1.0  # wall time between fsyncs at most (0: at every flush)
     control: ControlConfig = field(default_factory=ControlConfig)
     sim: SimConfig = field(default_factory=SimConfig)
 

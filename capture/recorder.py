@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -18,11 +19,15 @@ from ..schemas.errors import RecordingError
 from ..schemas.registry import file_descriptor_set
 from .mcap_writer import ChunkWriter
 
+
 class Recorder:
     """Writes dynswitch topics to one MCAP file.
 
     ``metadata`` maps record names to string dictionaries (MCAP metadata records). The file is
-    refused when it exists, unless ``force``.
+    refused when it exists, unless ``force``. Chunks close every ``flush_interval_s`` of log
+    time and go to the OS at once; an fsync follows whenever ``fsync_interval_s`` of wall time
+    has passed since the last (0: at every flush), so a crash or a power cut loses at most
+    about a second.
     """
 
     def __init__(
@@ -32,7 +37,7 @@ class Recorder:
         topic_names: tuple[str, ...] = topics.RIG_TOPICS,
         force: bool = False,
         flush_interval_s: float = 1.0,
-        fsync: bool = False,
+        fsync_interval_s: float = 1.0,
     ) -> None:
         self.path = Path(path)
         if self.path.exists() and not force:
@@ -63,7 +68,9 @@ class Recorder:
             self._writer.add_metadata(name, {k: str(v) for k, v in metadata[name].items()})
         self._flush_ns = int(flush_interval_s * 1e9)
         self._next_flush_ns: int | None = None
-        self._fsync = fsync
+        # chunks are flushed on the rig's clock; fsync on the wall clock, at least this often
+        self._fsync_ns = int(fsync_interval_s * 1e9)
+        self._last_fsync = time.monotonic_ns()
         self.messages = 0
         self.finished = False
 
@@ -95,8 +102,10 @@ class Recorder:
         """Finish the chunk in progress and hand it to the OS (and the disk, with fsync)."""
         self._writer.flush()
         self._file.flush()
-        if self._fsync:
+        now = time.monotonic_ns()
+        if now - self._last_fsync >= self._fsync_ns:
             os.fsync(self._file.fileno())
+            self._last_fsync = now
 
     def finish(self) -> None:
         """Write the summary and indexes and close the file."""
@@ -104,8 +113,7 @@ class Recorder:
             return
         self._writer.finish()
         self._file.flush()
-        if self._fsync:
-            os.fsync(self._file.fileno())
+        os.fsync(self._file.fileno())
         self._file.close()
         self.finished = True
 

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import json
 import platform
+import signal
+import threading
 from collections.abc import Callable
+from concurrent.futures import CancelledError, TimeoutError
 from pathlib import Path
 
 from .. import __version__
@@ -53,14 +56,23 @@ SIM_DESCRIPTION = json.dumps(
 )
 
 
+STOP = threading.Event()
+"""Set (by a signal handler) to end the trial in progress cleanly and record no more."""
+
+
 def record_sim_trial(
     config: RecordConfig,
     path: str | Path,
     force: bool = False,
     learner: OnlineLearner | None = None,
     on_step: Callable[[int], None] | None = None,
+    stop: threading.Event | None = STOP,
 ) -> LoopResult:
-    """Record one simulated trial to ``path``; the file is complete when this returns."""
+    """Record one simulated trial to ``path``; the file is complete when this returns.
+
+    When ``stop`` is set the loop ends after the step in progress and the file is finished
+    (summary and indexes written) as after any other trial end.
+    """
     if config.rig != "sim":
         raise RecordingError(f"record_sim_trial needs rig 'sim', not {config.rig!r}")
     world = SimWorld(config.sim, config.control, config.seed, config.trial)
@@ -71,7 +83,7 @@ def record_sim_trial(
         topic_names=topic_names,
         force=force,
         flush_interval_s=config.flush_interval_s,
-        fsync=config.fsync,
+        fsync_interval_s=config.fsync_interval_s,
     )
     loop = RigLoop(
         config,
@@ -83,6 +95,15 @@ def record_sim_trial(
         learner=learner,
         on_step=on_step,
     )
+    if stop is not None:
+
+        def step_and_check(step: int) -> None:
+            if on_step is not None:
+                on_step(step)
+            if stop.is_set():
+                loop.request_stop()
+
+        loop.on_step = step_and_check
     try:
         result = loop.run()
     except BaseException:
@@ -130,6 +151,8 @@ def record_sim_trials(
     results: list[tuple[str, LoopResult]] = []
     if jobs <= 1 or len(work) == 1:
         for item in work:
+            if STOP.is_set():
+                break
             r = _record_one(item)
             results.append(r)
             if on_trial is not None:
@@ -141,9 +164,30 @@ def record_sim_trials(
     # fork where there is one: the workers start with the modules already imported
     method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
     ctx = mp.get_context(method)
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-        for r in pool.map(_record_one, work):
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_init) as pool:
+        futures = [pool.submit(_record_one, item) for item in work]
+        for fut in futures:
+            while True:
+                if STOP.is_set():
+                    for f in futures:
+                        f.cancel()  # trials not started yet are not recorded
+                try:
+                    r = fut.result(timeout=0.2)
+                    break
+                except TimeoutError:
+                    continue
+                except CancelledError:
+                    r = None
+                    break
+            if r is None:
+                continue
             results.append(r)
             if on_trial is not None:
                 on_trial(*r)
     return results
+
+
+def _worker_init() -> None:
+    # the parent process decides when to stop; a worker finishes the trial it has begun
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)

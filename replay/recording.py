@@ -315,7 +315,9 @@ def load_predictions(path: str | Path) -> PredictionTrack:
         try:
             obj.ParseFromString(m.data)
         except Exception:  # noqa: BLE001 - protobuf raises DecodeError and others
-            raise ReadError(f"{res.path}: a prediction at {m.log_time} ns does not decode") from None
+            raise ReadError(
+                f"{res.path}: a prediction at {m.log_time} ns does not decode"
+            ) from None
         rows.append(obj)
     n = len(rows)
 

@@ -49,11 +49,12 @@ class ScanResult:
     complete: bool = False  # the footer was reached
     data_end: bool = False
     truncated_at: int | None = None  # byte offset at which reading stopped early
+    skipped_bytes: int = 0  # damaged bytes stepped over to reach a later chunk
     problems: list[str] = field(default_factory=list)
 
     @property
     def damaged(self) -> bool:
-        return not self.complete or self.bad_chunks > 0
+        return not self.complete or self.bad_chunks > 0 or self.skipped_bytes > 0
 
     def topic_of(self, channel_id: int) -> str:
         ch = self.channels.get(channel_id)
@@ -91,42 +92,49 @@ def scan(path: str | Path) -> ScanResult:
         raise ReadError(f"{p}: not an MCAP file (bad magic bytes)")
     pos = len(MAGIC)
     n = len(buf)
+    view = memoryview(buf)
     while pos < n:
+        problem = None
         if pos + 9 > n:
+            problem = "the file ends inside a record header"
+        else:
+            opcode, length = _OP_LEN.unpack_from(buf, pos)
+            start = pos + 9
+            end = start + length
+            if opcode == 0 or opcode > 0x0F:
+                problem = f"an unknown record opcode 0x{opcode:02x}"
+            elif end > n:
+                problem = f"a record (opcode 0x{opcode:02x}) that runs past the end of the file"
+        if problem is None:
+            body = view[start:end]
+            try:
+                if opcode == OP_CHUNK:
+                    res.chunks += 1
+                    _read_chunk(body, res)
+                elif opcode == OP_MESSAGE:
+                    _read_records(body, res, top_level_message=True)
+                elif opcode in (OP_SCHEMA, OP_CHANNEL, OP_METADATA, OP_HEADER):
+                    _read_meta_record(opcode, bytes(body), res)
+                elif opcode == OP_DATA_END:
+                    res.data_end = True
+                elif opcode == OP_FOOTER:
+                    res.complete = True
+                    pos = end
+                    break
+            except (ValueError, struct.error, UnicodeDecodeError, McapError, OverflowError) as e:
+                problem = f"a damaged record ({_why(e)})"
+        if problem is None:
+            pos = end
+            continue
+        # look for the next whole chunk: damage in one record need not lose the rest
+        nxt = _next_chunk(buf, pos + 1)
+        if nxt is None:
             res.truncated_at = pos
-            res.problems.append(f"the file ends inside a record header at byte {pos} of {n}")
+            res.problems.append(f"reading stopped at byte {pos} of {n}: {problem}")
             break
-        opcode, length = _OP_LEN.unpack_from(buf, pos)
-        start = pos + 9
-        end = start + length
-        if end > n:
-            res.truncated_at = pos
-            res.problems.append(
-                f"the file ends inside a record (opcode 0x{opcode:02x}) at byte {pos} of {n}"
-            )
-            break
-        body = memoryview(buf)[start:end]
-        try:
-            if opcode == OP_CHUNK:
-                res.chunks += 1
-                _read_chunk(body, res)
-            elif opcode == OP_MESSAGE:
-                _read_records(body, res, top_level_message=True)
-            elif opcode in (OP_SCHEMA, OP_CHANNEL, OP_METADATA, OP_HEADER):
-                _read_meta_record(opcode, bytes(body), res)
-            elif opcode == OP_DATA_END:
-                res.data_end = True
-            elif opcode == OP_FOOTER:
-                res.complete = True
-                pos = end
-                break
-            elif opcode == 0 or opcode > 0x0F:
-                raise ValueError(f"unknown record opcode 0x{opcode:02x}")
-        except (ValueError, struct.error, UnicodeDecodeError, McapError) as e:
-            res.truncated_at = pos
-            res.problems.append(f"reading stopped at byte {pos} of {n}: {_why(e)}")
-            break
-        pos = end
+        res.skipped_bytes += nxt - pos
+        res.problems.append(f"skipped {nxt - pos} damaged bytes at byte {pos} of {n}: {problem}")
+        pos = nxt
     if res.complete and buf[pos : pos + len(MAGIC)] != MAGIC:
         res.problems.append("the footer is not followed by the closing magic bytes")
     if not res.complete and res.truncated_at is None:
@@ -230,3 +238,31 @@ def _read_records(body: memoryview, res: ScanResult, top_level_message: bool) ->
         elif opcode in (OP_SCHEMA, OP_CHANNEL):
             _read_meta_record(opcode, bytes(body[start:end]), res)
         pos = end
+
+
+def _next_chunk(buf: bytes, pos: int) -> int | None:
+    """Offset of the next record at or after ``pos`` that is a whole chunk with a good CRC."""
+    n = len(buf)
+    while True:
+        q = buf.find(b"\x06", pos)
+        if q < 0 or q + 9 + _CHUNK_HEAD.size + 12 > n:
+            return None
+        pos = q + 1
+        _, length = _OP_LEN.unpack_from(buf, q)
+        if length < _CHUNK_HEAD.size + 12 or q + 9 + length > n:
+            continue
+        body = memoryview(buf)[q + 9 : q + 9 + length]
+        t0, t1, usize, ucrc = _CHUNK_HEAD.unpack_from(body, 0)
+        (clen,) = _U32.unpack_from(body, _CHUNK_HEAD.size)
+        if t1 < t0 or clen > 8:
+            continue
+        off = _CHUNK_HEAD.size + 4 + clen
+        if off + 8 > length:
+            continue
+        (rlen,) = _U64.unpack_from(body, off)
+        if off + 8 + rlen != length:
+            continue
+        probe = ScanResult(path=Path(), size=n)
+        _read_chunk(body, probe)
+        if probe.bad_chunks == 0:
+            return q

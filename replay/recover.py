@@ -1,0 +1,107 @@
+"""`dynswitch recover`: rebuild a valid, indexed MCAP from a truncated or damaged one.
+
+Everything the scanner can still read is kept: schemas, channels, metadata and every message
+of every whole chunk with a good CRC. Damaged chunks and the unreadable tail are left out and
+reported. The output is written to a temporary file and renamed, so a failed recovery leaves
+nothing half-written.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mcap.writer import CompressionType, Writer
+
+from ..schemas import topics
+from ..schemas.errors import ReadError, RecordingError
+from .scan import scan
+
+
+@dataclass
+class RecoverReport:
+    """What a recovery kept and what it lost."""
+
+    source: str
+    output: str
+    messages: dict[str, int] = field(default_factory=dict)  # kept, per topic
+    chunks_kept: int = 0
+    chunks_damaged: int = 0
+    bytes_skipped: int = 0
+    bytes_unread: int = 0  # after the point where reading stopped
+    first_ns: int | None = None
+    last_ns: int | None = None
+    was_complete: bool = False
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def kept_s(self) -> float:
+        if self.first_ns is None or self.last_ns is None:
+            return 0.0
+        return (self.last_ns - self.first_ns) / 1e9 + topics.STEP_NS / 1e9
+
+
+def recover(src: str | Path, dst: str | Path, force: bool = False) -> RecoverReport:
+    """Copy what is sound in ``src`` into a new file ``dst``."""
+    src, dst = Path(src), Path(dst)
+    if dst.exists() and not force:
+        raise RecordingError(f"{dst} exists; use --force to overwrite it")
+    if dst.resolve() == src.resolve():
+        raise RecordingError("the output must be a new file; the damaged one is kept as it is")
+    res = scan(src)
+    if not res.channels:
+        raise ReadError(f"{src}: nothing to recover (no channel records could be read)")
+    rep = RecoverReport(source=str(src), output=str(dst), was_complete=not res.damaged)
+    rep.chunks_damaged = res.bad_chunks
+    rep.chunks_kept = res.chunks - res.bad_chunks
+    rep.bytes_skipped = res.skipped_bytes
+    rep.bytes_unread = res.size - res.truncated_at if res.truncated_at is not None else 0
+    rep.problems = list(res.problems)
+    msgs = sorted(res.messages, key=lambda m: (m.log_time, m.channel_id, m.sequence))
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=dst.parent, prefix=f".{dst.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            w = Writer(f, chunk_size=1 << 40, compression=CompressionType.ZSTD, enable_crcs=True)
+            header = res.header
+            w.start(
+                profile=header.profile if header else topics.PROFILE,
+                library=header.library if header else "dynswitch recover",
+            )
+            schema_ids: dict[int, int] = {}
+            for sid, s in sorted(res.schemas.items()):
+                schema_ids[sid] = w.register_schema(s.name, s.encoding, s.data)
+            channel_ids: dict[int, int] = {}
+            for cid, c in sorted(res.channels.items()):
+                channel_ids[cid] = w.register_channel(
+                    c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0), dict(c.metadata)
+                )
+            for name in sorted(res.metadata):
+                w.add_metadata(name, res.metadata[name])
+            next_flush = None
+            for m in msgs:
+                cid = channel_ids.get(m.channel_id)
+                if cid is None:
+                    continue
+                if next_flush is None:
+                    next_flush = m.log_time + 1_000_000_000
+                elif m.log_time >= next_flush:
+                    w.flush()
+                    while next_flush <= m.log_time:
+                        next_flush += 1_000_000_000
+                w.add_message(cid, m.log_time, m.data, m.publish_time, m.sequence)
+                topic = res.channels[m.channel_id].topic
+                rep.messages[topic] = rep.messages.get(topic, 0) + 1
+                if rep.first_ns is None:
+                    rep.first_ns = m.log_time
+                rep.last_ns = m.log_time
+            w.finish()
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, dst)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return rep
