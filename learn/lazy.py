@@ -66,8 +66,12 @@ def new_state(n_features: int, n_gvfs: int, history_capacity: int = 64) -> dict:
     """Fresh bookkeeping arrays for zero weights and zero traces (see the module docstring)."""
     frame = np.zeros(n_gvfs + 1)
     frame[0] = 1.0
+    # written, not just allocated: the pages are mapped now, not at the first touch of a
+    # feature during a real-time step (a page fault costs about a microsecond)
+    table = np.empty((n_features, 2 * n_gvfs + 3))
+    table.fill(0.0)
     return {
-        "table": np.zeros((n_features, 2 * n_gvfs + 3)),
+        "table": table,
         "frame": frame,
         "hist_z": np.zeros((history_capacity, n_gvfs)),
         "hist_d": np.zeros(history_capacity),

@@ -5,6 +5,7 @@ import pytest
 from dense_reference import rig_like_stream
 
 from dynswitch.learn import Horde, LearnerConfig, LearnError, TileCoderConfig
+from dynswitch.learn.state import describe
 
 SMALL_TILES = TileCoderConfig(n_bins=4, n_tilings=3, arrays=((0, 1), (2, 3), (0, 4, 24)))
 
@@ -37,12 +38,15 @@ def test_save_load_continue_equals_never_stopping(tmp_path, config):
     np.testing.assert_array_equal(loaded.weights, never_stopped.weights)
 
 
-def test_paper_state_file_is_small(tmp_path):
+def test_paper_state_file_is_small_and_describes_itself(tmp_path):
     S, R = rig_like_stream(1000, seed=1)
     horde = Horde()
     horde.run(S, R)
     horde.save(tmp_path / "s.npz")
     assert (tmp_path / "s.npz").stat().st_size < 5_000_000
+    described = describe(tmp_path / "s.npz")
+    assert described["n_steps"] == 1000
+    assert LearnerConfig.from_dict(described["config"]) == LearnerConfig()
 
 
 def test_mismatches_raise_one_line_errors(tmp_path):

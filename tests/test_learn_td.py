@@ -82,15 +82,21 @@ def test_frozen_steps_match_dense(variant, rig_trial):
     assert_close(frozen, dense.run(X[3000:], R[3000:], learn=False))
 
 
-@pytest.mark.parametrize("decay", ["gamma_lambda", "lambda"])
-def test_paper_parameters_stay_within_1e9_over_60000_steps(decay):
+@pytest.mark.parametrize(
+    "decay, algorithm",
+    [("gamma_lambda", "td_lambda"), ("lambda", "td_lambda"), ("gamma_lambda", "true_online")],
+)
+def test_paper_parameters_stay_within_1e9_over_60000_steps(decay, algorithm):
     S, R = rig_like_stream(60_000, seed=5)
     tiles = TileCoderConfig(n_bins=6, n_tilings=2, arrays=((0, 1, 2), (3, 28)))
-    config = LearnerConfig(tiles=tiles, trace_decay=decay)
+    config = LearnerConfig(tiles=tiles, trace_decay=decay, algorithm=algorithm)
     horde = Horde(config)
     P = horde.run(S, R)
     X, k = compact(horde.tile_coder.encode_batch(S))
-    assert_close(P, DenseHorde.like(config, n_features=k).run(X, R))
+    expected = DenseHorde.like(config, n_features=k).run(X, R)
+    if algorithm == "td_lambda":
+        np.testing.assert_array_less(np.abs(P - expected), 1e-9)  # absolute
+    assert_close(P, expected)
     assert horde._state["counters"][0] >= 8  # the run crossed many epochs
 
 

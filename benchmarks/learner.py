@@ -1,0 +1,150 @@
+"""Benchmark of the learner on the paper's configuration (a script, not a test).
+
+Per-step cost of encode + update + predict through ``Horde.step`` for 4 and 8 GVFs, the same
+for the dense numpy reference (the tests' oracle) in the same run, their ratio, and the
+throughput of whole-trial replay (``Horde.run``: vectorised encoding plus learning in one
+compiled call). The stream is synthetic and rig-like (smooth positions, runs of activity).
+
+    python benchmarks/learner.py            # a table for people
+    python benchmarks/learner.py --json     # one JSON object for scripts
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dynswitch.learn import Horde, LearnerConfig
+
+
+def _reference_module():
+    """The dense reference and stream generator of the tests (tests/dense_reference.py)."""
+    path = Path(__file__).resolve().parent.parent / "tests" / "dense_reference.py"
+    spec = importlib.util.spec_from_file_location("dense_reference", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def time_steps(step, S: np.ndarray, R: np.ndarray, warmup: int, steps: int) -> np.ndarray:
+    """Nanoseconds of each ``step(S[t], R[t])`` for ``steps`` steps after ``warmup``."""
+    for t in range(warmup):
+        step(S[t], R[t])
+    clock = time.perf_counter_ns
+    elapsed = np.empty(steps, dtype=np.int64)
+    for n in range(steps):
+        t = warmup + n
+        start = clock()
+        step(S[t], R[t])
+        elapsed[n] = clock() - start
+    return elapsed
+
+
+def summary_us(elapsed_ns: np.ndarray) -> dict[str, float]:
+    us = elapsed_ns / 1000.0
+    return {
+        "median": float(np.median(us)),
+        "p99": float(np.percentile(us, 99)),
+        "max": float(us.max()),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=20_000, help="timed steps per learner")
+    parser.add_argument("--warmup", type=int, default=2_000, help="untimed steps first")
+    parser.add_argument("--dense-steps", type=int, default=100, help="timed dense steps")
+    parser.add_argument("--replay-steps", type=int, default=60_000, help="replayed trial length")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic stream")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    args = parser.parse_args(argv)
+
+    reference = _reference_module()
+    n_stream = max(args.warmup + args.steps, args.replay_steps)
+    S, R8 = reference.rig_like_stream(n_stream, seed=args.seed, n_cumulants=8)
+    result: dict[str, object] = {}
+
+    for n_gvfs in (4, 8):
+        config = LearnerConfig(n_gvfs=n_gvfs)
+        R = np.ascontiguousarray(R8[:, :n_gvfs])
+        horde = Horde(config)
+        stats = summary_us(time_steps(horde.step, S, R, args.warmup, args.steps))
+        result[f"median_step_us_{n_gvfs}"] = stats["median"]
+        result[f"p99_step_us_{n_gvfs}"] = stats["p99"]
+        result[f"max_step_us_{n_gvfs}"] = stats["max"]
+        if n_gvfs == 4:
+            result["config"] = config.to_dict()
+            result["n_features"] = horde.n_features
+            result["n_active"] = horde.n_active
+
+    # the dense reference, encoding with the same tile coder
+    config = LearnerConfig()
+    coder = Horde(config).tile_coder
+    dense = reference.DenseHorde.like(config)
+    dense_warmup = 5
+    elapsed = time_steps(
+        lambda s, r: dense.step(coder.encode(s), r),
+        S,
+        np.ascontiguousarray(R8[:, :4]),
+        dense_warmup,
+        args.dense_steps,
+    )
+    stats = summary_us(elapsed)
+    result["dense_median_step_us_4"] = stats["median"]
+    result["dense_p99_step_us_4"] = stats["p99"]
+    result["ratio_dense_over_lazy_4"] = stats["median"] / result["median_step_us_4"]
+
+    # whole-trial replay: vectorised encoding + learning in one call
+    T = args.replay_steps
+    R = np.ascontiguousarray(R8[:T, :4])
+    Horde(config).run(S[:100], R[:100])  # compile (or load the cache) outside the timing
+    horde = Horde(config)
+    start = time.perf_counter()
+    X = horde.tile_coder.encode_batch(S[:T])
+    encoded = time.perf_counter()
+    horde.run_features(X, R)
+    done = time.perf_counter()
+    result["replay_steps"] = T
+    result["replay_steps_per_s"] = T / (done - start)
+    result["replay_encode_steps_per_s"] = T / (encoded - start)
+    result["replay_learn_steps_per_s"] = T / (done - encoded)
+    result["machine"] = f"{platform.machine()} {platform.processor() or ''}".strip()
+    result["python"] = platform.python_version()
+
+    if args.json:
+        json.dump(result, sys.stdout, sort_keys=True)
+        sys.stdout.write("\n")
+        return 0
+    c = result["config"]
+    print(
+        f"paper configuration: {result['n_features']:,} features, {result['n_active']} active, "
+        f"{c['algorithm']}, {c['trace']} trace decaying by {c['trace_decay']}"
+    )
+    print(f"{'per step (encode+update+predict)':40s} {'median us':>10s} {'p99 us':>10s}")
+    for n_gvfs in (4, 8):
+        print(
+            f"{f'lazy, {n_gvfs} GVFs':40s} {result[f'median_step_us_{n_gvfs}']:10.2f} "
+            f"{result[f'p99_step_us_{n_gvfs}']:10.2f}"
+        )
+    print(
+        f"{f'dense reference, 4 GVFs ({args.dense_steps} steps)':40s} "
+        f"{result['dense_median_step_us_4']:10.1f} {result['dense_p99_step_us_4']:10.1f}"
+    )
+    print(f"dense / lazy (median, 4 GVFs): {result['ratio_dense_over_lazy_4']:,.0f}x")
+    print(
+        f"replay of {T:,} steps: {result['replay_steps_per_s']:,.0f} steps/s "
+        f"(encode {result['replay_encode_steps_per_s']:,.0f}/s, "
+        f"learn {result['replay_learn_steps_per_s']:,.0f}/s)"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
