@@ -61,6 +61,13 @@ class Horde:
         self._x_next = np.zeros(self.n_active, dtype=np.int64)
         self._set_state(self._fresh_state())
 
+    def __repr__(self) -> str:
+        c = self.config
+        return (
+            f"Horde({c.algorithm}, {c.n_gvfs} GVFs, {self.n_features} features, "
+            f"{self.n_active} active, {self.n_steps} steps)"
+        )
+
     # -- state ------------------------------------------------------------------------------
 
     def _fresh_state(self) -> dict[str, np.ndarray]:
@@ -171,7 +178,9 @@ class Horde:
         Returns:
             (T, G) float64 predictions after each step.
         """
-        X = np.ascontiguousarray(X)
+        X = np.asarray(X)
+        if X.dtype.kind in "iu":
+            X = np.ascontiguousarray(X, dtype=np.int64)
         if X.ndim != 2 or X.shape[1] != self.n_active or X.dtype != np.int64:
             raise LearnError(
                 f"features must be int64 of shape (T, {self.n_active}), got {X.dtype} {X.shape}"

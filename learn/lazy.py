@@ -39,6 +39,10 @@ Memory layout, for G GVFs:
     counters: (4,) int64, [current epoch, steps in the epoch, has previous x, steps seen].
 """
 
+# Compiled with numba's cache=True. The cache of a kernel holds the code of the kernels it
+# calls from other modules and is not invalidated when only those change: after editing any
+# kernel module of this package, delete the package's __pycache__ directory.
+
 import numba
 import numpy as np
 

@@ -15,6 +15,10 @@ The first step of an episode (no previous x) only sets x: no update, prediction 
 A frozen step (``learn=False``) sets x and the prediction and changes nothing else.
 """
 
+# Compiled with numba's cache=True. The cache of a kernel holds the code of the kernels it
+# calls from other modules and is not invalidated when only those change: after editing any
+# kernel module of this package, delete the package's __pycache__ directory.
+
 import numba
 import numpy as np
 
@@ -32,24 +36,14 @@ from dynswitch.learn.lazy import (
 from dynswitch.learn.tiles import encode_rows
 
 
+# fmt: off
 @numba.njit(cache=True, inline="always")
 def td_lambda_update(
-    x,
-    x_next,
-    r,
-    learn,
-    table,
-    frame,
-    counters,
-    hist_z,
-    hist_d,
-    p,
-    v_old,
-    gamma,
-    decay,
-    alpha,
-    kind,
+    x, x_next, r, learn,
+    table, frame, counters, hist_z, hist_d, p, v_old,
+    gamma, decay, alpha, kind,
 ):
+    # fmt: on
     """One step on active indices ``x_next`` (n_active,) and cumulants ``r`` (G,).
 
     ``x`` (n_active,) holds the previous active indices and becomes ``x_next``; ``p`` (G,)
@@ -83,33 +77,15 @@ def td_lambda_update(
     counters[N_STEPS] += 1
 
 
+# fmt: off
 @numba.njit(cache=True)
 def td_lambda_step(
-    s,
-    r,
-    learn,
-    columns,
-    dims,
-    offsets,
-    tile_bases,
-    strides,
-    used,
-    n_bins,
-    bias_index,
-    x,
-    x_next,
-    table,
-    frame,
-    counters,
-    hist_z,
-    hist_d,
-    p,
-    v_old,
-    gamma,
-    decay,
-    alpha,
-    kind,
+    s, r, learn,
+    columns, dims, offsets, tile_bases, strides, used, n_bins, bias_index,
+    x, x_next, table, frame, counters, hist_z, hist_d, p, v_old,
+    gamma, decay, alpha, kind,
 ):
+    # fmt: on
     """Encode observation ``s`` and take one step; returns a status code of ``lazy``.
 
     Nothing changes unless the status is OK.
@@ -129,45 +105,21 @@ def td_lambda_step(
     ):  # fmt: skip
         return BAD_OBSERVATION
     td_lambda_update(
-        x,
-        x_next,
-        r,
-        learn,
-        table,
-        frame,
-        counters,
-        hist_z,
-        hist_d,
-        p,
-        v_old,
-        gamma,
-        decay,
-        alpha,
-        kind,
-    )
+        x, x_next, r, learn,
+        table, frame, counters, hist_z, hist_d, p, v_old,
+        gamma, decay, alpha, kind,
+    )  # fmt: skip
     return OK
 
 
+# fmt: off
 @numba.njit(cache=True)
 def td_lambda_run(
-    X,
-    R,
-    learn,
-    P,
-    start,
-    x,
-    table,
-    frame,
-    counters,
-    hist_z,
-    hist_d,
-    p,
-    v_old,
-    gamma,
-    decay,
-    alpha,
-    kind,
+    X, R, learn, P, start,
+    x, table, frame, counters, hist_z, hist_d, p, v_old,
+    gamma, decay, alpha, kind,
 ):
+    # fmt: on
     """Steps ``start..T-1`` over indices ``X`` (T, n_active) and cumulants ``R`` (T, G).
 
     Writes the predictions of step t into ``P[t]``. Returns the first step not taken: T, or
@@ -177,21 +129,9 @@ def td_lambda_run(
         if counters[0] >= hist_d.shape[0]:
             return t
         td_lambda_update(
-            x,
-            X[t],
-            R[t],
-            learn,
-            table,
-            frame,
-            counters,
-            hist_z,
-            hist_d,
-            p,
-            v_old,
-            gamma,
-            decay,
-            alpha,
-            kind,
-        )
+            x, X[t], R[t], learn,
+            table, frame, counters, hist_z, hist_d, p, v_old,
+            gamma, decay, alpha, kind,
+        )  # fmt: skip
         P[t] = p
     return X.shape[0]

@@ -23,6 +23,10 @@ last index, ``n_features - 1``. Active indices come out array by array, tiling b
 then the bias: ``out[k * n_tilings + t]``. They are distinct within a step by construction.
 """
 
+# Compiled with numba's cache=True. The cache of a kernel holds the code of the kernels it
+# calls from other modules and is not invalidated when only those change: after editing any
+# kernel module of this package, delete the package's __pycache__ directory.
+
 from __future__ import annotations
 
 import json

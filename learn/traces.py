@@ -5,6 +5,10 @@ an inactive feature only by the decay, ``e <- decay * e``; the kinds differ in w
 feature (``x_i = 1``) gets. These functions give that value from the trace before the step.
 """
 
+# Compiled with numba's cache=True. The cache of a kernel holds the code of the kernels it
+# calls from other modules and is not invalidated when only those change: after editing any
+# kernel module of this package, delete the package's __pycache__ directory.
+
 import numba
 
 REPLACING = 0

@@ -15,6 +15,10 @@ decay, so one trace serves every GVF. ``v_old`` starts at 0 and the first step o
 only sets x. A frozen step (``learn=False``) sets x and the prediction and nothing else.
 """
 
+# Compiled with numba's cache=True. The cache of a kernel holds the code of the kernels it
+# calls from other modules and is not invalidated when only those change: after editing any
+# kernel module of this package, delete the package's __pycache__ directory.
+
 import numba
 import numpy as np
 
@@ -33,24 +37,14 @@ from dynswitch.learn.tiles import encode_rows
 from dynswitch.learn.traces import DUTCH
 
 
+# fmt: off
 @numba.njit(cache=True, inline="always")
 def true_online_update(
-    x,
-    x_next,
-    r,
-    learn,
-    table,
-    frame,
-    counters,
-    hist_z,
-    hist_d,
-    p,
-    v_old,
-    gamma,
-    decay,
-    alpha,
-    kind,
+    x, x_next, r, learn,
+    table, frame, counters, hist_z, hist_d, p, v_old,
+    gamma, decay, alpha, kind,
 ):
+    # fmt: on
     """One step on active indices ``x_next`` (n_active,) and cumulants ``r`` (G,).
 
     ``x`` holds the previous active indices and ``p`` (G,) holds v = w . x; both are updated.
@@ -91,33 +85,15 @@ def true_online_update(
     counters[N_STEPS] += 1
 
 
+# fmt: off
 @numba.njit(cache=True)
 def true_online_step(
-    s,
-    r,
-    learn,
-    columns,
-    dims,
-    offsets,
-    tile_bases,
-    strides,
-    used,
-    n_bins,
-    bias_index,
-    x,
-    x_next,
-    table,
-    frame,
-    counters,
-    hist_z,
-    hist_d,
-    p,
-    v_old,
-    gamma,
-    decay,
-    alpha,
-    kind,
+    s, r, learn,
+    columns, dims, offsets, tile_bases, strides, used, n_bins, bias_index,
+    x, x_next, table, frame, counters, hist_z, hist_d, p, v_old,
+    gamma, decay, alpha, kind,
 ):
+    # fmt: on
     """Encode observation ``s`` and take one step; returns a status code of ``lazy``.
 
     Nothing changes unless the status is OK.
@@ -137,45 +113,21 @@ def true_online_step(
     ):  # fmt: skip
         return BAD_OBSERVATION
     true_online_update(
-        x,
-        x_next,
-        r,
-        learn,
-        table,
-        frame,
-        counters,
-        hist_z,
-        hist_d,
-        p,
-        v_old,
-        gamma,
-        decay,
-        alpha,
-        kind,
-    )
+        x, x_next, r, learn,
+        table, frame, counters, hist_z, hist_d, p, v_old,
+        gamma, decay, alpha, kind,
+    )  # fmt: skip
     return OK
 
 
+# fmt: off
 @numba.njit(cache=True)
 def true_online_run(
-    X,
-    R,
-    learn,
-    P,
-    start,
-    x,
-    table,
-    frame,
-    counters,
-    hist_z,
-    hist_d,
-    p,
-    v_old,
-    gamma,
-    decay,
-    alpha,
-    kind,
+    X, R, learn, P, start,
+    x, table, frame, counters, hist_z, hist_d, p, v_old,
+    gamma, decay, alpha, kind,
 ):
+    # fmt: on
     """Steps ``start..T-1`` over indices ``X`` (T, n_active) and cumulants ``R`` (T, G).
 
     Writes the predictions of step t into ``P[t]``. Returns the first step not taken: T, or
@@ -185,21 +137,9 @@ def true_online_run(
         if counters[0] >= hist_d.shape[0]:
             return t
         true_online_update(
-            x,
-            X[t],
-            R[t],
-            learn,
-            table,
-            frame,
-            counters,
-            hist_z,
-            hist_d,
-            p,
-            v_old,
-            gamma,
-            decay,
-            alpha,
-            kind,
-        )
+            x, X[t], R[t], learn,
+            table, frame, counters, hist_z, hist_d, p, v_old,
+            gamma, decay, alpha, kind,
+        )  # fmt: skip
         P[t] = p
     return X.shape[0]
