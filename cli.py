@@ -20,6 +20,9 @@ class _Group(click.Group):
     """Turns the library's errors into one-line messages and a non-zero exit."""
 
     def invoke(self, ctx: click.Context) -> Any:
+        import logging
+
+        logging.basicConfig(level=logging.WARNING, format="warning: %(message)s")
         try:
             return super().invoke(ctx)
         except DynswitchError as e:

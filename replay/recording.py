@@ -122,9 +122,14 @@ def load(path: str | Path, required: tuple[str, ...] = REQUIRED_TOPICS) -> Trial
         lst = per_topic.get(m.channel_id)
         if lst is not None:
             lst.append(m)
-    for lst in per_topic.values():
-        lst.sort(key=lambda m: (m.log_time, m.sequence))  # stable: file order on ties
     warnings = list(res.problems)
+    for cid, lst in per_topic.items():
+        times = [m.log_time for m in lst]
+        if any(b < a for a, b in zip(times, times[1:], strict=False)):
+            warnings.append(
+                f"{res.channels[cid].topic}: messages out of log-time order were put in order"
+            )
+        lst.sort(key=lambda m: (m.log_time, m.sequence))  # stable: file order on ties
     if res.damaged:
         warnings.append("the recording is damaged; `dynswitch recover` rebuilds a clean copy")
 
@@ -249,6 +254,13 @@ def load(path: str | Path, required: tuple[str, ...] = REQUIRED_TOPICS) -> Trial
                     int(s.ok),
                 )
         trial.servo_registers = regs
+        limits = np.array([1023, 2047, 2047, 255, 255, 1, 255, 1])
+        bad = (regs < 0) | (regs > limits)
+        if bad.any():
+            warnings.append(
+                f"{int(bad.any(axis=(1, 2)).sum())} steps hold servo register values outside "
+                "their AX-12 ranges"
+            )
 
     t_ev, evs = decoded(topics.EVENTS)
     from ..schemas import events_pb2
@@ -265,6 +277,8 @@ def load(path: str | Path, required: tuple[str, ...] = REQUIRED_TOPICS) -> Trial
                 v = prs[k].prediction
                 p[i] = (v.shoulder, v.elbow, v.wrist, v.hand)
         trial.predictions = p
+    for w in warnings:
+        log.warning("%s: %s", res.path.name, w)
     return trial
 
 
