@@ -19,9 +19,12 @@ Epochs keep the arithmetic exact to rounding. When ``D`` falls below ``MIN_SCALE
 final ``Z`` and ``D`` go into a history and a new epoch starts with ``D = 1, Z = 0``. A
 feature last settled in an older epoch is carried through the closed epochs one by one
 (``W += e * Zend[q]; e *= Dend[q]``) until it reaches the current epoch or its trace has
-underflowed to exactly zero. Each closed epoch shrinks the trace by at least ``MIN_SCALE``,
-so this walk is bounded (about 110 epochs for 2**-10) and nothing is ever thresholded. No
-step ever visits all features, so no step is slow: there is no global rebase.
+underflowed to exactly zero. An epoch closed by the scale shrinks the trace by at least
+``MIN_SCALE``, so this walk is bounded (about 110 epochs for 2**-10; with a decay of nearly 1
+it is bounded by the epochs since the feature was last read, one per ``MAX_EPOCH_STEPS``)
+and nothing is ever thresholded. No step ever visits all features, so no step is slow:
+there is no global rebase. The history grows by one entry per epoch (for the paper, every
+770 steps, about 15 s; with a decay of 0, every step).
 
 A step visits each active feature twice: once to settle x' and x (and sum w . x'), once,
 after the global update, to apply the active features' own trace increment to x. The new
