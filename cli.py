@@ -533,6 +533,24 @@ def recover(src: Path, dst: Path, as_json: bool, force: bool) -> None:
             click.echo(f"  {p}")
 
 
+@main.command()
+@click.argument("files", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--parquet", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              required=True, help="Directory for the tables (one folder per recording).")
+@click.option("--predictions", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              default=None, help="A predictions file (from `dynswitch replay`) to export too.")
+@click.option("--force", is_flag=True, help="Overwrite tables exported before.")
+def export(files: tuple[Path, ...], out_dir: Path, predictions: Path | None, force: bool) -> None:
+    """Export recordings as Parquet tables: signals, servos, EMG (per sample), control,
+    events and predictions, with units in each file's metadata."""
+    from .analysis.export import export as do_export
+    from .analysis.pipeline import recordings_in
+
+    done = do_export(recordings_in(list(files)), out_dir, predictions, force=force)
+    for name, paths in done.items():
+        click.echo(f"{name}: {', '.join(p.name for p in paths)} in {paths[0].parent}")
+
+
 def _format_info(d: dict[str, Any]) -> str:
     lines = [
         f"{d['path']}",
