@@ -13,6 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dynswitch.learn import Horde, LearnerConfig, LearnError, TileCoderConfig
+from dynswitch.learn.lazy import MAX_EPOCH_STEPS
 
 VARIANTS = [
     dict(algorithm="td_lambda", trace="replacing", trace_decay="gamma_lambda"),
@@ -208,3 +209,18 @@ def test_bad_inputs_raise_and_change_nothing():
     unused = S[1].copy()
     unused[31] = np.nan  # column 31 is not tile coded by SMALL_TILES
     horde.step(unused, R[1])
+
+
+def test_decay_of_one_closes_epochs_by_length():
+    # trace_decay "lambda" with lambda = 1: the trace never decays, the scale stays 1 and
+    # epochs close only after MAX_EPOCH_STEPS steps
+    config = abstract_config(
+        20, 4, n_gvfs=2, gamma=0.99, lambda_=1.0, trace_decay="lambda", trace="replacing"
+    )
+    rng = np.random.default_rng(8)
+    X = random_features(rng, 40_000, config.tiles.n_features, 4)
+    R = (rng.random((40_000, 2)) < 0.2).astype(float)
+    horde = Horde(config)
+    P = horde.run_features(X, R)
+    assert horde._state["counters"][0] == 40_000 // MAX_EPOCH_STEPS
+    assert_close(P, DenseHorde.like(config).run(X, R))
