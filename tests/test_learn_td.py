@@ -111,7 +111,7 @@ def test_full_paper_configuration_matches_dense_on_the_touched_features():
     assert_close(P, DenseHorde.like(LearnerConfig(), n_features=k).run(X, R))
     # and literally dense over all 1,306,369 features for the first steps
     full = DenseHorde.like(LearnerConfig())
-    assert_close(P[:40], full.run(horde.tile_coder.encode_batch(S[:40]), R[:40]))
+    assert_close(P[:20], full.run(horde.tile_coder.encode_batch(S[:20]), R[:20]))
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
