@@ -53,14 +53,28 @@ class BandLimitedNoise:
         mask = np.clip((f - lo) / edge + 0.5, 0.0, 1.0) * np.clip((hi - f) / edge + 0.5, 0.0, 1.0)
         self._mask = np.sin(0.5 * np.pi * mask) ** 2
         self._n = n
+        self._ahead: list[tuple[np.ndarray, np.ndarray]] = []
 
-    def _refill(self) -> None:
+    def _make_segment(self) -> tuple[np.ndarray, np.ndarray]:
         white = self.rng.standard_normal((self.n_channels, self._n))
         shaped = np.fft.irfft(np.fft.rfft(white, axis=1) * self._mask, n=self._n, axis=1)
         shaped /= shaped.std(axis=1, keepdims=True)
-        self._segment = shaped
         # the amplifier's own (white) noise, drawn in bulk alongside
-        self._white = self.rng.standard_normal((self.n_channels, self._n))
+        return shaped, self.rng.standard_normal((self.n_channels, self._n))
+
+    def prefill(self, duration_s: float) -> None:
+        """Draw the segments for the next ``duration_s`` seconds now (the same numbers as
+        drawing them when needed), so a real-time loop never waits for one."""
+        have = len(self._ahead) * self._n + self._segment.shape[1] - self._pos
+        while have < duration_s * self.config.sample_rate_hz:
+            self._ahead.append(self._make_segment())
+            have += self._n
+
+    def _refill(self) -> None:
+        if self._ahead:
+            self._segment, self._white = self._ahead.pop(0)
+        else:
+            self._segment, self._white = self._make_segment()
         self._pos = 0
 
     def take(self, n: int) -> tuple[np.ndarray, np.ndarray]:

@@ -17,8 +17,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ..learn import switching_order
 from ..schemas import catalogue, topics
-from . import messages
+from ..schemas.errors import DeviceError
+from . import ax12, messages
 from .config import RecordConfig
 from .control import SwitchDetector, SwitchingList, proportional_velocity, servo_command
 from .devices import DisplayState, EmgSource, ForceSensor, ServoBus
@@ -33,12 +35,17 @@ STATUS_EMG_GAP = 2
 STATUS_CLIPPED = 4
 
 
-class OnlineLearner(Protocol):
-    """What the loop needs from a learner: one step in, predictions out."""
-
+class LearnerSettings(Protocol):
     gamma: float
 
-    def step(self, s: np.ndarray, cumulants: np.ndarray) -> np.ndarray: ...
+
+class OnlineLearner(Protocol):
+    """What the loop needs from a learner (a :class:`dynswitch.learn.Horde`): one step in,
+    predictions out; ``config.gamma`` time-normalises them."""
+
+    config: LearnerSettings
+
+    def step(self, s: np.ndarray, cumulants: np.ndarray, learn: bool = True) -> np.ndarray: ...
 
 
 class World(Protocol):
@@ -65,6 +72,8 @@ class LoopResult:
     max_lateness_ns: int = 0
     lateness_ns: list[int] = field(default_factory=list)
     reason: str = ""
+    faults: int = 0  # fault events recorded (servo errors, lost replies, EMG gaps)
+    device_error: str = ""  # the device failure that ended the trial, if one did
 
 
 class RigLoop:
@@ -80,6 +89,7 @@ class RigLoop:
         world: World | None = None,
         learner: OnlineLearner | None = None,
         on_step: Callable[[int], None] | None = None,
+        on_display: Callable[[int, tuple[int, ...], bool], None] | None = None,
     ) -> None:
         self.config = config
         self.bus = bus
@@ -89,6 +99,7 @@ class RigLoop:
         self.world = world
         self.learner = learner
         self.on_step = on_step
+        self.on_display = on_display
         self.display = world.display if world is not None else DisplayState()
         order = tuple(catalogue.JOINTS.index(j) for j in config.order)
         self.switching = SwitchingList(order)
@@ -122,6 +133,13 @@ class RigLoop:
         tail_steps = int(round(cfg.tail_s / dt_s))
         finish_at: int | None = None
         mode = cfg.switching
+        p_last: np.ndarray | None = None  # the learner's latest predictions
+        prev_ok = [True] * 4
+        prev_err = [0] * 4
+        failed = False
+        shown = (self.switching.selected, self.switching.in_force())
+        if self.on_display is not None:
+            self.on_display(shown[0], shown[1], False)
 
         self.bus.start()
         self.emg.start()
@@ -158,6 +176,10 @@ class RigLoop:
                 m = mav(block.samples)
                 presses = self.detector.update(float(m[2]), t_s)
                 before = self.switching.selected
+                if presses and mode == "adaptive" and p_last is not None:
+                    if prev_activity[before] == 1.0:
+                        # switching away from a joint still moving ends its movement
+                        self.switching.set_order(switching_order(p_last, before))
                 for _ in range(presses):
                     self.switching.advance()
                 switched = self.switching.selected != before
@@ -193,21 +215,32 @@ class RigLoop:
                 if np.any((raw < _LOW) | (raw > _HIGH)):
                     status |= STATUS_CLIPPED
                 valid = status & (STATUS_SERVO_FAULT | STATUS_EMG_GAP) == 0
+                if status & (STATUS_SERVO_FAULT | STATUS_EMG_GAP) or any(prev_err):
+                    res.faults += self._record_faults(
+                        step, log_ns, readings, prev_ok, prev_err, block.gap, block.first_index
+                    )
 
                 if self.learner is not None:
                     p = self.learner.step(norm, activity)
-                    movement_ended = prev_activity[sel] == 1.0 and activity[sel] == 0.0
-                    order = _learned_order(p, sel)
-                    if mode == "adaptive" and (movement_ended or switched):
+                    order = switching_order(p, sel)
+                    # the order is recomputed at the end of each movement, as in the paper
+                    if mode == "adaptive" and prev_activity[sel] == 1.0 and activity[sel] == 0.0:
                         self.switching.set_order(order)
+                    p_last = p
+                    gamma = self.learner.config.gamma
                     rec.write(
                         topics.PREDICTIONS,
-                        messages.predictions(step, p, p * (1.0 - self.learner.gamma), order, sel),
+                        messages.predictions(step, p, p * (1.0 - gamma), order, sel),
                         log_ns,
                         log_ns,
                     )
                 prev_activity = activity
                 self._update_display()
+                if self.on_display is not None:
+                    now_shown = (self.switching.selected, self.switching.in_force())
+                    if now_shown != shown:
+                        shown = now_shown
+                        self.on_display(shown[0], shown[1], switched)
 
                 rec.write_bytes(
                     topics.SIGNALS,
@@ -269,8 +302,23 @@ class RigLoop:
                         break
             else:
                 res.reason = "stopped" if self.stop_requested else "duration reached"
+        except DeviceError as e:
+            # a device the loop cannot ride out (an unplugged bus): record it, end cleanly
+            failed = True
+            res.device_error = str(e)
+            res.reason = f"device failure: {e}"
+            res.faults += 1
+            fail_ns = start_ns + step * topics.STEP_NS
+            lost = [r._replace(ok=False) for r in readings]
+            rec.write(
+                topics.SERVOS,
+                messages.servos(step, lost, {**self.bus.status(), "connected": 0, "errors": 1}),
+                fail_ns,
+                fail_ns,
+            )
+            rec.write(topics.EVENTS, messages.event(step, "fault", text=str(e)), fail_ns, fail_ns)
         finally:
-            end_ns = start_ns + max(step - 1, 0) * topics.STEP_NS
+            end_ns = start_ns + max(step - (0 if failed else 1), 0) * topics.STEP_NS
             res.steps = step
             if self.world is not None:
                 res.balls = self.world.task.state.transferred
@@ -283,6 +331,43 @@ class RigLoop:
             self.bus.stop()
             self.emg.stop()
         return res
+
+    def _record_faults(
+        self,
+        step: int,
+        log_ns: int,
+        readings: list[Any],
+        prev_ok: list[bool],
+        prev_err: list[int],
+        gap: int,
+        first_index: int,
+    ) -> int:
+        """Write a fault event for each servo whose state got worse this step, and for an
+        EMG gap; updates ``prev_ok`` / ``prev_err`` in place. Returns the events written."""
+        n = 0
+        for j, r in enumerate(readings):
+            new_bits = r.error_bits & ~prev_err[j]
+            text = ""
+            if not r.ok and prev_ok[j]:
+                text = f"servo {r.servo_id} ({catalogue.JOINTS[j]}): no valid reply"
+            elif new_bits:
+                text = f"servo {r.servo_id} ({catalogue.JOINTS[j]}): {ax12.error_text(new_bits)}"
+            if text:
+                self.recorder.write(
+                    topics.EVENTS, messages.event(step, "fault", text=text), log_ns, log_ns
+                )
+                log.warning("step %d: %s", step, text)
+                n += 1
+            prev_ok[j] = r.ok
+            prev_err[j] = r.error_bits
+        if gap:
+            text = f"EMG: {gap} samples lost before sample {first_index}"
+            self.recorder.write(
+                topics.EVENTS, messages.event(step, "fault", text=text), log_ns, log_ns
+            )
+            log.warning("step %d: %s", step, text)
+            n += 1
+        return n
 
     def _write_events(self, step: int, log_ns: int) -> None:
         if self.world is None:
@@ -298,10 +383,3 @@ class RigLoop:
 
 _LOW = np.array([s.low for s in catalogue.SIGNALS])
 _HIGH = np.array([s.high for s in catalogue.SIGNALS])
-
-
-def _learned_order(p: np.ndarray, selected: int) -> tuple[int, ...]:
-    """Joints by |p_j| descending, the selected joint last, lower index first on ties."""
-    others = [j for j in range(4) if j != selected]
-    others.sort(key=lambda j: (-abs(float(p[j])), j))
-    return (*others, selected)

@@ -165,13 +165,18 @@ class SimEmgSource:
 
     channel_names = CHANNELS
 
-    def __init__(self, world: SimWorld, sample_rate_hz: float = 2000.0) -> None:
+    def __init__(
+        self, world: SimWorld, sample_rate_hz: float = 2000.0, prefill_s: float = 0.0
+    ) -> None:
         self.world = world
         self.sample_rate_hz = sample_rate_hz
         self.next_index = 0
+        self.prefill_s = prefill_s  # synthesise this much EMG before the trial starts
 
     def start(self) -> None:
         self.next_index = 0
+        if self.prefill_s > 0:
+            self.world.emg.noise.prefill(self.prefill_s)
 
     def read(self, n_samples: int) -> EmgBlock:
         block = self.world.emg_block(n_samples)

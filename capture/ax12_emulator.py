@@ -1,0 +1,530 @@
+"""A Dynamixel Protocol 1.0 bus of AX-12 servos, emulated on a pseudo-terminal.
+
+:class:`Ax12Emulator` opens a pty, and a thread answers the instruction packets written to
+its slave end (:attr:`Ax12Emulator.port_name`) exactly as a bus of AX-12 servos would:
+packet framing with the ``0xFF 0xFF`` header, checksums, PING, READ, WRITE, REG_WRITE,
+ACTION, RESET and SYNC_WRITE, status packets carrying the error byte, the status return
+level and the return delay of each servo's control table. The registers are those of the
+simulated servos (:class:`~dynswitch.capture.servo_model.SimServo`), so a bus driver that
+opens the slave end as a serial port drives the same physics the simulated rig uses.
+
+Faults can be injected (:meth:`Ax12Emulator.inject`): dropped replies, corrupt checksums,
+status error bits (overload, overheating, input voltage, angle limit) and unplugging the
+bus, which hangs up the pty as a pulled USB adapter would.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import select
+import threading
+import time
+import tty
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..schemas.errors import DeviceError
+from . import ax12
+from .servo_model import SimServo
+
+log = logging.getLogger(__name__)
+
+BROADCAST_ID = 0xFE
+INST_PING = 0x01
+INST_READ = 0x02
+INST_WRITE = 0x03
+INST_REG_WRITE = 0x04
+INST_ACTION = 0x05
+INST_RESET = 0x06
+INST_SYNC_WRITE = 0x83
+
+FIRMWARE = 24
+DEFAULT_RETURN_DELAY = 250  # units of 2 us: 0.5 ms, the AX-12's factory setting
+ALARM_DEFAULT = ax12.ERR_OVERHEATING | ax12.ERR_OVERLOAD  # factory alarm shutdown bits
+
+FAULT_KINDS = ("drop", "bad_checksum", "overload", "overheating", "voltage", "angle_limit")
+_FAULT_BITS = {
+    "overload": ax12.ERR_OVERLOAD,
+    "overheating": ax12.ERR_OVERHEATING,
+    "voltage": ax12.ERR_INPUT_VOLTAGE,
+    "angle_limit": ax12.ERR_ANGLE_LIMIT,
+}
+
+
+def checksum(body: bytes | bytearray) -> int:
+    """Protocol 1.0 checksum of the bytes after the header: ``~sum & 0xFF``."""
+    return ~sum(body) & 0xFF
+
+
+def status_packet(servo_id: int, error: int, params: bytes = b"") -> bytes:
+    """A status packet: header, id, length, error byte, parameters, checksum."""
+    body = bytes((servo_id, len(params) + 2, error)) + params
+    return b"\xff\xff" + body + bytes((checksum(body),))
+
+
+@dataclass(frozen=True)
+class FaultPlan:
+    """Faults the emulator injects by itself. Rates are per status packet; times in s.
+
+    ``events`` are ``(t_s, servo_id, kind, count)``: at simulated time ``t_s`` (see
+    :meth:`Ax12Emulator.tick`) inject ``count`` faults of ``kind`` (one of
+    :data:`FAULT_KINDS`) into servo ``servo_id``. ``unplug_at_s`` hangs up the bus.
+    """
+
+    drop_rate: float = 0.0
+    checksum_rate: float = 0.0
+    events: tuple[tuple[float, int, str, int], ...] = ()
+    unplug_at_s: float | None = None
+    seed: int = 0
+
+    @classmethod
+    def parse(cls, spec: str) -> FaultPlan:
+        """``"drop=0.01,checksum=0.005,overload@10:3,drop@12:2:5,unplug@30"`` -> a plan.
+
+        ``KIND@T[:ID[:COUNT]]`` injects at simulated time T seconds into servo ID (default 1),
+        COUNT times (default 1); ``drop=`` and ``checksum=`` are random rates per reply.
+        """
+        drop = bad = 0.0
+        unplug: float | None = None
+        events: list[tuple[float, int, str, int]] = []
+        for part in (p.strip() for p in spec.split(",") if p.strip()):
+            try:
+                if "=" in part:
+                    key, value = part.split("=", 1)
+                    if key == "drop":
+                        drop = float(value)
+                    elif key == "checksum":
+                        bad = float(value)
+                    else:
+                        raise ValueError(f"unknown rate {key!r}")
+                elif "@" in part:
+                    kind, when = part.split("@", 1)
+                    fields = when.split(":")
+                    t_s = float(fields[0])
+                    if kind == "unplug":
+                        unplug = t_s
+                        continue
+                    kind = "bad_checksum" if kind == "checksum" else kind
+                    if kind not in FAULT_KINDS:
+                        raise ValueError(f"unknown fault {kind!r}")
+                    sid = int(fields[1]) if len(fields) > 1 else 1
+                    count = int(fields[2]) if len(fields) > 2 else 1
+                    events.append((t_s, sid, kind, count))
+                else:
+                    raise ValueError("expected KIND@T[:ID[:COUNT]] or drop=/checksum= RATE")
+            except ValueError as e:
+                raise DeviceError(f"bad fault specification {part!r}: {e}") from None
+        if not (0.0 <= drop <= 1.0 and 0.0 <= bad <= 1.0):
+            raise DeviceError("fault rates lie in [0, 1]")
+        return cls(drop, bad, tuple(sorted(events)), unplug)
+
+
+class EmulatedServo:
+    """One AX-12's control table over a :class:`SimServo`.
+
+    EEPROM and the RAM registers that are plain settings live in ``table``; goal position,
+    moving speed, torque enable, torque limit, angle limits and the present values are those
+    of the simulated servo.
+    """
+
+    def __init__(self, servo_id: int, sim: SimServo) -> None:
+        self.sim = sim
+        t = bytearray(ax12.CONTROL_TABLE_SIZE)
+        t[0:2] = ax12.AX12_MODEL_NUMBER.to_bytes(2, "little")
+        t[2] = FIRMWARE
+        t[3] = servo_id
+        t[4] = 1  # 1 Mbps
+        t[5] = DEFAULT_RETURN_DELAY
+        t[11] = 70  # temperature limit, deg C
+        t[12] = 60  # min voltage, 0.1 V
+        t[13] = 140  # max voltage, 0.1 V
+        t[14:16] = (1023).to_bytes(2, "little")  # max torque
+        t[16] = 2  # status return level: reply to every instruction
+        t[17] = ALARM_DEFAULT  # alarm LED
+        t[18] = ALARM_DEFAULT  # alarm shutdown
+        t[48:50] = (32).to_bytes(2, "little")  # punch
+        self.table = t
+        self.angle_error = False  # the last goal written lay outside the angle limits
+        self.registered: bytes | None = None  # REG_WRITE payload waiting for ACTION
+        self.pending: dict[str, int] = {}  # injected faults left, by kind
+
+    @property
+    def servo_id(self) -> int:
+        return self.table[3]
+
+    @property
+    def return_delay_s(self) -> float:
+        return self.table[5] * 2e-6
+
+    @property
+    def status_level(self) -> int:
+        return self.table[16]
+
+    def error_bits(self) -> int:
+        """The error byte of the next status packet, from the servo's state and faults."""
+        s = self.sim
+        t = self.table
+        bits = 0
+        volt = int(round(s.voltage_v * 10.0))
+        if volt < t[12] or volt > t[13]:
+            bits |= ax12.ERR_INPUT_VOLTAGE
+        if s.temperature_c > t[11]:
+            bits |= ax12.ERR_OVERHEATING
+        if self.angle_error:
+            bits |= ax12.ERR_ANGLE_LIMIT
+        for kind, bit in _FAULT_BITS.items():
+            if self.pending.get(kind, 0) > 0:
+                self.pending[kind] -= 1
+                bits |= bit
+        if bits & t[18] and s.torque_enabled:
+            # alarm shutdown: the servo drops its torque until torque limit is written again
+            s.torque_enabled = False
+            s.torque_limit = 0
+        return bits
+
+    def read(self, address: int, length: int) -> bytes | None:
+        """Registers ``address .. address+length-1`` as bytes, or None out of range."""
+        if address + length > ax12.CONTROL_TABLE_SIZE or length == 0:
+            return None
+        s = self.sim
+        t = self.table
+        t[6:8] = s.cw_limit.to_bytes(2, "little")
+        t[8:10] = s.ccw_limit.to_bytes(2, "little")
+        t[24] = int(s.torque_enabled)
+        t[30:32] = s.goal_position.to_bytes(2, "little")
+        t[32:34] = s.moving_speed.to_bytes(2, "little")
+        t[34:36] = s.torque_limit.to_bytes(2, "little")
+        t[44] = int(self.registered is not None)
+        if address < ax12.MOVING[0] + 1 and address + length > ax12.PRESENT_POSITION[0]:
+            # one draw of the sensors per read that touches the present values
+            pos, speed, load, volt, temp, moving = s.read_state()
+            t[36:38] = pos.to_bytes(2, "little")
+            t[38:40] = speed.to_bytes(2, "little")
+            t[40:42] = load.to_bytes(2, "little")
+            t[42] = volt
+            t[43] = temp
+            t[46] = moving
+        return bytes(t[address : address + length])
+
+    def write(self, address: int, data: bytes) -> int:
+        """Write registers; returns the error bits a bad write raises (range)."""
+        end = address + len(data)
+        if end > ax12.CONTROL_TABLE_SIZE or not data:
+            return ax12.ERR_RANGE
+        s = self.sim
+        t = self.table
+        # the present values (36-46) are read-only; writing them is ignored by the servo
+        for a, b in zip(range(address, end), data, strict=True):
+            if not (ax12.PRESENT_POSITION[0] <= a <= ax12.MOVING[0]) and a not in (0, 1, 2):
+                t[a] = b
+
+        def covers(reg: tuple[int, int]) -> bool:
+            return address <= reg[0] and reg[0] + reg[1] <= end
+
+        def word(a: int) -> int:
+            return t[a] | (t[a + 1] << 8)
+
+        err = 0
+        if covers(ax12.CW_ANGLE_LIMIT):
+            s.cw_limit = min(word(6), 1023)
+        if covers(ax12.CCW_ANGLE_LIMIT):
+            s.ccw_limit = min(word(8), 1023)
+        if covers(ax12.TORQUE_LIMIT):
+            s.torque_limit = min(word(34), 1023)
+        if covers(ax12.TORQUE_ENABLE):
+            s.torque_enabled = bool(t[24]) and s.torque_limit > 0
+        elif covers(ax12.TORQUE_LIMIT) and s.torque_limit > 0 and t[24]:
+            s.torque_enabled = True
+        goal = s.goal_position
+        speed = s.moving_speed
+        if covers(ax12.GOAL_POSITION):
+            goal = word(30)
+            if goal > 1023:
+                err |= ax12.ERR_RANGE
+            self.angle_error = not (s.cw_limit <= goal <= s.ccw_limit)
+            # writing a goal turns the torque on, as on the servo
+            s.torque_enabled = s.torque_limit > 0
+        if covers(ax12.MOVING_SPEED):
+            speed = word(32)
+            if speed > 1023:
+                err |= ax12.ERR_RANGE
+        if covers(ax12.GOAL_POSITION) or covers(ax12.MOVING_SPEED):
+            s.command(goal, speed)
+        return err
+
+
+class Ax12Emulator:
+    """A bus of emulated AX-12 servos on a pty; :attr:`port_name` is the serial port to open.
+
+    Args:
+        servos: the simulated servos, in bus order.
+        ids: their bus ids.
+        faults: faults to inject by themselves (random rates and scheduled events).
+    """
+
+    def __init__(
+        self,
+        servos: Sequence[SimServo],
+        ids: Sequence[int] = (1, 2, 3, 4),
+        faults: FaultPlan | None = None,
+        rt_priority: int = 0,
+    ) -> None:
+        self.rt_priority = rt_priority  # SCHED_FIFO priority of the answering thread; 0: none
+        self.servos = {sid: EmulatedServo(sid, s) for sid, s in zip(ids, servos, strict=True)}
+        self.faults = faults or FaultPlan()
+        self._rng = np.random.default_rng(self.faults.seed)
+        self._events = list(self.faults.events)
+        self.lock = threading.RLock()  # held while answering and while the world advances
+        self._consumed = threading.Condition(threading.Lock())
+        self.rx_bytes = 0  # bytes taken from the bus and fully handled
+        self.instructions = 0
+        self.replies = 0
+        self.dropped = 0
+        self.corrupted = 0
+        self.bad_instructions = 0  # instruction packets with a wrong checksum
+        self.unplugged = False
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._slave)  # no echo, no line discipline: bytes pass unchanged
+        self.port_name = os.ttyname(self._slave)
+        self._wake_r, self._wake_w = os.pipe()
+        self._stop = False
+        self._thread = threading.Thread(target=self._serve, name="ax12-emulator", daemon=True)
+        self._thread.start()
+
+    # -- control from the simulation --------------------------------------------------------
+
+    def inject(self, servo_id: int, kind: str, count: int = 1) -> None:
+        """Inject ``count`` faults of ``kind`` (see :data:`FAULT_KINDS`) into one servo.
+
+        ``drop``: the next ``count`` instructions to it get no reply; ``bad_checksum``: the
+        next ``count`` replies carry a wrong checksum; an error kind: the next ``count``
+        replies carry that error bit (overload and overheating also shut the torque down).
+        """
+        if kind not in FAULT_KINDS:
+            raise DeviceError(f"unknown fault {kind!r}; one of {', '.join(FAULT_KINDS)}")
+        if servo_id not in self.servos:
+            raise DeviceError(f"no emulated servo with id {servo_id}")
+        with self.lock:
+            p = self.servos[servo_id].pending
+            p[kind] = p.get(kind, 0) + int(count)
+
+    def tick(self, t_s: float) -> None:
+        """Simulated time is now ``t_s``: fire the scheduled faults that are due."""
+        while self._events and self._events[0][0] <= t_s:
+            _, sid, kind, count = self._events.pop(0)
+            log.info("emulator: injecting %d x %s into servo %d at %.2f s", count, kind, sid, t_s)
+            self.inject(sid, kind, count)
+        if self.faults.unplug_at_s is not None and t_s >= self.faults.unplug_at_s:
+            self.unplug()
+
+    def unplug(self) -> None:
+        """Pull the bus: the pty is hung up, reads and writes on the port fail from now on."""
+        if self.unplugged:
+            return
+        log.info("emulator: bus unplugged")
+        self.unplugged = True
+        self._shutdown()
+
+    def wait_consumed(self, n_bytes: int, timeout_s: float = 0.05) -> bool:
+        """Wait until the emulator has handled the first ``n_bytes`` written to the bus.
+
+        The simulation calls this before advancing the world, so commands written to the bus
+        act in the step they were sent, as on the in-process bus. False on timeout.
+        """
+        deadline = time.monotonic() + timeout_s
+        with self._consumed:
+            while self.rx_bytes < n_bytes and not self.unplugged:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._consumed.wait(left)
+        return True
+
+    def close(self) -> None:
+        """Stop the thread and close the pty."""
+        self._shutdown()
+        if self._slave >= 0:
+            os.close(self._slave)
+            self._slave = -1
+
+    def __enter__(self) -> Ax12Emulator:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _shutdown(self) -> None:
+        if self._stop:
+            return
+        self._stop = True
+        os.write(self._wake_w, b"x")
+        if threading.current_thread() is not self._thread:
+            self._thread.join(timeout=2.0)
+        os.close(self._master)
+        os.close(self._wake_r)
+        os.close(self._wake_w)
+        with self._consumed:
+            self._consumed.notify_all()
+
+    # -- the bus ----------------------------------------------------------------------------
+
+    def _serve(self) -> None:
+        if self.rt_priority > 0:
+            try:  # a servo answers in bounded time; so should its emulation
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
+            except (OSError, AttributeError):
+                log.warning("emulator: real-time priority not granted")
+        buf = bytearray()
+        master = self._master
+        while not self._stop:
+            try:
+                ready, _, _ = select.select([master, self._wake_r], [], [])
+            except (OSError, ValueError):
+                return
+            if self._stop or self._wake_r in ready:
+                return
+            try:
+                data = os.read(master, 4096)
+            except OSError:  # the port was closed by the driver: wait for it to reopen
+                time.sleep(0.001)
+                continue
+            buf += data
+            handled = self._handle_buffer(buf)
+            with self._consumed:
+                self.rx_bytes += handled
+                self._consumed.notify_all()
+
+    def _handle_buffer(self, buf: bytearray) -> int:
+        """Handle every whole packet in ``buf``; returns the bytes consumed (kept in order)."""
+        consumed = 0
+        while True:
+            start = buf.find(b"\xff\xff")
+            if start < 0:
+                keep = 1 if buf.endswith(b"\xff") else 0
+                consumed += len(buf) - keep
+                del buf[: len(buf) - keep]
+                return consumed
+            if start:
+                consumed += start
+                del buf[:start]
+            while len(buf) >= 3 and buf[2] == 0xFF:  # 0xFF 0xFF 0xFF ...: a longer preamble
+                consumed += 1
+                del buf[0]
+            if len(buf) < 4:
+                return consumed
+            length = buf[3]
+            total = length + 4
+            if length < 2:
+                consumed += 2
+                del buf[:2]
+                continue
+            if len(buf) < total:
+                return consumed
+            packet = bytes(buf[:total])
+            consumed += total
+            del buf[:total]
+            with self.lock:
+                self._handle(packet)
+
+    def _handle(self, packet: bytes) -> None:
+        sid, length, inst = packet[2], packet[3], packet[4]
+        params = packet[5 : 3 + length]
+        self.instructions += 1
+        ok = packet[-1] == checksum(packet[2:-1])
+        if sid == BROADCAST_ID:
+            if ok:
+                self._broadcast(inst, params)
+            else:
+                self.bad_instructions += 1
+            return
+        servo = self.servos.get(sid)
+        if servo is None:
+            return  # nobody with this id on the bus
+        if not ok:
+            self.bad_instructions += 1
+            self._reply(servo, ax12.ERR_CHECKSUM, b"", always=True)
+            return
+        if inst == INST_PING:
+            self._reply(servo, servo.error_bits(), b"", always=True)
+        elif inst == INST_READ and len(params) == 2:
+            data = servo.read(params[0], params[1])
+            if data is None:
+                self._reply(servo, servo.error_bits() | ax12.ERR_RANGE, b"", read=True)
+            else:
+                self._reply(servo, servo.error_bits(), data, read=True)
+        elif inst == INST_WRITE and len(params) >= 2:
+            err = servo.write(params[0], params[1:])
+            self._reply(servo, servo.error_bits() | err, b"")
+        elif inst == INST_REG_WRITE and len(params) >= 2:
+            servo.registered = bytes(params)
+            self._reply(servo, servo.error_bits(), b"")
+        elif inst == INST_ACTION:
+            self._action(servo)
+            self._reply(servo, servo.error_bits(), b"")
+        elif inst == INST_RESET:
+            servo.table[5] = DEFAULT_RETURN_DELAY
+            servo.table[16] = 2
+            self._reply(servo, servo.error_bits(), b"")
+        else:
+            self._reply(servo, servo.error_bits() | ax12.ERR_INSTRUCTION, b"")
+
+    def _broadcast(self, inst: int, params: bytes) -> None:
+        if inst == INST_SYNC_WRITE and len(params) >= 2:
+            address, n = params[0], params[1]
+            body = params[2:]
+            for i in range(0, len(body) - n, n + 1):
+                servo = self.servos.get(body[i])
+                if servo is not None:
+                    servo.write(address, body[i + 1 : i + 1 + n])
+        elif inst == INST_WRITE and len(params) >= 2:
+            for servo in self.servos.values():
+                servo.write(params[0], params[1:])
+        elif inst == INST_ACTION:
+            for servo in self.servos.values():
+                self._action(servo)
+
+    @staticmethod
+    def _action(servo: EmulatedServo) -> None:
+        if servo.registered is not None:
+            servo.write(servo.registered[0], servo.registered[1:])
+            servo.registered = None
+
+    def _reply(
+        self,
+        servo: EmulatedServo,
+        error: int,
+        params: bytes,
+        always: bool = False,
+        read: bool = False,
+    ) -> None:
+        level = servo.status_level
+        if not always and (level == 0 or (level == 1 and not read)):
+            return
+        p = servo.pending
+        if p.get("drop", 0) > 0:
+            p["drop"] -= 1
+            self.dropped += 1
+            return
+        if self.faults.drop_rate and self._rng.random() < self.faults.drop_rate:
+            self.dropped += 1
+            return
+        out = bytearray(status_packet(servo.servo_id, error & 0x7F, params))
+        corrupt = p.get("bad_checksum", 0) > 0
+        if corrupt:
+            p["bad_checksum"] -= 1
+        elif self.faults.checksum_rate and self._rng.random() < self.faults.checksum_rate:
+            corrupt = True
+        if corrupt:
+            out[-1] ^= 0x5A
+            self.corrupted += 1
+        delay = servo.return_delay_s
+        if delay > 0:
+            time.sleep(delay)
+        try:
+            os.write(self._master, out)
+        except OSError:
+            return
+        self.replies += 1
