@@ -40,8 +40,8 @@ class Horde:
 
     Every step costs O(n_active * G), independent of the number of features, and gives the
     same numbers (to rounding) as the dense algorithm (see :mod:`dynswitch.learn.lazy`).
-    Memory is n_features * (2G + 3) float64, mapped at construction: 115 MB for the paper's
-    coder with 4 GVFs, 199 MB with 8.
+    Memory is n_features * (2G + 4) float64, mapped at construction: 125 MB for the paper's
+    coder with 4 GVFs, 209 MB with 8.
 
     Attributes:
         config: the :class:`LearnerConfig`.

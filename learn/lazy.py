@@ -32,11 +32,16 @@ predictions w . x' then follow without a third visit: every feature of x' receiv
 ``c * e(t)``, so ``w . x' += c * sum_{x'} e(t)``, and that sum is the decayed trace sum of x'
 plus the increments of the features in both x and x' (found by a per-step stamp).
 
+A feature updated explicitly by the previous step (active in the last three observations)
+is exact already, which its second stamp tells: its first visit is then only a read.
+
 Memory layout, for G GVFs:
-    table:  (n_features, 2G + 3) float64, row i = [W[i, 0..G-1], Zs[i, 0..G-1], ehat[i],
-            epoch[i], stamp[i]]: a feature's weights are contiguous and one row is all a
-            step touches (epoch and stamp are stored as floats, exact below 2**53; an int
-            array beside the table was measured ten times slower in the compiled step).
+    table:  (n_features, 2G + 4) float64, row i = [W[i, 0..G-1], Zs[i, 0..G-1], ehat[i],
+            epoch[i], stamp[i], updated[i]]: the step that last found it in x', and the
+            step that last updated it explicitly. A feature's weights are contiguous and
+            one row is all a step touches (epoch and stamps are stored as floats, exact
+            below 2**53; an int array beside the table was measured ten times slower in
+            the compiled step).
     frame:  (G + 1,) float64, [D, Z[0..G-1]] of the current epoch.
     hist_z: (capacity, G) float64, final Z of closed epochs; hist_d: (capacity,), final D.
     counters: (4,) int64, [current epoch, steps in the epoch, has previous x, steps seen].
@@ -75,7 +80,7 @@ def new_state(n_features: int, n_gvfs: int, history_capacity: int = 64) -> dict:
     frame[0] = 1.0
     # written, not just allocated: the pages are mapped now, not at the first touch of a
     # feature during a real-time step (a page fault costs about a microsecond)
-    table = np.empty((n_features, 2 * n_gvfs + 3))
+    table = np.empty((n_features, 2 * n_gvfs + 4))
     table.fill(0.0)
     return {
         "table": table,
@@ -108,33 +113,35 @@ def settle_step(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_d
             i = x[n - n_next]
             if table[i, 2 * g + 2] == stamp:
                 continue  # also in x_next: settled already
-        ehat = table[i, 2 * g]
-        k = int(table[i, 2 * g + 1])
-        if k == m:
-            if ehat != 0.0:
-                for j in range(g):
-                    table[i, j] += ehat * (frame[1 + j] - table[i, g + j])
-        else:
-            if ehat != 0.0:
-                # rest of the epoch it was last settled in
-                for j in range(g):
-                    table[i, j] += ehat * (hist_z[k, j] - table[i, g + j])
-                e = ehat * hist_d[k]
-                # whole closed epochs in between, until the trace underflows to zero
-                q = k + 1
-                while q < m and e != 0.0:
+        # rows updated by the previous step after its global update are exact already
+        if table[i, 2 * g + 3] != stamp - 1.0:
+            ehat = table[i, 2 * g]
+            k = int(table[i, 2 * g + 1])
+            if k == m:
+                if ehat != 0.0:
                     for j in range(g):
-                        table[i, j] += e * hist_z[q, j]
-                    e *= hist_d[q]
-                    q += 1
-                # the current epoch so far (its scale started at 1, so ehat = e)
-                if e != 0.0:
+                        table[i, j] += ehat * (frame[1 + j] - table[i, g + j])
+            else:
+                if ehat != 0.0:
+                    # rest of the epoch it was last settled in
                     for j in range(g):
-                        table[i, j] += e * frame[1 + j]
-                table[i, 2 * g] = e
-            table[i, 2 * g + 1] = m
-        for j in range(g):
-            table[i, g + j] = frame[1 + j]
+                        table[i, j] += ehat * (hist_z[k, j] - table[i, g + j])
+                    e = ehat * hist_d[k]
+                    # whole closed epochs in between, until the trace underflows to zero
+                    q = k + 1
+                    while q < m and e != 0.0:
+                        for j in range(g):
+                            table[i, j] += e * hist_z[q, j]
+                        e *= hist_d[q]
+                        q += 1
+                    # the current epoch so far (its scale started at 1, so ehat = e)
+                    if e != 0.0:
+                        for j in range(g):
+                            table[i, j] += e * frame[1 + j]
+                    table[i, 2 * g] = e
+                table[i, 2 * g + 1] = m
+            for j in range(g):
+                table[i, g + j] = frame[1 + j]
         if n < n_next:
             table[i, 2 * g + 2] = stamp
             trace_sum += table[i, 2 * g]
@@ -198,6 +205,7 @@ def update_active(
             table[i, g + j] = frame[1 + j]
         table[i, 2 * g] = e / scale
         table[i, 2 * g + 1] = m
+        table[i, 2 * g + 3] = stamp
         if table[i, 2 * g + 2] == stamp:
             increment_sum += e - decay * e_before
             n_both += 1

@@ -10,7 +10,7 @@ Keys (G GVFs, n_active active features, k stored rows, m closed epochs):
     format_version  () int64            FORMAT_VERSION
     config_json     () str              LearnerConfig.to_json()
     touched         (k,) int64          stored feature indices, increasing
-    rows            (k, 2G + 3) float64 their table rows [W, Zs, ehat, epoch, stamp]
+    rows            (k, 2G + 4) float64 their table rows [W, Zs, ehat, epoch, 2 stamps]
     hist_z          (m, G) float64      final accumulator of each closed epoch
     hist_d          (m,) float64        final scale of each closed epoch
     frame           (G + 1,) float64    scale and accumulator of the current epoch
@@ -64,7 +64,7 @@ def _expected(config: LearnerConfig, k: int, m: int) -> dict[str, tuple[tuple[in
     return {
         "format_version": ((), "int64"),
         "touched": ((k,), "int64"),
-        "rows": ((k, 2 * g + 3), "float64"),
+        "rows": ((k, 2 * g + 4), "float64"),
         "hist_z": ((m, g), "float64"),
         "hist_d": ((m,), "float64"),
         "frame": ((g + 1,), "float64"),
