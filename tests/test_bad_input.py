@@ -266,3 +266,28 @@ def test_bad_files_through_every_command(tmp_path, content, message, short_trial
         last = r.output.strip().splitlines()[-1]
         assert last.startswith("Error: ") and ("Traceback" not in r.output), (args, r.output)
         assert message in last or "nothing to recover" in last, (args, last)
+
+
+@pytest.mark.parametrize("signum", [2, 15])  # SIGINT, SIGTERM
+def test_sigint_and_sigterm_finish_the_file(tmp_path, signum):
+    import signal
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "dynswitch.cli", "record", "--realtime", "--out", str(tmp_path)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    path = tmp_path / "trial-01.mcap"
+    deadline = time.monotonic() + 20
+    # wait until the recorder has written its first chunk, then signal it
+    while time.monotonic() < deadline and (not path.exists() or path.stat().st_size < 20_000):
+        time.sleep(0.05)
+    proc.send_signal(signal.Signals(signum))
+    out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 128 + signum, err
+    assert "finished" in err
+    res = scan(path)
+    assert res.complete and not res.damaged
+    tr = load(path)
+    assert tr.events[-1][2] == "trial_end" and tr.events[-1][4] == "stopped"
