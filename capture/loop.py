@@ -215,7 +215,11 @@ class RigLoop:
                 if np.any((raw < _LOW) | (raw > _HIGH)):
                     status |= STATUS_CLIPPED
                 valid = status & (STATUS_SERVO_FAULT | STATUS_EMG_GAP) == 0
-                if status & (STATUS_SERVO_FAULT | STATUS_EMG_GAP) or any(prev_err):
+                if (
+                    status & (STATUS_SERVO_FAULT | STATUS_EMG_GAP)
+                    or any(prev_err)
+                    or any(r.error_bits for r in readings)
+                ):
                     res.faults += self._record_faults(
                         step, log_ns, readings, prev_ok, prev_err, block.gap, block.first_index
                     )

@@ -1,0 +1,284 @@
+"""The AX-12 bus driver (Dynamixel SDK, Protocol 1.0) against the pty bus emulator."""
+
+from __future__ import annotations
+
+import os
+import select
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("dynamixel_sdk")
+
+from dynswitch.capture import ax12  # noqa: E402
+from dynswitch.capture.ax12_bus import Ax12Bus, BusConfig, BusDisconnected, latency_timer_ms  # noqa: E402
+from dynswitch.capture.ax12_emulator import (  # noqa: E402
+    Ax12Emulator,
+    FaultPlan,
+    checksum,
+    status_packet,
+)
+from dynswitch.capture.servo_model import ServoParams, SimServo  # noqa: E402
+from dynswitch.schemas.errors import DeviceError  # noqa: E402
+
+LIMITS = ((256, 768), (300, 720), (300, 720), (350, 650))
+
+
+def quiet_servos() -> list[SimServo]:
+    """Four simulated servos without sensor noise, so every register has a known value."""
+    rng = np.random.default_rng(0)
+    out = []
+    for i, (cw, ccw) in enumerate(LIMITS):
+        p = ServoParams(i + 1, cw, ccw, position_noise=0.0, speed_noise=0.0, load_noise=0.0)
+        s = SimServo(p, 400.0 + 50 * i, 30.0 + i, rng)
+        s.cw_limit, s.ccw_limit = 0, 1023  # the EEPROM as shipped: start() must set them
+        out.append(s)
+    return out
+
+
+@pytest.fixture
+def rig():
+    servos = quiet_servos()
+    emu = Ax12Emulator(servos)
+    bus = Ax12Bus(BusConfig(emu.port_name, limits=LIMITS, latency_timer_ms=0))
+    yield servos, emu, bus
+    bus.stop()
+    emu.close()
+
+
+def test_identify_finds_four_ax12s(rig):
+    _, _, bus = rig
+    infos = bus.identify()
+    assert [i.servo_id for i in infos] == [1, 2, 3, 4]
+    assert all(i.found and i.is_ax12 and i.model_number == 12 for i in infos)
+    assert all(i.return_delay_us == 500 for i in infos)
+
+
+def test_start_sets_limits_holds_the_pose_and_enables_torque(rig):
+    servos, emu, bus = rig
+    for s in servos:
+        s.torque_enabled = False
+    bus.start()
+    for s, (cw, ccw) in zip(servos, LIMITS, strict=True):
+        assert (s.cw_limit, s.ccw_limit) == (cw, ccw)
+        assert s.torque_enabled
+        assert s.goal_position == round(s.position)  # no jump when the torque comes on
+        assert s.moving_speed == bus.config.start_speed
+    # the EEPROM limits are written only when they differ
+    before = emu.instructions
+    bus.stop()
+    bus2 = Ax12Bus(BusConfig(emu.port_name, limits=LIMITS, latency_timer_ms=0))
+    bus2.start()
+    writes_second = emu.instructions - before
+    bus2.stop()
+    assert writes_second < 40
+
+
+def test_read_returns_the_registers_and_command_moves_the_servos(rig):
+    servos, emu, bus = rig
+    bus.start()
+    bus.command([700, 310, 600, 400], [200, 100, 50, 300])
+    assert emu.wait_consumed(bus.bytes_sent)
+    assert [(s.goal_position, s.moving_speed) for s in servos] == [
+        (700, 200),
+        (310, 100),
+        (600, 50),
+        (400, 300),
+    ]
+    for _ in range(10):
+        for s in servos:
+            s.step(0.02, 24.0)
+    readings = bus.read()
+    for r, s in zip(readings, servos, strict=True):
+        assert r.ok and r.retries == 0 and r.error_bits == 0
+        assert r.present_position == round(s.position)
+        assert ax12.decode_signed(r.present_speed) == round(
+            s.velocity / (ax12.RPM_PER_SPEED_UNIT * 6.0 / ax12.DEG_PER_UNIT)
+        )
+        assert r.present_voltage == 120 and r.present_temperature == round(s.temperature_c)
+        assert r.moving == s.moving
+    assert readings[0].moving and readings[0].goal_position == 700
+    assert bus.status() == {
+        "errors": 0,
+        "retries": 0,
+        "timeouts": 0,
+        "checksum_errors": 0,
+        "servo_errors": 0,
+        "connected": 1,
+    }
+
+
+def test_dropped_and_corrupt_replies_are_retried_within_the_step(rig):
+    servos, emu, bus = rig
+    bus.start()
+    emu.inject(2, "drop", 1)
+    emu.inject(3, "bad_checksum", 1)
+    t = time.monotonic()
+    r = bus.read()
+    took = time.monotonic() - t
+    assert all(x.ok for x in r)
+    assert (r[1].retries, r[2].retries) == (1, 1)
+    st = bus.status()
+    assert st["timeouts"] == 1 and st["checksum_errors"] == 1 and st["retries"] == 2
+    assert st["errors"] == 0
+    assert took < bus.config.io_budget_s + 0.005
+
+
+def test_a_servo_that_stays_silent_is_reported_with_its_last_values(rig):
+    servos, emu, bus = rig
+    bus.start()
+    good = bus.read()
+    emu.inject(4, "drop", 100)
+    t = time.monotonic()
+    r = bus.read()
+    assert time.monotonic() - t < bus.config.io_budget_s + 0.006  # the budget holds
+    assert not r[3].ok and r[3].present_position == good[3].present_position
+    assert all(x.ok for x in r[:3])
+    assert bus.status()["errors"] == 1
+
+
+def test_status_error_bits_are_reported_and_an_overload_is_rearmed(rig):
+    servos, emu, bus = rig
+    bus.start()
+    emu.inject(4, "overload", 1)
+    emu.inject(1, "voltage", 1)
+    r = bus.read()
+    assert r[3].ok and r[3].error_bits == ax12.ERR_OVERLOAD
+    assert r[0].error_bits == ax12.ERR_INPUT_VOLTAGE
+    assert servos[3].torque_enabled and servos[3].torque_limit == 1023  # re-armed
+    assert bus.recoveries == 1
+    assert bus.status()["servo_errors"] == 2
+    assert bus.read()[3].error_bits == 0
+
+
+def test_real_error_conditions_come_from_the_servo_state(rig):
+    servos, emu, bus = rig
+    bus.start()
+    servos[2].temperature_c = 75.0  # over the 70 C limit: overheating, alarm shutdown
+    servos[1].voltage_v = 5.0  # under the 6 V limit
+    r = bus.read()
+    assert r[2].error_bits & ax12.ERR_OVERHEATING and not servos[2].torque_enabled
+    assert r[1].error_bits & ax12.ERR_INPUT_VOLTAGE
+
+
+def test_unplugging_raises_disconnected_and_stop_does_not(rig):
+    _, emu, bus = rig
+    bus.start()
+    emu.unplug()
+    with pytest.raises(BusDisconnected):
+        bus.read()
+    assert bus.status()["connected"] == 0
+    bus.stop()  # never raises
+
+
+def test_missing_servo_and_missing_port_are_one_line_errors():
+    servos = quiet_servos()
+    with Ax12Emulator(servos[:3], ids=(1, 2, 3)) as emu:
+        bus = Ax12Bus(BusConfig(emu.port_name, limits=LIMITS, latency_timer_ms=0))
+        with pytest.raises(DeviceError, match=r"servo\(s\) 4 did not answer"):
+            bus.start()
+        bus.stop()
+    with pytest.raises(DeviceError, match="cannot open servo bus"):
+        Ax12Bus(BusConfig("/dev/ttyUSB-none", limits=LIMITS)).open()
+
+
+def test_latency_timer_above_1ms_is_warned_about(tmp_path):
+    servos = quiet_servos()
+    with Ax12Emulator(servos) as emu:
+        link = tmp_path / "ttyUSB0"
+        link.symlink_to(emu.port_name)
+        dev = tmp_path / "sys" / "bus" / "usb-serial" / "devices" / os.path.basename(emu.port_name)
+        dev.mkdir(parents=True)
+        (dev / "latency_timer").write_text("16\n")
+        assert latency_timer_ms(str(link), str(tmp_path / "sys")) == 16
+        bus = Ax12Bus(BusConfig(str(link), limits=LIMITS, sysfs=str(tmp_path / "sys")))
+        bus.open()
+        assert any("latency timer is 16 ms" in w for w in bus.warnings)
+        bus.close()
+        (dev / "latency_timer").write_text("1\n")
+        bus = Ax12Bus(BusConfig(str(link), limits=LIMITS, sysfs=str(tmp_path / "sys")))
+        bus.open()
+        assert bus.warnings == []
+        bus.close()
+    assert latency_timer_ms("/dev/null", str(tmp_path / "sys")) is None
+
+
+# -- the emulator's protocol, byte by byte ----------------------------------------------
+
+
+def _transact(fd: int, packet: bytes, timeout_s: float = 0.5) -> bytes:
+    os.write(fd, packet)
+    out = b""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        r, _, _ = select.select([fd], [], [], max(end - time.monotonic(), 0))
+        if not r:
+            break
+        out += os.read(fd, 256)
+        if len(out) >= 6 and len(out) >= out[3] + 4:
+            break
+    return out
+
+
+def _instruction(sid: int, inst: int, params: bytes = b"") -> bytes:
+    body = bytes((sid, len(params) + 2, inst)) + params
+    return b"\xff\xff" + body + bytes((checksum(body),))
+
+
+@pytest.fixture
+def raw():
+    import tty
+
+    servos = quiet_servos()
+    emu = Ax12Emulator(servos)
+    fd = os.open(emu.port_name, os.O_RDWR | os.O_NOCTTY)
+    tty.setraw(fd)
+    yield servos, emu, fd
+    os.close(fd)
+    emu.close()
+
+
+def test_emulator_speaks_protocol_1(raw):
+    servos, emu, fd = raw
+    assert _transact(fd, _instruction(1, 0x01)) == status_packet(1, 0)
+    # READ model number: 12, little endian
+    assert _transact(fd, _instruction(2, 0x02, bytes((0, 2)))) == status_packet(2, 0, b"\x0c\x00")
+    # a wrong checksum is answered with the checksum error bit
+    bad = bytearray(_instruction(3, 0x01))
+    bad[-1] ^= 0xFF
+    assert _transact(fd, bytes(bad)) == status_packet(3, ax12.ERR_CHECKSUM)
+    # an unknown instruction, with the instruction error bit
+    assert _transact(fd, _instruction(3, 0x42)) == status_packet(3, ax12.ERR_INSTRUCTION)
+    # a goal outside the angle limits raises the angle limit error
+    servos[0].cw_limit, servos[0].ccw_limit = 256, 768
+    reply = _transact(fd, _instruction(1, 0x03, bytes((30, 0xE8, 0x03))))  # goal 1000
+    assert reply == status_packet(1, ax12.ERR_ANGLE_LIMIT)
+    # nobody answers for an absent id, nor for broadcast
+    assert _transact(fd, _instruction(9, 0x01), 0.05) == b""
+    # SYNC_WRITE goal/speed to two servos, no reply
+    sync = bytes((30, 4, 1, 0x00, 0x02, 0x64, 0x00, 2, 0x10, 0x01, 0x32, 0x00))
+    assert _transact(fd, _instruction(0xFE, 0x83, sync), 0.05) == b""
+    assert (servos[0].goal_position, servos[0].moving_speed) == (512, 100)
+    assert (servos[1].goal_position, servos[1].moving_speed) == (272, 50)
+
+
+def test_emulator_honours_return_delay_and_status_return_level(raw):
+    _, _, fd = raw
+    t = time.monotonic()
+    _transact(fd, _instruction(1, 0x01))
+    slow = time.monotonic() - t
+    assert slow >= 0.0005  # factory return delay: 250 x 2 us
+    # status return level 1: reads answer, writes do not (from this write on)
+    assert _transact(fd, _instruction(1, 0x03, bytes((16, 1))), 0.05) == b""
+    assert _transact(fd, _instruction(1, 0x03, bytes((25, 1))), 0.05) == b""
+    assert _transact(fd, _instruction(1, 0x02, bytes((25, 1)))) == status_packet(1, 0, b"\x01")
+
+
+def test_fault_plan_is_parsed_and_refused_with_reasons():
+    p = FaultPlan.parse("drop=0.01,checksum=0.02,overload@10:4:2,drop@5:2,unplug@30")
+    assert p.drop_rate == 0.01 and p.checksum_rate == 0.02 and p.unplug_at_s == 30.0
+    assert p.events == ((5.0, 2, "drop", 1), (10.0, 4, "overload", 2))
+    for bad in ("fire@3", "drop=2", "overload", "unplug@soon"):
+        with pytest.raises(DeviceError):
+            FaultPlan.parse(bad)
