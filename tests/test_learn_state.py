@@ -89,3 +89,14 @@ def test_mismatches_raise_one_line_errors(tmp_path):
         Horde.load(tmp_path / "junk.npz")
     with pytest.raises(LearnError, match="cannot read"):
         Horde.load(tmp_path / "missing.npz")
+
+
+def test_copy_is_independent_and_continues_identically():
+    S, R = rig_like_stream(2000, seed=4)
+    horde = Horde(LearnerConfig(tiles=SMALL_TILES))
+    horde.run(S[:1000], R[:1000])
+    twin = horde.copy()
+    np.testing.assert_array_equal(twin.run(S[1000:], R[1000:]), horde.run(S[1000:], R[1000:]))
+    weights = twin.weights
+    horde.run(S[:500], R[:500])
+    np.testing.assert_array_equal(twin.weights, weights)
