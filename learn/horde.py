@@ -137,14 +137,18 @@ class Horde:
         if not (s.flags.c_contiguous and cumulants.flags.c_contiguous):
             s, cumulants = np.ascontiguousarray(s), np.ascontiguousarray(cumulants)
         status = self._step_kernel(s, cumulants, bool(learn), *self._step_args)
+        if status:
+            self._retry_step(status, s, cumulants, bool(learn))
+        return self._state["p"].copy()
+
+    def _retry_step(self, status: int, s: np.ndarray, r: np.ndarray, learn: bool) -> None:
         while status == lazy.NEED_HISTORY:
             self._grow_history()
-            status = self._step_kernel(s, cumulants, bool(learn), *self._step_args)
+            status = self._step_kernel(s, r, learn, *self._step_args)
         if status == lazy.BAD_OBSERVATION:
             raise LearnError("observation holds NaN in a tile-coded column")
         if status == lazy.BAD_CUMULANT:
             raise LearnError("cumulants must be finite")
-        return self._state["p"].copy()
 
     def run(self, S: np.ndarray, cumulants: np.ndarray, learn: bool = True) -> np.ndarray:
         """Learn over a whole trial in one compiled call, continuing from the current state.
