@@ -65,6 +65,30 @@ def _stop_on_signals(event: Any) -> Any:
             sys.exit(128 + caught[0])
 
 
+_rerun_opt = click.option(
+    "--rerun",
+    "rerun_mode",
+    metavar="MODE",
+    default=None,
+    help="Stream every trial to rerun while running: 'spawn' (start a viewer), "
+    "'serve[:HOST:PORT]' (a gRPC server, 127.0.0.1:9876 unless given; connect with "
+    "`rerun rerun+http://HOST:PORT/proxy`) or 'save:PATH.rrd' (a second trial goes to "
+    "PATH-2.rrd, ...).",
+)
+
+
+def _live_view(mode: str | None, gamma: float | None = None, force: bool = False) -> Any:
+    """A LiveView for ``--rerun MODE`` (a context manager), or a null context."""
+    if mode is None:
+        return contextlib.nullcontext(None)
+    from .analysis.views import LiveView
+
+    live = LiveView(mode, gamma=gamma, force=force)
+    if live.sink.kind == "serve":
+        click.echo(f"rerun: serving at {live.sink.url}", err=True)
+    return live
+
+
 def _order_option(value: str) -> tuple[str, ...]:
     from .schemas.catalogue import JOINTS, parse_order
 
@@ -74,13 +98,227 @@ def _order_option(value: str) -> tuple[str, ...]:
         raise click.BadParameter(str(e)) from None
 
 
+def _rig_options(f: Any) -> Any:
+    """The options of `record` that choose and drive a rig other than the default
+    simulation: devices, switching, the online learner and the user's feedback."""
+    opts = [
+        click.option(
+            "--servo-port",
+            default=None,
+            metavar="PORT",
+            help="Servo bus: 'emulated' (the simulated servos behind a Protocol 1.0 emulator "
+            "on a pty, driven by the real bus driver) or a serial device, e.g. /dev/ttyUSB0.",
+        ),
+        click.option(
+            "--emg",
+            default="sim",
+            show_default=True,
+            metavar="SOURCE",
+            help="EMG source: 'sim', 'nidaq:Dev1/ai0:2' (NI-DAQmx channels extensor, flexor, "
+            "switch) or 'lsl:NAME' (a Lab Streaming Layer stream).",
+        ),
+        click.option(
+            "--force-sensor",
+            default=None,
+            metavar="SENSOR",
+            help="Grip-force sensor: 'sim', 'nidaq:Dev1/ai3' (a channel of the EMG DAQ task) "
+            "or 'none' (default: sim on the simulated rig, none on the MTT rig).",
+        ),
+        click.option(
+            "--switching",
+            type=click.Choice(["fixed", "adaptive"]),
+            default="fixed",
+            show_default=True,
+            help="'fixed' walks --order; 'adaptive' offers joints in the order the online "
+            "learner predicts, recomputed at the end of each movement.",
+        ),
+        click.option(
+            "--learn/--no-learn",
+            default=None,
+            help="Run the GVF learner online and record /learn/predictions "
+            "(default: on with --switching adaptive).",
+        ),
+        click.option(
+            "--learner-state",
+            "state_in",
+            type=click.Path(exists=True, dir_okay=False, path_type=Path),
+            default=None,
+            help="Start the online learner from a saved state (.npz).",
+        ),
+        click.option(
+            "--save-state",
+            "state_out",
+            type=click.Path(dir_okay=False, path_type=Path),
+            default=None,
+            help="Where the learner's state is saved at the end (default: OUT/learner.npz).",
+        ),
+        click.option(
+            "--servo-faults",
+            default="",
+            metavar="SPEC",
+            help="Faults the emulated bus injects, e.g. 'drop=0.01,checksum=0.005,"
+            "overload@10:4,drop@20:2:50,unplug@30' (KIND@SECONDS[:ID[:COUNT]]).",
+        ),
+        click.option(
+            "--rt-priority",
+            type=click.IntRange(0, 99),
+            default=0,
+            show_default=True,
+            help="SCHED_FIFO priority of the 50 Hz loop at real time (needs privileges).",
+        ),
+        click.option(
+            "--status/--no-status",
+            default=None,
+            help="Show the selected joint and the next ones on a status line "
+            "(default: at real time).",
+        ),
+        click.option("--chime", is_flag=True, help="Ring the terminal bell at every switch."),
+    ]
+    for opt in reversed(opts):
+        f = opt(f)
+    return f
+
+
+def _on_rig(rig: str, o: dict[str, Any]) -> bool:
+    """Whether `record` needs the rig path (anything beyond the default simulation)."""
+    return (
+        rig != "sim"
+        or o["servo_port"] is not None
+        or o["emg"] != "sim"
+        or o["force_sensor"] not in (None, "sim")
+        or o["switching"] != "fixed"
+        or bool(o["learn"])
+        or o["state_in"] is not None
+        or bool(o["servo_faults"])
+        or bool(o["status"])
+        or o["chime"]
+    )
+
+
+class _StatusLine:
+    """The user's display on the terminal: the selected joint and the ones after it."""
+
+    def __init__(self, enabled: bool, chime: bool) -> None:
+        self.enabled = enabled
+        self.chime = chime
+        self.shown = False
+
+    def show(self, selected: int, in_force: tuple[int, ...], switched: bool) -> None:
+        from .schemas.catalogue import JOINTS
+
+        if not self.enabled:
+            return
+        nxt = " > ".join(JOINTS[j] for j in in_force[1:])
+        bell = "\a" if self.chime and switched else ""
+        click.echo(f"\r{bell}selected: {JOINTS[selected]:<8}  next: {nxt:<32}", nl=False, err=True)
+        self.shown = True
+
+    def close(self) -> None:
+        if self.shown:
+            click.echo("", err=True)
+
+
+def _record_on_rig(
+    rig: str,
+    trials: int,
+    first_trial: int,
+    seed: int,
+    out_dir: Path,
+    order_t: tuple[str, ...],
+    realtime: bool,
+    duration_s: float | None,
+    subject: str,
+    session_name: str,
+    force: bool,
+    o: dict[str, Any],
+) -> None:
+    from .capture.config import RecordConfig
+    from .capture.rig import RigConfig, record_trials
+    from .capture.session import STOP
+    from .learn import Horde, LearnError
+
+    if rig == "mtt":
+        realtime = True
+    learn = o["learn"] if o["learn"] is not None else o["switching"] == "adaptive"
+    if o["switching"] == "adaptive" and not learn:
+        raise click.UsageError("--switching adaptive needs the online learner (drop --no-learn)")
+    force_sensor = o["force_sensor"] or ("sim" if rig == "sim" else "none")
+    rig_cfg = RigConfig(
+        servo_port=o["servo_port"],
+        emg=o["emg"],
+        force=force_sensor,
+        servo_faults=o["servo_faults"],
+        rt_priority=o["rt_priority"],
+    )
+    configs = [
+        RecordConfig(
+            rig=rig,
+            seed=seed,
+            trial=first_trial + i,
+            subject=subject,
+            session=session_name,
+            duration_s=duration_s,
+            order=order_t,
+            realtime=realtime,
+            switching=o["switching"],
+        )
+        for i in range(trials)
+    ]
+    learner = None
+    save = o["state_out"] or out_dir / "learner.npz"
+    if learn:
+        if save.exists() and not force:
+            raise click.ClickException(f"{save} exists; use --force to overwrite it")
+        try:
+            learner = Horde.load(o["state_in"]) if o["state_in"] is not None else Horde()
+        except LearnError as e:
+            raise click.ClickException(str(e)) from None
+    status = _StatusLine(o["status"] if o["status"] is not None else realtime, o["chime"])
+    done: list[tuple[str, Any]] = []
+    try:
+        with _stop_on_signals(STOP):
+            record_trials(
+                configs,
+                rig_cfg,
+                out_dir,
+                force=force,
+                learner=learner,
+                on_trial=lambda p, r: done.append((p, r)),
+                on_display=status.show,
+            )
+    finally:
+        status.close()
+        if learner is not None and learner.n_steps:
+            learner.save(save)
+    for path, res in done:
+        line = (
+            f"{path}: {res.steps} steps ({res.steps / 50:.1f} s), {res.balls} balls, "
+            f"{res.presses} switch presses, {res.faults} faults, {res.reason}"
+        )
+        if realtime and res.lateness_ns:
+            import numpy as np
+
+            late = np.asarray(res.lateness_ns) / 1e6
+            line += (
+                f"; lateness p50 {np.percentile(late, 50):.3f} ms, "
+                f"p99 {np.percentile(late, 99):.3f} ms, {res.overruns} overruns"
+            )
+        click.echo(line)
+    if learner is not None and learner.n_steps:
+        click.echo(f"learner state: {save} ({learner.n_steps} steps)")
+    failed = [r for _, r in done if r.device_error]
+    if failed:
+        raise click.ClickException(f"recording ended by a device failure: {failed[0].device_error}")
+
+
 @main.command()
 @click.option(
     "--rig",
-    type=click.Choice(["sim"]),
+    type=click.Choice(["sim", "mtt"]),
     default="sim",
     show_default=True,
-    help="Which rig to record from: 'sim' is the simulated MTT arm, task and user.",
+    help="Which rig to record from: 'sim' is the simulated MTT arm, task and user; 'mtt' "
+    "the real arm (needs --servo-port, --emg, --force-sensor; runs in real time).",
 )
 @click.option(
     "--trials",
@@ -134,6 +372,8 @@ def _order_option(value: str) -> tuple[str, ...]:
     default=None,
     help="Trials recorded in parallel (default: one per core; 1 with --realtime).",
 )
+@_rerun_opt
+@_rig_options
 @click.option("--force", is_flag=True, help="Overwrite existing recordings.")
 def record(
     rig: str,
@@ -147,7 +387,9 @@ def record(
     subject: str,
     session_name: str,
     jobs: int | None,
+    rerun_mode: str | None,
     force: bool,
+    **rig_opts: Any,
 ) -> None:
     """Record trials to OUT/trial-NN.mcap (one MCAP file per trial).
 
@@ -159,6 +401,22 @@ def record(
     from .capture.session import STOP, record_sim_trials
 
     order_t = _order_option(order)
+    if _on_rig(rig, rig_opts):
+        _record_on_rig(
+            rig,
+            trials,
+            first_trial,
+            seed,
+            out_dir,
+            order_t,
+            realtime,
+            duration_s,
+            subject,
+            session_name,
+            force,
+            rig_opts,
+        )
+        return
     configs = [
         RecordConfig(
             rig=rig,
@@ -182,8 +440,15 @@ def record(
             done.append((path, res))
             bar.update(1)
 
-        with _stop_on_signals(STOP):
-            record_sim_trials(configs, out_dir, force=force, jobs=jobs, on_trial=on_trial)
+        with _stop_on_signals(STOP), _live_view(rerun_mode, force=force) as live:
+            record_sim_trials(
+                configs,
+                out_dir,
+                force=force,
+                jobs=jobs,
+                on_trial=on_trial,
+                observer=None if live is None else live.on_message,
+            )
     for path, res in done:
         click.echo(
             f"{path}: {res.steps} steps ({res.steps / 50:.1f} s), {res.balls} balls, "
@@ -290,6 +555,7 @@ _decay_opt = click.option(
     default=None,
     help="Save the learner state (.npz) at the end.",
 )
+@_rerun_opt
 @click.option("--force", is_flag=True, help="Overwrite existing outputs.")
 def replay(
     files: tuple[Path, ...],
@@ -302,6 +568,7 @@ def replay(
     end_s: float | None,
     state_in: Path | None,
     state_out: Path | None,
+    rerun_mode: str | None,
     force: bool,
 ) -> None:
     """Run the GVF learner over recordings (in order) and write /learn/predictions.
@@ -325,11 +592,15 @@ def replay(
     try:
         initial = Horde.load(state_in) if state_in is not None else None
         total = passes * len(sources)
-        with click.progressbar(length=total, label="replaying", file=sys.stderr) as bar:
+        effective = cfg if initial is None else initial.config
+        with (
+            _live_view(rerun_mode, gamma=effective.gamma, force=force) as live,
+            click.progressbar(length=total, label="replaying", file=sys.stderr) as bar,
+        ):
             horde = replay_predictions(
                 sources,
                 out,
-                cfg if initial is None else initial.config,
+                effective,
                 passes=passes,
                 force=force,
                 rate=rate,
@@ -337,12 +608,124 @@ def replay(
                 end_s=end_s,
                 initial=initial,
                 on_trial=lambda name, p: bar.update(1),
+                on_step=None if live is None else live.on_step,
             )
         if state_out is not None:
             horde.save(state_out)
     except LearnError as e:
         raise click.ClickException(str(e)) from None
     click.echo(f"{out}: predictions for {len(sources)} recordings, pass {passes} of {passes}")
+
+
+@main.command()
+@click.argument("recording", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument(
+    "predictions",
+    required=False,
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+)
+@click.option(
+    "--save",
+    "save_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Write the view to this .rrd (the default, beside RECORDING as NAME.rrd).",
+)
+@click.option("--spawn", is_flag=True, help="Start a rerun viewer and send the view to it.")
+@click.option(
+    "--serve",
+    is_flag=True,
+    help="Serve the view over gRPC until interrupted (Ctrl-C); open it with `rerun URL`.",
+)
+@click.option(
+    "--host",
+    default="127.0.0.1",
+    show_default=True,
+    help="Address --serve binds to (0.0.0.0 for every interface).",
+)
+@click.option(
+    "--port",
+    type=click.IntRange(1, 65535),
+    default=9876,
+    show_default=True,
+    help="Port of the viewer (--spawn) or the server (--serve).",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print what was sent as JSON.")
+@click.option("--force", is_flag=True, help="Overwrite an existing .rrd.")
+def view(
+    recording: Path,
+    predictions: Path | None,
+    save_path: Path | None,
+    spawn: bool,
+    serve: bool,
+    host: str,
+    port: int,
+    as_json: bool,
+    force: bool,
+) -> None:
+    """Build a rerun recording of a trial, with a layout to open it in.
+
+    Per joint, the time-normalised prediction p(1-gamma) over the joint's activity with the
+    decision points marked (the paper's Fig. 5); the selected joint and the switching orders
+    over time; switch presses, decisions and task events as a log; raw 2 kHz EMG and MAV per
+    channel; servo position, velocity, load, temperature and voltage; grip force. Timelines
+    `time` (since the trial's first step) and `step`.
+
+    PREDICTIONS is a file from `dynswitch replay`; without it, predictions recorded on the
+    rig are used if the recording has them.
+
+    \b
+    Examples:
+      dynswitch view data/trial-01.mcap predictions.mcap          # writes data/trial-01.rrd
+      dynswitch view data/trial-01.mcap --spawn
+    """
+    from .analysis.views import Sink, view_files
+
+    if sum((save_path is not None, spawn, serve)) > 1:
+        raise click.UsageError("give one of --save, --spawn and --serve")
+    if spawn:
+        sink = Sink("spawn", port=port)
+    elif serve:
+        sink = Sink("serve", host=host, port=port)
+    else:
+        sink = Sink("save", path=save_path or recording.with_suffix(".rrd"))
+    with click.progressbar(length=2, label="building view", file=sys.stderr) as bar:
+        res = view_files(
+            recording, predictions, sink, force=force, on_stage=lambda stage: bar.update(1)
+        )
+    where = str(res.path) if res.path is not None else res.url or "viewer"
+    if as_json:
+        out = {
+            "trial": res.trial,
+            "steps": res.steps,
+            "emg_samples": res.emg_samples,
+            "decisions": res.decisions,
+            "predictions": res.predictions,
+            "output": where,
+        }
+        click.echo(json.dumps(out, sort_keys=True))
+    else:
+        pred = "no predictions"
+        if res.predictions:
+            pred = f"predictions from {(predictions or recording).name}"
+        click.echo(
+            f"{where}: {res.trial}, {res.steps} steps ({res.steps / 50:.1f} s), "
+            f"{res.emg_samples} EMG samples per channel, {res.decisions} decision points, {pred}"
+        )
+    if serve:
+        click.echo(f"serving; open it with `rerun {res.url}`; Ctrl-C stops", err=True)
+        try:
+            _wait_forever()
+        except KeyboardInterrupt:
+            pass
+    res.close()
+
+
+def _wait_forever() -> None:
+    """Block until interrupted (a served view lives as long as this process)."""
+    import threading
+
+    threading.Event().wait()
 
 
 @main.command()
@@ -586,6 +969,133 @@ def _format_info(d: dict[str, Any]) -> str:
     if d["damaged"]:
         lines.append("  DAMAGED    " + "; ".join(d["problems"]))
         lines.append(f"             run `dynswitch recover {d['path']} FIXED.mcap`")
+    return "\n".join(lines)
+
+
+@main.group()
+def rig() -> None:
+    """Set up a rig: find its servos and EMG before recording from it."""
+
+
+@rig.command("check")
+@click.option(
+    "--servo-port",
+    default=None,
+    metavar="PORT",
+    help="Serial device of the servo bus (or 'emulated' to try the command out).",
+)
+@click.option(
+    "--emg",
+    default=None,
+    metavar="SOURCE",
+    help="EMG source to read: 'nidaq:Dev1/ai0:2', 'lsl:NAME' or 'sim'.",
+)
+@click.option(
+    "--force-sensor",
+    default="none",
+    show_default=True,
+    metavar="SENSOR",
+    help="Grip-force channel read with the EMG, e.g. 'nidaq:Dev1/ai3'.",
+)
+@click.option(
+    "--seconds",
+    type=click.FloatRange(0.1, 60.0),
+    default=3.0,
+    show_default=True,
+    help="How long to read the EMG.",
+)
+@click.option(
+    "--ids",
+    default="1,2,3,4",
+    show_default=True,
+    help="Servo ids (shoulder, elbow, wrist, hand).",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object for scripts.")
+def rig_check(
+    servo_port: str | None,
+    emg: str | None,
+    force_sensor: str,
+    seconds: float,
+    ids: str,
+    as_json: bool,
+) -> None:
+    """Ping the servos and read the EMG for a few seconds, printing what is found.
+
+    The servos' torque is not touched. Exits non-zero when something is missing.
+
+    \b
+    Example:
+      dynswitch rig check --servo-port /dev/ttyUSB0 --emg nidaq:Dev1/ai0:2
+    """
+    from .capture.rig_check import check_emg, check_servos
+
+    if servo_port is None and emg is None:
+        raise click.UsageError("give --servo-port, --emg or both")
+    try:
+        id_t = tuple(int(i) for i in ids.split(","))
+    except ValueError:
+        raise click.BadParameter("comma-separated integers", param_hint="--ids") from None
+    out: dict[str, Any] = {}
+    ok = True
+    if servo_port is not None:
+        sc = check_servos(servo_port, id_t)
+        out["servos"] = sc.to_dict()
+        ok = ok and sc.ok
+    if emg is not None:
+        ec = check_emg(emg, seconds, force_sensor)
+        out["emg"] = ec.to_dict()
+        ok = ok and ec.contiguous and ec.gaps == 0
+    out["ok"] = ok
+    if as_json:
+        click.echo(json.dumps(out, indent=2, sort_keys=True))
+    else:
+        click.echo(_format_rig_check(out))
+    if not ok:
+        sys.exit(1)
+
+
+def _format_rig_check(out: dict[str, Any]) -> str:
+    lines = []
+    if "servos" in out:
+        sv = out["servos"]
+        lines.append(f"servo bus {sv['port']}")
+        for s in sv["servos"]:
+            head = f"  id {s['servo_id']} ({s['joint']})"
+            if not s["found"]:
+                lines.append(f"{head}: not found ({s['problem'] or 'no reply'})")
+                continue
+            st = s["state"]
+            state = (
+                "no state read"
+                if st is None
+                else f"{st['position_deg']:+.1f} deg, {st['voltage_v']:.1f} V, "
+                f"{st['temperature_c']} C, load {st['load_fraction']:+.2f}"
+            )
+            lines.append(
+                f"{head}: model {s['model_number']} firmware {s['firmware']}, "
+                f"limits {s['cw_limit']}-{s['ccw_limit']}, return delay "
+                f"{s['return_delay_us']} us; {state}"
+                + (f"; ERROR {s['errors']}" if s["errors"] else "")
+                + (f"; {s['problem']}" if s["problem"] else "")
+            )
+        lines += [f"  warning: {w}" for w in sv["warnings"]]
+    if "emg" in out:
+        e = out["emg"]
+        rate = f", measured {e['measured_rate_hz']:.1f} Hz" if e["measured_rate_hz"] else ""
+        lines.append(
+            f"emg {e['source']}: {e['samples']} samples per channel at "
+            f"{e['sample_rate_hz']:.0f} Hz{rate}, {e['gaps']} samples lost, "
+            + ("contiguous" if e["contiguous"] else "NOT contiguous")
+        )
+        for name, m, r, p in zip(
+            e["channel_names"], e["mav_v"], e["rms_v"], e["peak_v"], strict=True
+        ):
+            lines.append(
+                f"  {name:<14} MAV {m * 1e3:8.3f} mV  RMS {r * 1e3:8.3f} mV  peak {p:.3f} V"
+            )
+        if e["force_v"] is not None:
+            lines.append(f"  grip force     {e['force_v']:.3f} V")
+    lines.append("ok" if out["ok"] else "PROBLEMS FOUND")
     return "\n".join(lines)
 
 

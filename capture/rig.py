@@ -86,7 +86,7 @@ def check_rig(config: RecordConfig, rig: RigConfig) -> None:
         if rig.emg == "sim":
             raise ConfigError("the MTT rig needs --emg nidaq:DEV/aiA:B or lsl:NAME")
         if rig.force == "sim":
-            raise ConfigError("the MTT rig's force sensor is --force nidaq:DEV/aiN or none")
+            raise ConfigError("the MTT rig's force sensor is --force-sensor nidaq:DEV/aiN or none")
         if not config.realtime:
             raise ConfigError("the MTT rig runs in real time (--realtime)")
     else:

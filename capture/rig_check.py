@@ -1,0 +1,159 @@
+"""Setting up a rig: find the servos, read the EMG for a few seconds, say what is there."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..schemas.catalogue import JOINTS
+from . import ax12
+from .ax12_bus import Ax12Bus, BusConfig, ServoInfo
+from .devices import ServoReading
+from .rig import EMULATED, bus_limits
+
+
+@dataclass
+class ServoCheck:
+    """What a ping of every id and one state read found on the bus."""
+
+    port: str
+    servos: list[ServoInfo]
+    readings: list[ServoReading]
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return all(s.found and s.is_ax12 for s in self.servos) and all(r.ok for r in self.readings)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "port": self.port,
+            "ok": self.ok,
+            "warnings": self.warnings,
+            "servos": [
+                {
+                    **asdict(s),
+                    "joint": JOINTS[k],
+                    "errors": ax12.error_text(s.error_bits),
+                    "state": None
+                    if k >= len(self.readings) or not self.readings[k].ok
+                    else {
+                        "position_deg": round(
+                            ax12.position_to_rad(self.readings[k].present_position) * 57.2958, 1
+                        ),
+                        "voltage_v": self.readings[k].present_voltage / 10.0,
+                        "temperature_c": self.readings[k].present_temperature,
+                        "load_fraction": round(
+                            ax12.decode_signed(self.readings[k].present_load) / 1023.0, 3
+                        ),
+                        "moving": self.readings[k].moving,
+                    },
+                }
+                for k, s in enumerate(self.servos)
+            ],
+        }
+
+
+@dataclass
+class EmgCheck:
+    """What reading the EMG source for a while found. Amplitudes in volts per channel."""
+
+    source: str
+    channel_names: tuple[str, ...]
+    sample_rate_hz: float
+    seconds: float
+    samples: int
+    blocks: int
+    gaps: int
+    contiguous: bool
+    mav_v: list[float]
+    rms_v: list[float]
+    peak_v: list[float]
+    measured_rate_hz: float | None
+    force_v: float | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def check_servos(
+    port: str, ids: tuple[int, ...] = (1, 2, 3, 4), baud_rate: int = 1_000_000
+) -> ServoCheck:
+    """Ping ``ids`` on ``port`` and read each servo's state once. The torque is not touched.
+
+    ``port == "emulated"`` checks a simulated bus on a pty (to try the command out).
+    """
+    emulator = None
+    if port == EMULATED:
+        from .ax12_emulator import Ax12Emulator
+        from .control import ControlConfig
+        from .sim_rig import SimConfig, SimWorld
+
+        world = SimWorld(SimConfig(), ControlConfig(), 0, 1)
+        emulator = Ax12Emulator(world.servos)  # the simulated arm: ids 1-4
+        device = emulator.port_name
+    else:
+        device = port
+    limits = bus_limits() if len(ids) == 4 else tuple((0, 1023) for _ in ids)
+    bus = Ax12Bus(BusConfig(device, baud_rate, tuple(ids), limits))
+    try:
+        infos = bus.identify()
+        readings = bus.read() if all(i.found for i in infos) else []
+        return ServoCheck(port, infos, readings, list(bus.warnings))
+    finally:
+        bus.close()
+        if emulator is not None:
+            emulator.close()
+
+
+def check_emg(spec: str, seconds: float = 3.0, force: str = "none") -> EmgCheck:
+    """Read ``seconds`` of EMG from the source ``spec`` names and summarise it."""
+    from .emg_sources import open_emg
+
+    if spec == "sim":
+        from .control import ControlConfig
+        from .sim_rig import SimConfig, SimEmgSource, SimWorld
+
+        world = SimWorld(SimConfig(), ControlConfig(), 0, 1)
+        source: Any = SimEmgSource(world)
+        force_sensor: Any = None
+    else:
+        source, force_sensor = open_emg(spec, force)
+    n_block = 40
+    blocks = max(1, int(round(seconds * source.sample_rate_hz / n_block)))
+    source.start()
+    try:
+        t0 = time.monotonic()
+        parts = []
+        gaps = 0
+        contiguous = True
+        expect = None
+        for _ in range(blocks):
+            b = source.read(n_block)
+            if expect is not None and b.first_index != expect + b.gap:
+                contiguous = False
+            expect = b.first_index + b.samples.shape[1]
+            gaps += b.gap
+            parts.append(b.samples)
+        took = time.monotonic() - t0
+    finally:
+        source.stop()
+    x = np.concatenate(parts, axis=1)
+    return EmgCheck(
+        source=spec,
+        channel_names=tuple(source.channel_names),
+        sample_rate_hz=float(source.sample_rate_hz),
+        seconds=x.shape[1] / source.sample_rate_hz,
+        samples=int(x.shape[1]),
+        blocks=blocks,
+        gaps=gaps,
+        contiguous=contiguous,
+        mav_v=[float(v) for v in np.abs(x).mean(axis=1)],
+        rms_v=[float(v) for v in np.sqrt((x * x).mean(axis=1))],
+        peak_v=[float(v) for v in np.abs(x).max(axis=1)],
+        measured_rate_hz=None if spec == "sim" or took <= 0 else x.shape[1] / took,
+        force_v=None if force_sensor is None else float(force_sensor.read()),
+    )

@@ -1,0 +1,124 @@
+"""`dynswitch record` on the emulated bus with online learning, and `dynswitch rig check`."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from click.testing import CliRunner
+
+pytest.importorskip("dynamixel_sdk")
+
+from dynswitch.cli import main  # noqa: E402
+from dynswitch.learn import Horde  # noqa: E402
+from dynswitch.replay.scan import scan  # noqa: E402
+from dynswitch.schemas import topics  # noqa: E402
+
+
+@pytest.fixture
+def runner():
+    return CliRunner()
+
+
+def test_record_emulated_adaptive_saves_state_and_shows_the_display(runner, tmp_path):
+    out = tmp_path / "d"
+    args = ["record", "--servo-port", "emulated", "--duration", "3", "--out", str(out)]
+    res = runner.invoke(main, [*args, "--switching", "adaptive", "--status", "--chime"])
+    assert res.exit_code == 0, res.output
+    assert "trial-01.mcap: 150 steps (3.0 s)" in res.stdout
+    assert "selected: elbow" in res.stderr and "next: wrist > hand > shoulder" in res.stderr
+    s = scan(out / "trial-01.mcap")
+    assert s.complete and topics.PREDICTIONS in {c.topic for c in s.channels.values()}
+    assert s.metadata["dynswitch"]["switching"] == "adaptive"
+    h = Horde.load(out / "learner.npz")
+    assert h.n_steps == 150
+    # a second session starts from that state and saves where it is told
+    res = runner.invoke(
+        main,
+        [
+            *args[:-1],
+            str(tmp_path / "e"),
+            "--switching",
+            "adaptive",
+            "--learner-state",
+            str(out / "learner.npz"),
+            "--save-state",
+            str(tmp_path / "after.npz"),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    assert Horde.load(tmp_path / "after.npz").n_steps == 300
+    # the state is not overwritten without --force
+    res = runner.invoke(main, [*args, "--switching", "adaptive"])
+    assert res.exit_code != 0 and "exists" in res.output
+
+
+def test_unplugged_bus_ends_with_a_valid_file_and_a_one_line_error(runner, tmp_path):
+    out = tmp_path / "d"
+    res = runner.invoke(
+        main,
+        [
+            "record",
+            "--servo-port",
+            "emulated",
+            "--servo-faults",
+            "overload@0.5:4,unplug@1",
+            "--duration",
+            "5",
+            "--out",
+            str(out),
+        ],
+    )
+    assert res.exit_code == 1
+    assert "recording ended by a device failure: servo bus" in res.stderr
+    assert "Traceback" not in res.output
+    assert "faults, device failure" in res.stdout
+    s = scan(out / "trial-01.mcap")
+    assert s.complete and not s.damaged
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--rig", "mtt"], "--servo-port"),
+        (["--rig", "mtt", "--servo-port", "/dev/ttyUSB9"], "--emg"),
+        (["--switching", "adaptive", "--no-learn"], "needs the online learner"),
+        (["--emg", "nidaq:Dev1/ai0:2"], "simulated EMG"),
+        (["--servo-faults", "drop=0.1"], "emulated bus only"),
+        (["--servo-port", "emulated", "--servo-faults", "fire@2"], "bad fault"),
+    ],
+)
+def test_rig_options_that_cannot_run_are_refused_in_one_line(runner, tmp_path, extra, message):
+    res = runner.invoke(main, ["record", "--out", str(tmp_path / "d"), *extra])
+    assert res.exit_code != 0
+    assert message in res.output and "Traceback" not in res.output
+    assert not (tmp_path / "d" / "trial-01.mcap").exists()
+
+
+def test_rig_check_finds_the_emulated_servos_and_reads_emg(runner):
+    res = runner.invoke(
+        main, ["rig", "check", "--servo-port", "emulated", "--emg", "sim", "--seconds", "1"]
+    )
+    assert res.exit_code == 0, res.output
+    assert res.stdout.count("model 12 firmware 24") == 4
+    assert "2000 samples per channel at 2000 Hz, 0 samples lost, contiguous" in res.stdout
+    res = runner.invoke(main, ["rig", "check", "--servo-port", "emulated", "--json"])
+    out = json.loads(res.stdout)
+    assert out["ok"] and [s["joint"] for s in out["servos"]["servos"]] == [
+        "shoulder",
+        "elbow",
+        "wrist",
+        "hand",
+    ]
+    assert all(s["state"]["voltage_v"] == 12.0 for s in out["servos"]["servos"])
+
+
+def test_rig_check_reports_missing_servos_and_ports(runner):
+    res = runner.invoke(main, ["rig", "check", "--servo-port", "emulated", "--ids", "1,2,3,9"])
+    assert res.exit_code == 1
+    assert "id 9 (hand): not found" in res.stdout and "PROBLEMS FOUND" in res.stdout
+    res = runner.invoke(main, ["rig", "check", "--servo-port", "/dev/ttyUSB-none"])
+    assert res.exit_code == 1 and "cannot open servo bus" in res.output
+    assert "Traceback" not in res.output
+    res = runner.invoke(main, ["rig", "check"])
+    assert res.exit_code == 2
