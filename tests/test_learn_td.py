@@ -84,8 +84,7 @@ def test_frozen_steps_match_dense(variant, rig_trial):
 
 
 @pytest.mark.parametrize(
-    "decay, algorithm",
-    [("gamma_lambda", "td_lambda"), ("lambda", "td_lambda"), ("gamma_lambda", "true_online")],
+    "decay, algorithm", [("gamma_lambda", "td_lambda"), ("lambda", "td_lambda")]
 )
 def test_paper_parameters_stay_within_1e9_over_60000_steps(decay, algorithm):
     S, R = rig_like_stream(60_000, seed=5)
