@@ -113,6 +113,23 @@ def validate(res: ScanResult, required: tuple[str, ...] = REQUIRED_TOPICS) -> di
     return by_topic
 
 
+def parse_messages(path: Path, topic: str, msgs: list[Any]) -> list[Any]:
+    """Protobuf messages of ``topic`` from raw messages; one that does not decode is a
+    ReadError naming its log time."""
+    cls = topics.MESSAGE_TYPES[topic]
+    out = []
+    for m in msgs:
+        obj = cls()
+        try:
+            obj.ParseFromString(m.data)
+        except Exception:  # noqa: BLE001 - protobuf raises DecodeError and others
+            raise ReadError(
+                f"{path}: a {topic} message at {m.log_time} ns does not decode"
+            ) from None
+        out.append(obj)
+    return out
+
+
 def load(path: str | Path, required: tuple[str, ...] = REQUIRED_TOPICS) -> Trial:
     """Scan, validate and decode one recording. Damage is reported in ``Trial.warnings``."""
     res = scan(path)
@@ -137,18 +154,8 @@ def load(path: str | Path, required: tuple[str, ...] = REQUIRED_TOPICS) -> Trial
         cid = by_topic.get(topic)
         if cid is None:
             return np.zeros(0, dtype=np.int64), []
-        cls = topics.MESSAGE_TYPES[topic]
         msgs = per_topic[cid]
-        out = []
-        for m in msgs:
-            obj = cls()
-            try:
-                obj.ParseFromString(m.data)
-            except Exception:  # noqa: BLE001 - protobuf raises DecodeError and others
-                raise ReadError(
-                    f"{res.path}: a {topic} message at {m.log_time} ns does not decode"
-                ) from None
-            out.append(obj)
+        out = parse_messages(res.path, topic, msgs)
         return np.array([m.log_time for m in msgs], dtype=np.int64), out
 
     t_sig, sig = decoded(topics.SIGNALS)
@@ -322,17 +329,7 @@ def load_predictions(path: str | Path) -> PredictionTrack:
     by_topic = validate(res, required=(topics.PREDICTIONS,))
     cid = by_topic[topics.PREDICTIONS]
     msgs = sorted((m for m in res.messages if m.channel_id == cid), key=lambda m: m.log_time)
-    cls = topics.MESSAGE_TYPES[topics.PREDICTIONS]
-    rows = []
-    for m in msgs:
-        obj = cls()
-        try:
-            obj.ParseFromString(m.data)
-        except Exception:  # noqa: BLE001 - protobuf raises DecodeError and others
-            raise ReadError(
-                f"{res.path}: a prediction at {m.log_time} ns does not decode"
-            ) from None
-        rows.append(obj)
+    rows = parse_messages(res.path, topics.PREDICTIONS, msgs)
     n = len(rows)
 
     def jv(v: Any) -> tuple[float, float, float, float]:
