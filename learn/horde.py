@@ -14,6 +14,7 @@ import numpy as np
 from dynswitch.learn import lazy
 from dynswitch.learn.config import LearnerConfig
 from dynswitch.learn.errors import LearnError
+from dynswitch.learn.step_args import pack_step_args
 from dynswitch.learn.td_lambda import td_lambda_run, td_lambda_step
 from dynswitch.learn.tiles import TileCoder
 from dynswitch.learn.traces import DUTCH, KINDS
@@ -84,18 +85,15 @@ class Horde:
         self._pack()
 
     def _pack(self) -> None:
-        # One tuple per kernel, built once: a step call then unpacks a single tuple.
+        # Built once per set of arrays: the step kernel takes one StepArgs (one argument to
+        # unbox per call), the run kernel a tuple unpacked once per trial.
         st = self._state
         learner = (
             st["table"], st["frame"], st["counters"],
             st["hist_z"], st["hist_d"], st["p"], st["v_old"],
         )  # fmt: skip
-        self._step_args = (
-            *self.tile_coder.kernel_args(),
-            st["x"],
-            self._x_next,
-            *learner,
-            *self._params,
+        self._step_args = pack_step_args(
+            *self.tile_coder.kernel_args(), st["x"], self._x_next, *learner, *self._params
         )
         self._run_args = (st["x"], *learner, *self._params)
 
@@ -136,7 +134,7 @@ class Horde:
             cumulants = self._check_cumulants(cumulants, self._r_shape)
         if not (s.flags.c_contiguous and cumulants.flags.c_contiguous):
             s, cumulants = np.ascontiguousarray(s), np.ascontiguousarray(cumulants)
-        status = self._step_kernel(s, cumulants, bool(learn), *self._step_args)
+        status = self._step_kernel(s, cumulants, bool(learn), self._step_args)
         if status:
             self._retry_step(status, s, cumulants, bool(learn))
         return self._state["p"].copy()
@@ -144,7 +142,7 @@ class Horde:
     def _retry_step(self, status: int, s: np.ndarray, r: np.ndarray, learn: bool) -> None:
         while status == lazy.NEED_HISTORY:
             self._grow_history()
-            status = self._step_kernel(s, r, learn, *self._step_args)
+            status = self._step_kernel(s, r, learn, self._step_args)
         if status == lazy.BAD_OBSERVATION:
             raise LearnError("observation holds NaN in a tile-coded column")
         if status == lazy.BAD_CUMULANT:

@@ -77,37 +77,32 @@ def td_lambda_update(
     counters[N_STEPS] += 1
 
 
-# fmt: off
 @numba.njit(cache=True)
-def td_lambda_step(
-    s, r, learn,
-    columns, dims, offsets, tile_bases, strides, used, n_bins, bias_index,
-    x, x_next, table, frame, counters, hist_z, hist_d, p, v_old,
-    gamma, decay, alpha, kind,
-):
-    # fmt: on
+def td_lambda_step(s, r, learn, a):
     """Encode observation ``s`` and take one step; returns a status code of ``lazy``.
 
+    ``a`` is the :class:`StepArgs` of the Horde (its coder, learner arrays and parameters).
     Nothing changes unless the status is OK.
     """
-    if counters[0] >= hist_d.shape[0]:
+    if a.counters[0] >= a.hist_d.shape[0]:
         return NEED_HISTORY
     for j in range(r.shape[0]):
         if not np.isfinite(r[j]):
             return BAD_CUMULANT
+    x_next = a.x_next
     n_inputs, n_active = s.shape[0], x_next.shape[0]
     if (
         encode_rows(
-            s.reshape((1, n_inputs)), x_next.reshape((1, n_active)), columns, dims, offsets,
-            tile_bases, strides, used, n_bins, bias_index,
+            s.reshape((1, n_inputs)), x_next.reshape((1, n_active)), a.columns, a.dims,
+            a.offsets, a.tile_bases, a.strides, a.used, a.n_bins, a.bias_index,
         )
         >= 0
     ):  # fmt: skip
         return BAD_OBSERVATION
     td_lambda_update(
-        x, x_next, r, learn,
-        table, frame, counters, hist_z, hist_d, p, v_old,
-        gamma, decay, alpha, kind,
+        a.x, x_next, r, learn,
+        a.table, a.frame, a.counters, a.hist_z, a.hist_d, a.p, a.v_old,
+        a.gamma, a.decay, a.alpha, a.kind,
     )  # fmt: skip
     return OK
 
