@@ -213,15 +213,20 @@ class Horde:
         """Forget the trace and the previous observation; with ``weights``, everything.
 
         ``reset(weights=False)`` starts a new episode (e.g. a new trial) with what was
-        learned: the next step only sets x.
+        learned: the next step only sets x. It costs O(G) whatever the number of features,
+        and ``n_steps`` keeps counting (it restarts only with ``weights``).
         """
         if weights:
             self._set_state(self._fresh_state())
             return
-        kept, _ = self._settled()
-        state = self._fresh_state()
-        state["table"][:, : self.n_gvfs] = kept
-        self._set_state(state)
+        # O(G), not O(n_features): the traces are zeroed lazily (lazy.forget_trace)
+        st = self._state
+        if st["counters"][lazy.EPOCH] + 1 >= st["hist_d"].shape[0]:
+            self._grow_history()
+            st = self._state
+        lazy.forget_trace(st["frame"], st["counters"], st["hist_z"], st["hist_d"])
+        st["p"][:] = 0.0
+        st["v_old"][:] = 0.0
 
     def copy(self) -> Horde:
         """An independent learner with this configuration and state (O(n_features)).
@@ -260,7 +265,7 @@ class Horde:
 
     @property
     def n_steps(self) -> int:
-        """Number of steps observed since construction or the last reset."""
+        """Steps observed since construction or the last full ``reset()``."""
         return int(self._state["counters"][lazy.N_STEPS])
 
     # -- files ------------------------------------------------------------------------------

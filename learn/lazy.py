@@ -114,9 +114,10 @@ def settle_step(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_d
             if table[i, 2 * g + 2] == stamp:
                 continue  # also in x_next: settled already
         # rows updated by the previous step after its global update are exact already
-        if table[i, 2 * g + 3] != stamp - 1.0:
+        # (unless an episode reset closed the epoch since: then they carry a trace to forget)
+        k = int(table[i, 2 * g + 1])
+        if table[i, 2 * g + 3] != stamp - 1.0 or k != m:
             ehat = table[i, 2 * g]
-            k = int(table[i, 2 * g + 1])
             if k == m:
                 if ehat != 0.0:
                     for j in range(g):
@@ -148,6 +149,23 @@ def settle_step(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_d
             for j in range(g):
                 v_next[j] += table[i, j]
     return trace_sum * frame[0]
+
+
+def forget_trace(frame, counters, hist_z, hist_d) -> None:
+    """Set every trace to zero in O(G): close the epoch with a final scale of exactly 0.
+
+    A feature settled later walks through this epoch like any other: it receives the
+    epoch's accumulated updates up to now, then its trace is multiplied by 0. The caller
+    guarantees room in the history for one more epoch.
+    """
+    m = counters[EPOCH]
+    hist_z[m] = frame[1:]
+    hist_d[m] = 0.0
+    frame[0] = 1.0
+    frame[1:] = 0.0
+    counters[EPOCH] = m + 1
+    counters[EPOCH_STEPS] = 0
+    counters[HAS_X] = 0
 
 
 @numba.njit(cache=True)

@@ -223,3 +223,31 @@ def test_decay_of_one_closes_epochs_by_length():
     P = horde.run_features(X, R)
     assert horde._state["counters"][0] == 40_000 // MAX_EPOCH_STEPS
     assert_close(P, DenseHorde.like(config).run(X, R))
+
+
+@pytest.mark.parametrize("algorithm", ["td_lambda", "true_online"])
+def test_episode_reset_forgets_the_trace_exactly_and_cheaply(algorithm):
+    # episodes of a rig-like stream; after each reset the trace is zero and the next step
+    # only sets x, as in the dense reference with its trace zeroed
+    config = LearnerConfig(tiles=SMALL_TILES, algorithm=algorithm)
+    S, R = rig_like_stream(3000, seed=5)
+    X = Horde(config).tile_coder.encode_batch(S)
+    horde = Horde(config)
+    dense = DenseHorde.like(config)
+    for a, b in ((0, 700), (700, 701), (701, 1900), (1900, 3000)):
+        horde.reset(weights=False)
+        dense.e[:] = 0.0
+        dense.x = None
+        dense.v_old[:] = 0.0
+        assert_close(horde.run_features(X[a:b], R[a:b]), dense.run(X[a:b], R[a:b]))
+        assert_close(horde.weights, dense.w.T)
+        assert_close(horde.traces, dense.e)
+    # many resets in a row grow the epoch history instead of overrunning it
+    for _ in range(200):
+        horde.reset(weights=False)
+    horde.run_features(X[:10], R[:10])
+    dense.e[:] = 0.0
+    dense.x = None
+    dense.v_old[:] = 0.0
+    dense.run(X[:10], R[:10])
+    assert_close(horde.weights, dense.w.T)
