@@ -1,0 +1,85 @@
+"""Benchmark of simulated recording (a script, not a test).
+
+Records 10 simulated trials (seed 7) the way ``dynswitch record --trials 10`` does, one
+worker per core, and reports the wall time, the rig time recorded and their ratio (x real
+time). As a baseline measured in the same run it writes the same data volume as raw numpy
+arrays (``np.save`` of the signals, servo registers, EMG and control values of every step),
+which is what recording costs with no simulation, no typed messages and no MCAP.
+
+    python benchmarks/record.py            # a table for people
+    python benchmarks/record.py --json     # one JSON object for scripts
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dynswitch.capture.config import RecordConfig
+from dynswitch.capture.session import record_sim_trials
+
+
+def raw_numpy_baseline(steps: list[int], out: Path) -> float:
+    """Seconds to write, per trial, arrays as large as its recording holds."""
+    t0 = time.perf_counter()
+    for k, n in enumerate(steps):
+        np.save(out / f"signals-{k}.npy", np.random.default_rng(k).random((n, 68)))
+        np.save(out / f"servos-{k}.npy", np.zeros((n, 4, 18)))
+        np.save(out / f"emg-{k}.npy", np.zeros((3, 40 * n), dtype=np.float32))
+        np.save(out / f"control-{k}.npy", np.zeros((n, 16)))
+    return time.perf_counter() - t0
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trials", type=int, default=10)
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    walls, bases = [], []
+    steps: list[int] = []
+    for _ in range(args.repeats):
+        d = Path(tempfile.mkdtemp())
+        try:
+            configs = [RecordConfig(seed=args.seed, trial=i + 1) for i in range(args.trials)]
+            t0 = time.perf_counter()
+            results = record_sim_trials(configs, d / "rec", jobs=args.jobs)
+            walls.append(time.perf_counter() - t0)
+            steps = [r.steps for _, r in results]
+            (d / "raw").mkdir()
+            bases.append(raw_numpy_baseline(steps, d / "raw"))
+        finally:
+            shutil.rmtree(d)
+    rig_s = sum(steps) / 50.0
+    wall = float(np.median(walls))
+    base = float(np.median(bases))
+    out = {
+        "trials": args.trials,
+        "jobs": args.jobs,
+        "rig_time_s": rig_s,
+        "median_wall_s": round(wall, 3),
+        "min_wall_s": round(min(walls), 3),
+        "x_real_time": round(rig_s / wall, 1),
+        "raw_numpy_baseline_s": round(base, 3),
+        "ratio_to_raw_numpy": round(wall / base, 1),
+    }
+    if args.json:
+        print(json.dumps(out, sort_keys=True))
+    else:
+        print(f"recorded {args.trials} trials ({rig_s:.0f} s of rig time) with {args.jobs} jobs")
+        print(f"  wall, median of {args.repeats}: {wall:.2f} s  ({rig_s / wall:.0f}x real time)")
+        print(f"  raw numpy writes of the same data: {base:.3f} s  (ratio {wall / base:.1f}x)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
