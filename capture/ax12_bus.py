@@ -60,7 +60,8 @@ class BusConfig:
     baud_rate: int = 1_000_000
     ids: tuple[int, ...] = (1, 2, 3, 4)
     limits: tuple[tuple[int, int], ...] = ((200, 824), (200, 824), (200, 824), (200, 824))
-    io_budget_s: float = 0.012
+    io_budget_s: float = 0.010
+    reserve_per_read_s: float = 0.0012  # kept back, per servo still to read, from retries
     max_retries: int = 3
     latency_timer_ms: float = 1.0
     margin_ms: float = 1.5
@@ -251,6 +252,7 @@ class Ax12Bus:
         infos = self.identify()
         missing = [i.servo_id for i in infos if not i.found]
         if missing:
+            self.close()
             raise DeviceError(
                 f"servo(s) {', '.join(map(str, missing))} did not answer on {self.config.port}"
             )
@@ -287,16 +289,22 @@ class Ax12Bus:
         deadline = time.monotonic() + c.io_budget_s
         timeout_s = (self._port.timeout_extra_ms + 0.2) / 1000.0
         out: list[ServoReading] = []
+        n = len(self.ids)
         for k, sid in enumerate(self.ids):
             tries = 0
             data: bytes | None = None
             err = 0
+            # a servo that gave nothing last step gets one try: a dead servo must not eat
+            # the step of the others
+            was_silent = len(self._last) > k and not self._last[k].ok
+            max_tries = 0 if was_silent else c.max_retries
             while True:
                 block, err = self._read_state(sid)
                 if block is not None:
                     data = block
                     break
-                if tries >= c.max_retries or time.monotonic() + timeout_s > deadline:
+                reserve = (n - k - 1) * c.reserve_per_read_s
+                if tries >= max_tries or time.monotonic() + timeout_s + reserve > deadline:
                     break
                 tries += 1
                 self._count.retries += 1

@@ -142,8 +142,14 @@ class RigLoop:
             self.on_display(shown[0], shown[1], False)
 
         self.bus.start()
-        self.emg.start()
-        readings = self.bus.read()
+        try:
+            readings = self.bus.read()
+            # a hardware EMG source returns from start() once its first block is in: start
+            # it last, so the schedule begins with the EMG already waiting for the first steps
+            self.emg.start()
+        except BaseException:
+            self.bus.stop()  # torque off before the error goes up
+            raise
         hold_goal = [r.present_position for r in readings]
         t0 = time.monotonic_ns()
         last_start = t0

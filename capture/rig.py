@@ -158,7 +158,15 @@ def _build(config: RecordConfig, rig: RigConfig) -> _Devices:
         )
         bus = Ax12Bus(
             BusConfig(
-                emulator.port_name, rig.baud_rate, rig.servo_ids, bus_limits(), latency_timer_ms=0
+                emulator.port_name,
+                rig.baud_rate,
+                rig.servo_ids,
+                bus_limits(),
+                latency_timer_ms=0,
+                # the emulator shares the host's cores with everything else; unpaced there is
+                # no step deadline, so a busy host must not show up as servo timeouts
+                margin_ms=3.0 if config.realtime else 15.0,
+                io_budget_s=0.010 if config.realtime else 0.2,
             )
         )
         desc = json.loads(SIM_DESCRIPTION)

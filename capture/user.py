@@ -85,6 +85,8 @@ class SimUser:
         self.wrist_first: dict[int, bool] = {}
         self.finished = False
         self.last_joint: int | None = None
+        self._planned_list: tuple[int, ...] = ()  # the list (up to rotation) presses were
+        self._spacing_s = 0.0  # planned on, and their spacing
 
     # -- decisions ----------------------------------------------------------------------
     def decide(self, pos: np.ndarray) -> Movement | None:
@@ -143,6 +145,8 @@ class SimUser:
                 self._next(t_s, pos, selected, in_force)
         if self.phase == "switch":
             if self.press_times and t_s >= self.press_times[0]:
+                self._recount_presses(t_s, in_force)
+            if self.press_times and t_s >= self.press_times[0]:
                 self.press_end_s = self.press_times.pop(0) + c.press_s
                 self._press_strength = (
                     0.15 if self.rng.random() < c.weak_press_chance else c.press_activation
@@ -184,8 +188,22 @@ class SimUser:
         pre = c.pre_press_s * (0.5 if again else 1.0)
         spacing = max(c.press_s + 0.16, (total - pre - c.post_press_s) / n)
         self.press_times = [t_s + pre + k * spacing for k in range(n)]
+        self._planned_list = _cyclic(in_force)
+        self._spacing_s = spacing
         self.start_move_s = self.press_times[-1] + c.press_s + c.post_press_s
         self.phase = "switch"
+
+    def _recount_presses(self, t_s: float, in_force: tuple[int, ...]) -> None:
+        """Before each press the user glances at the display: if the list in force changed
+        since the presses were planned (adaptive switching reorders it when a movement
+        ends), the remaining presses are counted again on the list now shown."""
+        if self.movement is None or _cyclic(in_force) == self._planned_list:
+            return
+        c = self.cfg
+        n = in_force.index(self.movement.joint)
+        self._planned_list = _cyclic(in_force)
+        self.press_times = [t_s + k * self._spacing_s for k in range(n)]
+        self.start_move_s = (self.press_times[-1] + c.press_s if n else t_s) + c.post_press_s
 
     def _drive(self, t_s: float, pos: np.ndarray) -> np.ndarray:
         c = self.cfg
@@ -224,6 +242,14 @@ class SimUser:
         elif rng.random() < c.hesitation_chance:
             pause += rng.uniform(0.4, 1.4)
         self.until_s = t_s + pause
+
+
+def _cyclic(order: tuple[int, ...]) -> tuple[int, ...]:
+    """A cyclic list rotated to start at its lowest joint: equal for the same cycle."""
+    if not order:
+        return ()
+    i = order.index(min(order))
+    return tuple(order[i:] + order[:i])
 
 
 JOINT_NAMES = JOINTS

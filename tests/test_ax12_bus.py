@@ -41,7 +41,11 @@ def quiet_servos() -> list[SimServo]:
 def rig():
     servos = quiet_servos()
     emu = Ax12Emulator(servos)
-    bus = Ax12Bus(BusConfig(emu.port_name, limits=LIMITS, latency_timer_ms=0))
+    bus = Ax12Bus(
+        BusConfig(
+            emu.port_name, limits=LIMITS, latency_timer_ms=0, margin_ms=2.5, io_budget_s=0.015
+        )
+    )
     yield servos, emu, bus
     bus.stop()
     emu.close()
@@ -68,7 +72,11 @@ def test_start_sets_limits_holds_the_pose_and_enables_torque(rig):
     # the EEPROM limits are written only when they differ
     before = emu.instructions
     bus.stop()
-    bus2 = Ax12Bus(BusConfig(emu.port_name, limits=LIMITS, latency_timer_ms=0))
+    bus2 = Ax12Bus(
+        BusConfig(
+            emu.port_name, limits=LIMITS, latency_timer_ms=0, margin_ms=2.5, io_budget_s=0.015
+        )
+    )
     bus2.start()
     writes_second = emu.instructions - before
     bus2.stop()
@@ -175,7 +183,11 @@ def test_unplugging_raises_disconnected_and_stop_does_not(rig):
 def test_missing_servo_and_missing_port_are_one_line_errors():
     servos = quiet_servos()
     with Ax12Emulator(servos[:3], ids=(1, 2, 3)) as emu:
-        bus = Ax12Bus(BusConfig(emu.port_name, limits=LIMITS, latency_timer_ms=0))
+        bus = Ax12Bus(
+            BusConfig(
+                emu.port_name, limits=LIMITS, latency_timer_ms=0, margin_ms=2.5, io_budget_s=0.015
+            )
+        )
         with pytest.raises(DeviceError, match=r"servo\(s\) 4 did not answer"):
             bus.start()
         bus.stop()

@@ -122,3 +122,65 @@ def test_rig_check_reports_missing_servos_and_ports(runner):
     assert "Traceback" not in res.output
     res = runner.invoke(main, ["rig", "check"])
     assert res.exit_code == 2
+
+
+def test_record_mtt_rig_end_to_end_on_a_serial_bus_and_a_daq(runner, tmp_path, monkeypatch):
+    """The MTT path whole: the bus driver on a serial port (the emulator's pty, servos held
+    still), EMG and grip force from NI-DAQmx through the library's interpreter seam, at real
+    time, with wall-clock log times."""
+    import time
+
+    import numpy as np
+    from mcap.reader import make_reader
+    from nidaqmx import utils as daq_utils
+    from test_emg_nidaq import DaqInterpreter
+
+    from dynswitch.capture.ax12_emulator import Ax12Emulator
+    from dynswitch.capture.control import ControlConfig
+    from dynswitch.capture.sim_rig import SimConfig, SimWorld
+    from dynswitch.schemas import catalogue
+
+    daq = DaqInterpreter()
+    monkeypatch.setattr(daq_utils, "_select_interpreter", lambda *a, **k: daq)
+    world = SimWorld(SimConfig(), ControlConfig(), 0, 1)
+    before_ns = time.time_ns()
+    with Ax12Emulator(world.servos) as emu:
+        res = runner.invoke(
+            main,
+            [
+                "record",
+                "--rig",
+                "mtt",
+                "--servo-port",
+                emu.port_name,
+                "--emg",
+                "nidaq:Dev1/ai0:2",
+                "--force-sensor",
+                "nidaq:Dev1/ai3",
+                "--duration",
+                "1",
+                "--subject",
+                "s01",
+                "--out",
+                str(tmp_path),
+            ],
+        )
+    assert res.exit_code == 0, res.output
+    assert "50 steps (1.0 s)" in res.stdout and "0 overruns" in res.stdout
+    path = tmp_path / "trial-01.mcap"
+    s = scan(path)
+    assert s.complete and s.metadata["dynswitch"]["rig"] == "mtt"
+    assert "nidaq:Dev1/ai0:2" in s.metadata["rig"]["description"]
+    assert daq.tasks[1]["chans"] == ["Dev1/ai0", "Dev1/ai1", "Dev1/ai2", "Dev1/ai3"]
+    assert daq.tasks[1]["closed"]
+    force_col = catalogue.signal_index("hand_force")
+    with open(path, "rb") as f:
+        msgs = list(make_reader(f).iter_messages())
+    log_times = [m.log_time for _, _, m in msgs]
+    assert min(log_times) >= before_ns  # the real rig's clock: Unix time now
+    from dynswitch.schemas import signals_pb2
+
+    sig = [signals_pb2.Signals.FromString(m.data) for _, c, m in msgs if c.topic == topics.SIGNALS]
+    assert len(sig) == 50
+    force = np.array([getattr(x.raw, catalogue.SIGNAL_NAMES[force_col]) for x in sig])
+    np.testing.assert_allclose(force, 3.0, atol=0.01)  # channel 3 of the DAQ, in volts

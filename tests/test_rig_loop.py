@@ -103,7 +103,7 @@ def test_injected_faults_are_recorded_and_unplugging_ends_cleanly(tmp_path):
     path = tmp_path / "trial-01.mcap"
     rig = RigConfig(
         servo_port="emulated",
-        servo_faults="drop@1:2:1,checksum@1.5:3:1,overload@2:4:1,drop@2.5:1:400,unplug@4",
+        servo_faults="drop@1:2:1,checksum@1.5:3:1,overload@2:4:1,drop@2.5:1:100,unplug@4",
     )
     res = record_trial(RecordConfig(seed=4, duration_s=10.0), rig, path)
     assert res.device_error and "disconnected" in res.device_error
@@ -124,7 +124,7 @@ def test_injected_faults_are_recorded_and_unplugging_ends_cleanly(tmp_path):
     assert any(m.servos[3].error_bits == ax12.ERR_OVERLOAD for m in servos)
     # shoulder silent from 2.5 s: flagged not ok, the loop kept going at 50 Hz
     lost = [k for k, m in enumerate(servos[:-1]) if not m.servos[0].ok]
-    assert lost and lost[0] in range(124, 130) and len(lost) > 60
+    assert lost and lost[0] in range(124, 130) and 20 < len(lost) < 100
     assert len(t[topics.CONTROL]) == res.steps
 
 
