@@ -65,6 +65,30 @@ def _stop_on_signals(event: Any) -> Any:
             sys.exit(128 + caught[0])
 
 
+_rerun_opt = click.option(
+    "--rerun",
+    "rerun_mode",
+    metavar="MODE",
+    default=None,
+    help="Stream every trial to rerun while running: 'spawn' (start a viewer), "
+    "'serve[:HOST:PORT]' (a gRPC server, 127.0.0.1:9876 unless given; connect with "
+    "`rerun rerun+http://HOST:PORT/proxy`) or 'save:PATH.rrd' (a second trial goes to "
+    "PATH-2.rrd, ...).",
+)
+
+
+def _live_view(mode: str | None, gamma: float | None = None, force: bool = False) -> Any:
+    """A LiveView for ``--rerun MODE`` (a context manager), or a null context."""
+    if mode is None:
+        return contextlib.nullcontext(None)
+    from .analysis.views import LiveView
+
+    live = LiveView(mode, gamma=gamma, force=force)
+    if live.sink.kind == "serve":
+        click.echo(f"rerun: serving at {live.sink.url}", err=True)
+    return live
+
+
 def _order_option(value: str) -> tuple[str, ...]:
     from .schemas.catalogue import JOINTS, parse_order
 
@@ -348,6 +372,7 @@ def _record_on_rig(
     default=None,
     help="Trials recorded in parallel (default: one per core; 1 with --realtime).",
 )
+@_rerun_opt
 @_rig_options
 @click.option("--force", is_flag=True, help="Overwrite existing recordings.")
 def record(
@@ -362,6 +387,7 @@ def record(
     subject: str,
     session_name: str,
     jobs: int | None,
+    rerun_mode: str | None,
     force: bool,
     **rig_opts: Any,
 ) -> None:
@@ -414,8 +440,15 @@ def record(
             done.append((path, res))
             bar.update(1)
 
-        with _stop_on_signals(STOP):
-            record_sim_trials(configs, out_dir, force=force, jobs=jobs, on_trial=on_trial)
+        with _stop_on_signals(STOP), _live_view(rerun_mode, force=force) as live:
+            record_sim_trials(
+                configs,
+                out_dir,
+                force=force,
+                jobs=jobs,
+                on_trial=on_trial,
+                observer=None if live is None else live.on_message,
+            )
     for path, res in done:
         click.echo(
             f"{path}: {res.steps} steps ({res.steps / 50:.1f} s), {res.balls} balls, "
@@ -522,6 +555,7 @@ _decay_opt = click.option(
     default=None,
     help="Save the learner state (.npz) at the end.",
 )
+@_rerun_opt
 @click.option("--force", is_flag=True, help="Overwrite existing outputs.")
 def replay(
     files: tuple[Path, ...],
@@ -534,6 +568,7 @@ def replay(
     end_s: float | None,
     state_in: Path | None,
     state_out: Path | None,
+    rerun_mode: str | None,
     force: bool,
 ) -> None:
     """Run the GVF learner over recordings (in order) and write /learn/predictions.
@@ -557,11 +592,15 @@ def replay(
     try:
         initial = Horde.load(state_in) if state_in is not None else None
         total = passes * len(sources)
-        with click.progressbar(length=total, label="replaying", file=sys.stderr) as bar:
+        effective = cfg if initial is None else initial.config
+        with (
+            _live_view(rerun_mode, gamma=effective.gamma, force=force) as live,
+            click.progressbar(length=total, label="replaying", file=sys.stderr) as bar,
+        ):
             horde = replay_predictions(
                 sources,
                 out,
-                cfg if initial is None else initial.config,
+                effective,
                 passes=passes,
                 force=force,
                 rate=rate,
@@ -569,12 +608,124 @@ def replay(
                 end_s=end_s,
                 initial=initial,
                 on_trial=lambda name, p: bar.update(1),
+                on_step=None if live is None else live.on_step,
             )
         if state_out is not None:
             horde.save(state_out)
     except LearnError as e:
         raise click.ClickException(str(e)) from None
     click.echo(f"{out}: predictions for {len(sources)} recordings, pass {passes} of {passes}")
+
+
+@main.command()
+@click.argument("recording", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument(
+    "predictions",
+    required=False,
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+)
+@click.option(
+    "--save",
+    "save_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Write the view to this .rrd (the default, beside RECORDING as NAME.rrd).",
+)
+@click.option("--spawn", is_flag=True, help="Start a rerun viewer and send the view to it.")
+@click.option(
+    "--serve",
+    is_flag=True,
+    help="Serve the view over gRPC until interrupted (Ctrl-C); open it with `rerun URL`.",
+)
+@click.option(
+    "--host",
+    default="127.0.0.1",
+    show_default=True,
+    help="Address --serve binds to (0.0.0.0 for every interface).",
+)
+@click.option(
+    "--port",
+    type=click.IntRange(1, 65535),
+    default=9876,
+    show_default=True,
+    help="Port of the viewer (--spawn) or the server (--serve).",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print what was sent as JSON.")
+@click.option("--force", is_flag=True, help="Overwrite an existing .rrd.")
+def view(
+    recording: Path,
+    predictions: Path | None,
+    save_path: Path | None,
+    spawn: bool,
+    serve: bool,
+    host: str,
+    port: int,
+    as_json: bool,
+    force: bool,
+) -> None:
+    """Build a rerun recording of a trial, with a layout to open it in.
+
+    Per joint, the time-normalised prediction p(1-gamma) over the joint's activity with the
+    decision points marked (the paper's Fig. 5); the selected joint and the switching orders
+    over time; switch presses, decisions and task events as a log; raw 2 kHz EMG and MAV per
+    channel; servo position, velocity, load, temperature and voltage; grip force. Timelines
+    `time` (since the trial's first step) and `step`.
+
+    PREDICTIONS is a file from `dynswitch replay`; without it, predictions recorded on the
+    rig are used if the recording has them.
+
+    \b
+    Examples:
+      dynswitch view data/trial-01.mcap predictions.mcap          # writes data/trial-01.rrd
+      dynswitch view data/trial-01.mcap --spawn
+    """
+    from .analysis.views import Sink, view_files
+
+    if sum((save_path is not None, spawn, serve)) > 1:
+        raise click.UsageError("give one of --save, --spawn and --serve")
+    if spawn:
+        sink = Sink("spawn", port=port)
+    elif serve:
+        sink = Sink("serve", host=host, port=port)
+    else:
+        sink = Sink("save", path=save_path or recording.with_suffix(".rrd"))
+    with click.progressbar(length=2, label="building view", file=sys.stderr) as bar:
+        res = view_files(
+            recording, predictions, sink, force=force, on_stage=lambda stage: bar.update(1)
+        )
+    where = str(res.path) if res.path is not None else res.url or "viewer"
+    if as_json:
+        out = {
+            "trial": res.trial,
+            "steps": res.steps,
+            "emg_samples": res.emg_samples,
+            "decisions": res.decisions,
+            "predictions": res.predictions,
+            "output": where,
+        }
+        click.echo(json.dumps(out, sort_keys=True))
+    else:
+        pred = "no predictions"
+        if res.predictions:
+            pred = f"predictions from {(predictions or recording).name}"
+        click.echo(
+            f"{where}: {res.trial}, {res.steps} steps ({res.steps / 50:.1f} s), "
+            f"{res.emg_samples} EMG samples per channel, {res.decisions} decision points, {pred}"
+        )
+    if serve:
+        click.echo(f"serving; open it with `rerun {res.url}`; Ctrl-C stops", err=True)
+        try:
+            _wait_forever()
+        except KeyboardInterrupt:
+            pass
+    res.close()
+
+
+def _wait_forever() -> None:
+    """Block until interrupted (a served view lives as long as this process)."""
+    import threading
+
+    threading.Event().wait()
 
 
 @main.command()

@@ -14,7 +14,7 @@ from ..learn import LearnerConfig, switching_orders
 from ..replay.recording import load
 from ..replay.scan import check_path
 from ..schemas.errors import ReadError
-from . import figures, report
+from . import figures, report, views
 from .evaluate import EvalConfig, FoldResult, cross_validate, prepare, summarise
 
 
@@ -107,6 +107,10 @@ def evaluate(
         title=f"Fig. 5: held-out {files[i0].name} after {cfg.passes} passes",
     )
     figures.fig7(rep["error_by_pass"], out_dir / "fig7.png")
+    # the same held-out trial and predictions as a rerun recording, every signal beside them
+    views.write_evaluation_view(
+        trials[i0], P, learner.gamma, out_dir / "fig5.rrd", merge_steps=cfg.merge_steps
+    )
     t3 = time.perf_counter()
     rep["timing"] = {
         "load_and_encode_s": round(t1 - t0, 3),

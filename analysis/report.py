@@ -24,7 +24,7 @@ PAPER = {
 }
 """Sec. V of Pilarski et al. (2012), for comparison in every report."""
 
-REPORT_FILES = ("report.json", "report.md", "fig4.png", "fig5.png", "fig7.png")
+REPORT_FILES = ("report.json", "report.md", "fig4.png", "fig5.png", "fig7.png", "fig5.rrd")
 
 
 def versions() -> dict[str, str]:

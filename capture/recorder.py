@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +39,7 @@ class Recorder:
         force: bool = False,
         flush_interval_s: float = 1.0,
         fsync_interval_s: float = 1.0,
+        observer: Callable[[str, bytes, int], None] | None = None,
     ) -> None:
         self.path = Path(path)
         if self.path.exists() and not force:
@@ -73,6 +75,8 @@ class Recorder:
         self._last_fsync = time.monotonic_ns()
         self.messages = 0
         self.finished = False
+        # sees every message written, (topic, data, log_time_ns): a live rerun view
+        self.observer = observer
 
     def write(self, topic: str, message: Any, log_time_ns: int, publish_time_ns: int) -> None:
         """Append one protobuf message (see :meth:`write_bytes`)."""
@@ -97,6 +101,8 @@ class Recorder:
             sequence=seq,
         )
         self.messages += 1
+        if self.observer is not None:
+            self.observer(topic, data, log_time_ns)
 
     def flush(self) -> None:
         """Finish the chunk in progress and hand it to the OS (and the disk, with fsync)."""

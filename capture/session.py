@@ -67,8 +67,11 @@ def record_sim_trial(
     learner: OnlineLearner | None = None,
     on_step: Callable[[int], None] | None = None,
     stop: threading.Event | None = STOP,
+    observer: Callable[[str, bytes, int], None] | None = None,
 ) -> LoopResult:
     """Record one simulated trial to ``path``; the file is complete when this returns.
+
+    ``observer`` sees every message as it is written: (topic, serialized message, log time).
 
     When ``stop`` is set the loop ends after the step in progress and the file is finished
     (summary and indexes written) as after any other trial end.
@@ -84,6 +87,7 @@ def record_sim_trial(
         force=force,
         flush_interval_s=config.flush_interval_s,
         fsync_interval_s=config.fsync_interval_s,
+        observer=observer,
     )
     loop = RigLoop(
         config,
@@ -117,9 +121,11 @@ def host() -> str:
     return platform.node()
 
 
-def _record_one(args: tuple[RecordConfig, str, bool]) -> tuple[str, LoopResult]:
+def _record_one(
+    args: tuple[RecordConfig, str, bool], observer: Callable[[str, bytes, int], None] | None = None
+) -> tuple[str, LoopResult]:
     config, path, force = args
-    return path, record_sim_trial(config, path, force=force)
+    return path, record_sim_trial(config, path, force=force, observer=observer)
 
 
 def record_sim_trials(
@@ -128,8 +134,11 @@ def record_sim_trials(
     force: bool = False,
     jobs: int = 1,
     on_trial: Callable[[str, LoopResult], None] | None = None,
+    observer: Callable[[str, bytes, int], None] | None = None,
 ) -> list[tuple[str, LoopResult]]:
     """Record several simulated trials to ``out_dir/trial-NN.mcap``, ``jobs`` at a time.
+
+    With an ``observer`` (see :func:`record_sim_trial`) the trials run in turn, in this process.
 
     Every output is checked before any is written, so a refused overwrite writes nothing.
     Trials are independent (each seeds its own generators), so running them in parallel
@@ -149,11 +158,11 @@ def record_sim_trials(
     out.mkdir(parents=True, exist_ok=True)
     work = [(c, str(p), force) for c, p in zip(configs, paths, strict=True)]
     results: list[tuple[str, LoopResult]] = []
-    if jobs <= 1 or len(work) == 1:
+    if jobs <= 1 or len(work) == 1 or observer is not None:
         for item in work:
             if STOP.is_set():
                 break
-            r = _record_one(item)
+            r = _record_one(item, observer)
             results.append(r)
             if on_trial is not None:
                 on_trial(*r)
