@@ -231,6 +231,7 @@ def _record_on_rig(
     session_name: str,
     force: bool,
     o: dict[str, Any],
+    rerun_mode: str | None = None,
 ) -> None:
     from .capture.config import RecordConfig
     from .capture.rig import RigConfig, record_trials
@@ -276,7 +277,7 @@ def _record_on_rig(
     status = _StatusLine(o["status"] if o["status"] is not None else realtime, o["chime"])
     done: list[tuple[str, Any]] = []
     try:
-        with _stop_on_signals(STOP):
+        with _stop_on_signals(STOP), _live_view(rerun_mode, force=force) as live:
             record_trials(
                 configs,
                 rig_cfg,
@@ -285,6 +286,7 @@ def _record_on_rig(
                 learner=learner,
                 on_trial=lambda p, r: done.append((p, r)),
                 on_display=status.show,
+                observer=None if live is None else live.on_message,
             )
     finally:
         status.close()
@@ -415,6 +417,7 @@ def record(
             session_name,
             force,
             rig_opts,
+            rerun_mode=rerun_mode,
         )
         return
     configs = [

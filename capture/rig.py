@@ -166,7 +166,7 @@ def _build(config: RecordConfig, rig: RigConfig) -> _Devices:
                 # the emulator shares the host's cores with everything else; unpaced there is
                 # no step deadline, so a busy host must not show up as servo timeouts
                 margin_ms=3.0 if config.realtime else 15.0,
-                io_budget_s=0.010 if config.realtime else 0.2,
+                io_budget_s=0.012 if config.realtime else 0.2,
             )
         )
         desc = json.loads(SIM_DESCRIPTION)
@@ -241,19 +241,23 @@ def record_trial(
     on_display: Callable[[int, tuple[int, ...], bool], None] | None = None,
     on_devices: Callable[[Any], None] | None = None,
     stop: threading.Event | None = STOP,
+    observer: Callable[[str, bytes, int], None] | None = None,
 ) -> LoopResult:
     """Record one trial on the rig ``rig`` describes; the file is complete when this returns.
 
     A device failure the loop cannot ride out (the servo bus unplugged) ends the trial: the
     fault is recorded, the file finished, and ``LoopResult.device_error`` says what failed.
     ``on_devices`` is called with the built devices before the loop starts (tests and
-    benchmarks inject faults through it).
+    benchmarks inject faults through it). ``observer`` sees every message written (topic,
+    serialized message, log time), e.g. a live rerun view.
     """
     check_rig(config, rig)
     if config.switching == "adaptive" and learner is None:
         raise ConfigError("adaptive switching needs a learner")
     if rig.is_default() and on_display is None:
-        return record_sim_trial(config, path, force=force, learner=learner, on_step=on_step)
+        return record_sim_trial(
+            config, path, force=force, learner=learner, on_step=on_step, observer=observer
+        )
     if config.rig == "mtt":
         # the real rig's clock: log times are wall-clock nanoseconds since the Unix epoch
         config = dataclasses.replace(config, epoch_ns=time.time_ns(), trial_spacing_s=0.0)
@@ -273,6 +277,7 @@ def record_trial(
             force=force,
             flush_interval_s=config.flush_interval_s,
             fsync_interval_s=config.fsync_interval_s,
+            observer=observer,
         )
         loop = RigLoop(
             config,
@@ -314,6 +319,7 @@ def record_trials(
     learner: OnlineLearner | None = None,
     on_trial: Callable[[str, LoopResult], None] | None = None,
     on_display: Callable[[int, tuple[int, ...], bool], None] | None = None,
+    observer: Callable[[str, bytes, int], None] | None = None,
 ) -> list[tuple[str, LoopResult]]:
     """Record trials one after another (a learner carries on from trial to trial).
 
@@ -334,7 +340,9 @@ def record_trials(
     for c, p in zip(configs, paths, strict=True):
         if STOP.is_set():
             break
-        res = record_trial(c, rig, p, force=force, learner=learner, on_display=on_display)
+        res = record_trial(
+            c, rig, p, force=force, learner=learner, on_display=on_display, observer=observer
+        )
         results.append((str(p), res))
         if on_trial is not None:
             on_trial(str(p), res)

@@ -494,3 +494,40 @@ def test_live_serve_on_loopback(short_trial, tmp_path):
     d = read_rrd(got)
     assert np.array_equal(d[views.activity_path("elbow")]["value"], trial.activity[:100, 1])
     assert np.array_equal(d[views.activity_path("elbow")]["step"], trial.step[:100])
+
+
+def test_record_and_replay_commands_stream_with_rerun(tmp_path):
+    runner = CliRunner()
+    rec_dir, live = tmp_path / "rec", tmp_path / "live.rrd"
+    args = ["record", "--duration", "3", "--seed", "2", "--out", str(rec_dir)]
+    r = runner.invoke(main, [*args, "--rerun", f"save:{live}"])
+    assert r.exit_code == 0, r.output
+    data = read_rrd(live)
+    assert len(data[views.activity_path("elbow")]["value"]) == 150
+    assert len(data[views.emg_raw_path("emg_switch")]["value"]) == 150 * 40
+    r = runner.invoke(main, [*args, "--force", "--rerun", f"save:{live}"])
+    assert r.exit_code == 0, r.output  # --force lets the live view overwrite too
+    r = runner.invoke(main, [*args, "--force", "--rerun", "show"])
+    assert r.exit_code == 1 and "is not spawn, serve" in r.output
+    # on the rig path, with the online learner: predictions and orders stream too
+    adaptive = tmp_path / "adaptive.rrd"
+    r = runner.invoke(
+        main, [*args, "--force", "--switching", "adaptive", "--rerun", f"save:{adaptive}"]
+    )
+    assert r.exit_code == 0, r.output
+    data = read_rrd(adaptive)
+    track = load_predictions(rec_dir / "trial-01.mcap")
+    for j, name in enumerate(JOINTS):
+        assert np.array_equal(data[views.prediction_path(name)]["value"], track.normalised[:, j])
+    replayed = tmp_path / "replay.rrd"
+    cfg = tmp_path / "learner.json"
+    cfg.write_text(SMALL.to_json())
+    r = runner.invoke(
+        main,
+        ["replay", str(rec_dir / "trial-01.mcap"), "--out", str(tmp_path / "p.mcap")]
+        + ["--learner", str(cfg), "--rerun", f"save:{replayed}"],
+    )
+    assert r.exit_code == 0, r.output
+    data = read_rrd(replayed)
+    track = load_predictions(tmp_path / "p.mcap")
+    assert np.array_equal(data[views.prediction_path("hand")]["value"], track.normalised[:, 3])
