@@ -11,7 +11,7 @@ from os import PathLike
 
 import numpy as np
 
-from dynswitch.learn import lazy
+from dynswitch.learn import lazy, offline
 from dynswitch.learn.config import LearnerConfig
 from dynswitch.learn.errors import LearnError
 from dynswitch.learn.step_args import pack_step_args
@@ -189,16 +189,40 @@ class Horde:
             raise LearnError(
                 f"features must be int64 of shape (T, {self.n_active}), got {X.dtype} {X.shape}"
             )
-        if X.size and (X.min() < 0 or X.max() >= self.n_features):
-            raise LearnError(f"feature indices must lie in [0, {self.n_features})")
+        lo = hi = None
+        if X.size:
+            lo, hi = offline.column_ranges(X)
+            if lo.min() < 0 or hi.max() >= self.n_features:
+                raise LearnError(f"feature indices must lie in [0, {self.n_features})")
         R = self._check_cumulants(cumulants, (X.shape[0], self.n_gvfs))
         P = np.empty((X.shape[0], self.n_gvfs))
         t = 0
+        if learn and X.shape[0] and self._state["counters"][lazy.HAS_X] == 0:
+            t = self._run_per_step(X[:1], R[:1], True, P[:1], 0)
+        if learn and t < X.shape[0] and self._one_position_per_feature(lo, hi):
+            # one pass over the active features per step (offline.py)
+            self._reserve_history(offline.epochs_bound(X.shape[0] - t, self.config.decay))
+            offline.run_learning(X, R, P, t, *self._run_args)
+            return P
+        self._run_per_step(X, R, bool(learn), P, t)
+        return P
+
+    def _run_per_step(self, X, R, learn: bool, P, t: int) -> int:
         while t < X.shape[0]:
-            t = self._run_kernel(X, R, bool(learn), P, t, *self._run_args)
+            t = self._run_kernel(X, R, learn, P, t, *self._run_args)
             if t < X.shape[0]:
                 self._grow_history()
-        return P
+        return t
+
+    def _one_position_per_feature(self, lo: np.ndarray, hi: np.ndarray) -> bool:
+        x = self._state["x"]
+        return offline.one_position_per_feature(np.minimum(lo, x), np.maximum(hi, x))
+
+    def _reserve_history(self, n_epochs: int) -> None:
+        st = self._state
+        while st["counters"][lazy.EPOCH] + n_epochs >= st["hist_d"].shape[0]:
+            self._grow_history()
+            st = self._state
 
     @staticmethod
     def _check_cumulants(cumulants: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:

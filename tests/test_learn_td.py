@@ -251,3 +251,46 @@ def test_episode_reset_forgets_the_trace_exactly_and_cheaply(algorithm):
     dense.v_old[:] = 0.0
     dense.run(X[:10], R[:10])
     assert_close(horde.weights, dense.w.T)
+
+
+def position_structured_features(rng, T, n_bins, n_active, p_change):
+    """Rows whose position n always holds an index of block n (like a tile coder's output),
+    each position keeping its feature from one row to the next with probability 1 - p_change.
+    """
+    X = np.empty((T, n_active), dtype=np.int64)
+    X[0] = rng.integers(0, n_bins, n_active)
+    for t in range(1, T):
+        change = rng.random(n_active) < p_change
+        X[t] = np.where(change, rng.integers(0, n_bins, n_active), X[t - 1])
+    return X + n_bins * np.arange(n_active)
+
+
+@pytest.mark.parametrize("variant", VARIANTS, ids=IDS)
+@pytest.mark.parametrize("n_gvfs", [1, 4, 8])
+def test_whole_trial_kernel_equals_per_step_kernel_and_dense(variant, n_gvfs):
+    # one feature per position: run_features takes its one-pass whole-trial kernel, which
+    # must give the per-step kernel's numbers bit for bit, and the dense reference's
+    rng = np.random.default_rng(12)
+    config = abstract_config(6, 7, n_gvfs=n_gvfs, gamma=0.9, lambda_=0.9, **variant)
+    X = position_structured_features(rng, 5000, 6, 7, 0.2)
+    R = (rng.random((5000, n_gvfs)) < 0.3).astype(float)
+    whole = Horde(config)
+    P = np.vstack([whole.run_features(X[:1], R[:1]), whole.run_features(X[1:], R[1:])])
+    per_step = Horde(config)
+    P_step = np.empty_like(P)
+    per_step._run_per_step(X, R, True, P_step, 0)
+    np.testing.assert_array_equal(P, P_step)
+    np.testing.assert_array_equal(whole.weights, per_step.weights)
+    np.testing.assert_array_equal(whole.traces, per_step.traces)
+    assert_close(P, DenseHorde.like(config).run(X, R))
+    assert whole._state["counters"][0] >= 10  # across many epochs
+
+
+def test_whole_trial_kernel_reserves_history_when_every_step_closes_an_epoch():
+    config = abstract_config(5, 4, gamma=0.0, n_gvfs=2)
+    rng = np.random.default_rng(6)
+    X = position_structured_features(rng, 3000, 5, 4, 0.3)
+    R = rng.random((3000, 2))
+    horde = Horde(config)
+    assert_close(horde.run_features(X, R), DenseHorde.like(config).run(X, R))
+    assert horde._state["counters"][0] == 2999
