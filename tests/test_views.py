@@ -23,7 +23,7 @@ from dynswitch.capture.session import record_sim_trials
 from dynswitch.cli import main
 from dynswitch.learn import LearnerConfig, TileCoderConfig
 from dynswitch.replay.recording import load, load_predictions
-from dynswitch.schemas import topics
+from dynswitch.schemas import catalogue, topics
 from dynswitch.schemas.catalogue import JOINTS
 from dynswitch.schemas.errors import DynswitchError, ReadError, RecordingError
 
@@ -531,3 +531,33 @@ def test_record_and_replay_commands_stream_with_rerun(tmp_path):
     data = read_rrd(replayed)
     track = load_predictions(tmp_path / "p.mcap")
     assert np.array_equal(data[views.prediction_path("hand")]["value"], track.normalised[:, 3])
+
+
+def test_rerun_mcap_loader_columns_and_a_lens_to_plot_them(short_trial):
+    """What the README says of rerun's MCAP loader: one struct column per topic, every field
+    decoded by name (enums as name and value), timelines from the MCAP log and publish
+    times; a lens turns a field into plottable scalars."""
+    columns: dict[str, set[str]] = {}
+    enum = None
+    for ch in rr_chunk.McapReader(short_trial).stream():
+        rb = ch.to_record_batch()
+        if "message_log_time" in rb.column_names:
+            cols = {c for c in rb.column_names if c.endswith(":message")}
+            columns.setdefault(ch.entity_path, set()).update(cols)
+            assert "message_publish_time" in rb.column_names
+            if ch.entity_path == topics.CONTROL and enum is None:
+                enum = rb.column("dynswitch.v1.Control:message").to_pylist()[0][0]
+    assert columns == {
+        t: {f"{topics.MESSAGE_TYPES[t].DESCRIPTOR.full_name}:message"} for t in topics.RIG_TOPICS
+    }
+    assert enum["selected_joint"]["name"].startswith("JOINT_")
+    assert isinstance(enum["switching_order"], list) and "lateness_ns" in enum["timing"]
+    lens = rr_chunk.DeriveLens("dynswitch.v1.Signals:message").to_scalars(".raw.hand_force")
+    stream = rr_chunk.McapReader(short_trial, include_topic_regex=["^/rig/signals$"]).stream()
+    values = []
+    for ch in stream.lenses(lens):
+        rb = ch.to_record_batch()
+        if "Scalars:scalars" in rb.column_names:
+            values += [v[0] for v in rb.column("Scalars:scalars").to_pylist()]
+    trial = load(short_trial)
+    assert np.array_equal(values, trial.raw[:, catalogue.signal_index("hand_force")])
