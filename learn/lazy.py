@@ -95,13 +95,27 @@ def new_state(n_features: int, n_gvfs: int, history_capacity: int = 64) -> dict:
 def settle_step(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_d):
     """Settle the features of ``x_next`` and ``x`` in the current epoch; return e . x'.
 
+    See :func:`_settle_step`; its loops over the G GVFs get a constant length for 4 and 8
+    GVFs (unrolled and vectorised: about a fifth faster).
+    """
+    g = v_next.shape[0]
+    if g == 4:
+        return _settle_step(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_d, 4)
+    if g == 8:
+        return _settle_step(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_d, 8)
+    return _settle_step(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_d, g)
+
+
+@numba.njit(cache=True, inline="always")
+def _settle_step(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_d, g):
+    """Settle the features of ``x_next`` and ``x`` in the current epoch; return e . x'.
+
     Settling makes a feature's stored weights and trace exact and records it in the current
     epoch. The features of ``x_next`` (n_active,) are stamped with ``stamp`` and summed:
     ``v_next`` (G,) <- w . x'. Pass an empty ``x`` to settle ``x_next`` alone.
     (The per-feature code is written out in this loop rather than in a helper: a compiled
     helper taking arrays, called per feature, was measured ten times slower.)
     """
-    g = v_next.shape[0]
     m = counters[EPOCH]
     n_next = x_next.shape[0]
     v_next[:] = 0.0
@@ -199,6 +213,28 @@ def advance(c, decay, frame, counters, hist_z, hist_d):
 def update_active(
     x, c, correction, scale_before, decay, kind, alpha_ex, stamp, table, frame, counters
 ):
+    """See :func:`_update_active` (with loops of constant length for 4 and 8 GVFs)."""
+    g = c.shape[0]
+    if g == 4:
+        return _update_active(
+            x, c, correction, scale_before, decay, kind, alpha_ex, stamp, table, frame,
+            counters, 4,
+        )  # fmt: skip
+    if g == 8:
+        return _update_active(
+            x, c, correction, scale_before, decay, kind, alpha_ex, stamp, table, frame,
+            counters, 8,
+        )  # fmt: skip
+    return _update_active(
+        x, c, correction, scale_before, decay, kind, alpha_ex, stamp, table, frame,
+        counters, g,
+    )  # fmt: skip
+
+
+@numba.njit(cache=True, inline="always")
+def _update_active(
+    x, c, correction, scale_before, decay, kind, alpha_ex, stamp, table, frame, counters, g
+):
     """Explicit update of the active features ``x`` (settled before the last :func:`advance`).
 
     For each: ``e <- active_trace(e, decay, kind, alpha_ex)`` (traces.py), then
@@ -209,7 +245,6 @@ def update_active(
     Returns, over the features also in x' (stamped ``stamp``), the sum of their trace
     increments beyond the decay, ``e(t) - decay * e(t-1)``, and their number.
     """
-    g = c.shape[0]
     m = counters[EPOCH]
     scale = frame[0]
     increment_sum = 0.0
