@@ -81,7 +81,7 @@ def _live_view(mode: str | None, gamma: float | None = None, force: bool = False
     """A LiveView for ``--rerun MODE`` (a context manager), or a null context."""
     if mode is None:
         return contextlib.nullcontext(None)
-    from .analysis.views import LiveView
+    from .analysis.live import LiveView
 
     live = LiveView(mode, gamma=gamma, force=force)
     if live.sink.kind == "serve":

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -15,6 +16,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from dynswitch.analysis import live as live_views
 from dynswitch.analysis import switching as sw
 from dynswitch.analysis import views
 from dynswitch.analysis.predict import replay_predictions
@@ -274,7 +276,7 @@ def test_decision_tracker_finds_the_offline_cases(short_trial):
     noisy = trial.activity.copy()
     noisy[rng.random(noisy.shape) < 0.02] = 0.0  # short gaps that merge
     for act in (trial.activity, noisy, trial.activity[:, [1, 0, 3, 2]]):
-        tracker = views.DecisionTracker()
+        tracker = live_views.DecisionTracker()
         found = []
         for i in range(len(act)):
             found += [(c, n, s) for s, c, n in tracker.update(act[i], i)]
@@ -348,7 +350,8 @@ def test_view_command_saves_beside_and_refuses_to_overwrite(short_trial, predict
 
 
 def test_importing_views_does_not_import_rerun():
-    code = "import sys, dynswitch.analysis.views, dynswitch.cli; print('rerun' in sys.modules)"
+    mods = "dynswitch.analysis.views, dynswitch.analysis.live, dynswitch.cli"
+    code = f"import sys, {mods}; print('rerun' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 
@@ -391,7 +394,7 @@ def test_live_record_streams_what_the_file_view_shows(tmp_path):
         RecordConfig(seed=5, trial=1, duration_s=6.0),
         RecordConfig(seed=5, trial=2, duration_s=2.0),
     ]
-    with views.LiveView(f"save:{out}") as live:
+    with live_views.LiveView(f"save:{out}") as live:
         record_sim_trials(configs, tmp_path / "rec", observer=live.on_message)
     assert live.paths == [out, tmp_path / "live-2.rrd"] and live.trials == 2
     for rrd, name in zip(live.paths, ("trial-01", "trial-02"), strict=True):
@@ -412,12 +415,12 @@ def test_live_record_refuses_to_overwrite(tmp_path):
     out = tmp_path / "live.rrd"
     out.write_bytes(b"x")
     with pytest.raises(RecordingError, match="exists"):
-        views.LiveView(f"save:{out}")
+        live_views.LiveView(f"save:{out}")
 
 
 def test_live_replay_streams_predictions(short_trial, predictions, tmp_path):
     out = tmp_path / "replay.rrd"
-    with views.LiveView(f"save:{out}", gamma=SMALL.gamma) as live:
+    with live_views.LiveView(f"save:{out}", gamma=SMALL.gamma) as live:
         replay_predictions(
             [short_trial],
             tmp_path / "p.mcap",
@@ -456,21 +459,18 @@ def _connections_to(port: int) -> int:
     return n
 
 
-def test_live_serve_on_loopback(short_trial, tmp_path):
-    """A served live view reaches a client (the rerun command saving what it receives),
-    everything on 127.0.0.1, the client's usage analytics switched off."""
+def _fetch_served(port: int, close, tmp_path: Path) -> dict[str, dict[str, np.ndarray]]:
+    """What a client (the rerun command saving what it receives, on 127.0.0.1, its usage
+    analytics switched off) gets from a view served on ``port``; ``close()`` ends serving."""
     exe = shutil.which("rerun") or shutil.which("rerun", path=str(Path(sys.executable).parent))
     if exe is None:
+        close()
         pytest.skip("the rerun command is not on PATH")
     if not Path("/proc/net/tcp").exists():
+        close()
         pytest.skip("needs /proc/net/tcp to see the client connect")
     env = {**os.environ, "XDG_CONFIG_HOME": str(tmp_path), "XDG_DATA_HOME": str(tmp_path)}
     subprocess.run([exe, "analytics", "disable"], env=env, check=True, capture_output=True)
-    trial = load(short_trial)
-    port = _free_port()
-    live = views.LiveView(f"serve:127.0.0.1:{port}")
-    for i in range(100):
-        live.on_step(trial, i)
     got = tmp_path / "served.rrd"
     client = subprocess.Popen(
         [exe, "--bind", "127.0.0.1", "--port", str(_free_port()), "--save", str(got)]
@@ -480,20 +480,54 @@ def test_live_serve_on_loopback(short_trial, tmp_path):
         env=env,
     )
     try:
-        # the server holds every step for late viewers; once the client is connected, closing
-        # the view flushes them to it, and the client exits at the end of the stream
+        # the server holds everything for late viewers; once the client is connected, closing
+        # the view flushes it all to the client, which exits at the end of the stream
         deadline = time.monotonic() + 30
         while not _connections_to(port) and time.monotonic() < deadline:
             time.sleep(0.02)
         assert _connections_to(port), "the client did not connect"
-        live.close()
+        close()
         assert client.wait(timeout=30) == 0
     finally:
         if client.poll() is None:
             client.kill()
-    d = read_rrd(got)
+    return read_rrd(got)
+
+
+def test_live_serve_on_loopback(short_trial, tmp_path):
+    trial = load(short_trial)
+    port = _free_port()
+    live = live_views.LiveView(f"serve:127.0.0.1:{port}")
+    for i in range(100):
+        live.on_step(trial, i)
+    d = _fetch_served(port, live.close, tmp_path)
     assert np.array_equal(d[views.activity_path("elbow")]["value"], trial.activity[:100, 1])
     assert np.array_equal(d[views.activity_path("elbow")]["step"], trial.step[:100])
+
+
+def test_view_command_serves_until_interrupted(short_trial, predictions, tmp_path):
+    port = _free_port()
+    exe = shutil.which("dynswitch") or str(Path(sys.executable).parent / "dynswitch")
+    cmd = [exe, "view", str(short_trial), str(predictions), "--serve", "--port", str(port)]
+    server = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        for line in server.stderr:  # the view is sent once this line is printed
+            if "Ctrl-C stops" in line:
+                break
+        assert f"rerun rerun+http://127.0.0.1:{port}/proxy" in line
+
+        def interrupt() -> None:
+            server.send_signal(signal.SIGINT)
+            assert server.wait(timeout=30) == 0
+
+        d = _fetch_served(port, interrupt, tmp_path)
+    finally:
+        if server.poll() is None:
+            server.kill()
+    track = load_predictions(predictions)
+    assert np.array_equal(d[views.prediction_path("wrist")]["value"], track.normalised[:, 2])
+    assert len(d[views.emg_raw_path("emg_switch")]["value"]) == 2000 * 40
+    assert "2000 steps" in server.stdout.read()
 
 
 def test_record_and_replay_commands_stream_with_rerun(tmp_path):
