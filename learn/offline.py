@@ -17,7 +17,10 @@ condition (the ranges of the positions' indices are disjoint); otherwise, and fo
 runs, ``Horde.run_features`` uses the per-step kernels.
 
 The arithmetic per feature, and the order of every sum, are those of the per-step kernels,
-so the predictions are the same bit for bit as calling ``Horde.step`` on each row.
+so the predictions are the same bit for bit as calling ``Horde.step`` on each row. A feature
+that stays in x is updated explicitly at every step, which reads only its weights and
+trace: its accumulator, epoch and stamp are written when it leaves x and at the end of the
+run. The stamp of x' is not written (the per-step kernel sets it afresh at every step).
 """
 
 # Compiled with numba's cache=True. The cache of a kernel holds the code of the kernels it
@@ -161,18 +164,22 @@ def _run(
         for n in range(n_active):
             # the explicit update of x_t[n] (lazy.update_active)
             i = xs[n]
+            y = ys[n]
             e_before = table[i, 2 * g] * scale_before
             e = active_trace(e_before, decay, kind, alpha_ex)
             for j in range(g):
                 table[i, j] += c[j] * e - correction[j]
-                table[i, g + j] = frame[1 + j]
             table[i, 2 * g] = e / scale
-            table[i, 2 * g + 1] = m
-            table[i, 2 * g + 3] = stamp
-            y = ys[n]
             if y == i:
                 increments += e - decay * e_before
                 n_both += 1
+            if y != i or not more:
+                # the epoch, accumulator and stamp only matter once the feature leaves x (or
+                # after the run): while it stays, the next step updates it explicitly again
+                for j in range(g):
+                    table[i, g + j] = frame[1 + j]
+                table[i, 2 * g + 1] = m
+                table[i, 2 * g + 3] = stamp
             if more:
                 # the first visit of step t + 1: x_{t+1}[n] and x_{t+2}[n], settled
                 if y != i:

@@ -9,7 +9,7 @@ from dense_reference import (
     random_features,
     rig_like_stream,
 )
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from dynswitch.learn import Horde, LearnerConfig, LearnError, TileCoderConfig
@@ -145,6 +145,9 @@ def test_property_lazy_equals_dense(
     expected = np.array(
         [dense.step(X[t], R[t], t < split or learn[t]) for t in range(n_steps)]
     ).reshape(n_steps, n_gvfs)
+    # a step size too large for the trace diverges (e.g. alpha = 1 with an accumulating trace
+    # that never decays): the reference overflows too, and there is nothing to compare
+    assume(np.isfinite(expected).all() and np.isfinite(dense.w).all())
     assert_close(P, expected)
     assert_close(horde.weights, dense.w.T)
     assert_close(horde.traces, dense.e)
