@@ -162,9 +162,10 @@ def _rig_options(f: Any) -> Any:
         click.option(
             "--rt-priority",
             type=click.IntRange(0, 99),
-            default=0,
+            default=50,
             show_default=True,
-            help="SCHED_FIFO priority of the 50 Hz loop at real time (needs privileges).",
+            help="SCHED_FIFO priority of the 50 Hz loop at real time, so other work on the "
+            "machine cannot delay a step (needs root or CAP_SYS_NICE; 0: normal scheduling).",
         ),
         click.option(
             "--status/--no-status",

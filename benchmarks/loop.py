@@ -83,7 +83,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--baseline-seconds", type=float, default=10.0)
     ap.add_argument("--faults", default="", help="fault plan for the emulated bus")
-    ap.add_argument("--rt-priority", type=int, default=0)
+    ap.add_argument("--rt-priority", type=int, default=50, help="as record's; 0: normal")
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     a = ap.parse_args()

@@ -60,8 +60,8 @@ class BusConfig:
     baud_rate: int = 1_000_000
     ids: tuple[int, ...] = (1, 2, 3, 4)
     limits: tuple[tuple[int, int], ...] = ((200, 824), (200, 824), (200, 824), (200, 824))
-    io_budget_s: float = 0.010
-    reserve_per_read_s: float = 0.0012  # kept back, per servo still to read, from retries
+    io_budget_s: float = 0.012
+    reserve_per_read_s: float = 0.001  # kept back, per servo still to read, from retries
     max_retries: int = 3
     latency_timer_ms: float = 1.0
     margin_ms: float = 1.5
@@ -221,7 +221,10 @@ class Ax12Bus:
         out = []
         for sid in self.ids:
             info = ServoInfo(sid, False)
-            model, res, err = self._io(lambda s=sid: self._ph.ping(self._port, s))
+            for _ in range(self.config.max_retries + 1):  # a noisy bus loses the odd reply
+                model, res, err = self._io(lambda s=sid: self._ph.ping(self._port, s))
+                if res == self._sdk.COMM_SUCCESS:
+                    break
             if res != self._sdk.COMM_SUCCESS:
                 info.problem = self._ph.getTxRxResult(res).split("] ")[-1]
                 out.append(info)

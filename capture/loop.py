@@ -9,6 +9,7 @@ monotonic clock and records the real period, lateness, compute time and overruns
 
 from __future__ import annotations
 
+import gc
 import logging
 import time
 from collections.abc import Callable
@@ -151,6 +152,13 @@ class RigLoop:
             self.bus.stop()  # torque off before the error goes up
             raise
         hold_goal = [r.present_position for r in readings]
+        frozen = False
+        if cfg.realtime:
+            # a full collection walks every object of the process (tens of ms with numba
+            # loaded): set aside what exists now, so the collector only sees the loop's own
+            gc.collect()
+            gc.freeze()
+            frozen = True
         t0 = time.monotonic_ns()
         last_start = t0
         step = 0
@@ -340,6 +348,8 @@ class RigLoop:
             )
             self.bus.stop()
             self.emg.stop()
+            if frozen:
+                gc.unfreeze()
         return res
 
     def _record_faults(

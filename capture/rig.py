@@ -101,15 +101,21 @@ class _EmulatedWorld:
     """The simulated world seen through the emulated bus: before it advances, every command
     written to the bus has been handled, so commands act in the step they were sent."""
 
-    def __init__(self, world: SimWorld, emulator: Ax12Emulator, bus: Ax12Bus) -> None:
+    def __init__(
+        self, world: SimWorld, emulator: Ax12Emulator, bus: Ax12Bus, wait_s: float
+    ) -> None:
         self.world = world
         self.emulator = emulator
         self.bus = bus
+        self.wait_s = wait_s
         self.display: DisplayState = world.display
         self.task = world.task
 
     def advance(self, dt_s: float) -> None:
-        self.emulator.wait_consumed(self.bus.bytes_sent)
+        if not self.emulator.wait_consumed(self.bus.bytes_sent, self.wait_s):
+            # the host delayed the bytes on the pty: the servos see the command a step late,
+            # as they would a late packet, and the loop keeps its rate
+            log.info("emulated bus: command not yet delivered when the world advanced")
         with self.emulator.lock:
             self.world.advance(dt_s)
         self.emulator.tick(self.world.t_s)
@@ -175,7 +181,8 @@ def _build(config: RecordConfig, rig: RigConfig) -> _Devices:
             bus,
             emg,
             force,
-            _EmulatedWorld(world, emulator, bus),
+            # at real time a late command must not hold up the step; unpaced, wait for it
+            _EmulatedWorld(world, emulator, bus, 0.003 if config.realtime else 0.5),
             emulator,
             json.dumps(desc, sort_keys=True),
         )
