@@ -21,7 +21,7 @@ from dynswitch.analysis import switching as sw
 from dynswitch.analysis import views
 from dynswitch.analysis.predict import replay_predictions
 from dynswitch.capture.config import RecordConfig
-from dynswitch.capture.session import record_sim_trials
+from dynswitch.capture.session import record_sim_trial, record_sim_trials
 from dynswitch.cli import main
 from dynswitch.learn import LearnerConfig, TileCoderConfig
 from dynswitch.replay.recording import load, load_predictions
@@ -310,8 +310,10 @@ def test_emg_gaps_are_kept_and_logged(short_trial):
     assert np.array_equal(batch.emg[:, i0], trial.emg[:, b * 40 + lost])
 
 
-def test_predictions_of_another_trial_are_refused(full_trials, predictions):
-    trial = load(full_trials[0])
+def test_predictions_of_another_trial_are_refused(predictions, tmp_path):
+    other = tmp_path / "trial-01.mcap"  # another session's trial 1: the same log times
+    record_sim_trial(RecordConfig(seed=4, trial=1, duration_s=5.0), other)
+    trial = load(other)
     with pytest.raises(ReadError, match="holds predictions for trial-01.mcap, not for"):
         views.align_predictions(trial, load_predictions(predictions))
     # the recording's own /learn/predictions need no sources, only matching log times
@@ -595,3 +597,25 @@ def test_rerun_mcap_loader_columns_and_a_lens_to_plot_them(short_trial):
             values += [v[0] for v in rb.column("Scalars:scalars").to_pylist()]
     trial = load(short_trial)
     assert np.array_equal(values, trial.raw[:, catalogue.signal_index("hand_force")])
+
+
+def test_evaluation_writes_the_held_out_trial_as_rrd(tmp_path):
+    from dynswitch.analysis import pipeline
+    from dynswitch.analysis.evaluate import EvalConfig
+
+    configs = [RecordConfig(seed=4, trial=t, duration_s=20.0) for t in (1, 2)]
+    files = [Path(p) for p, _ in record_sim_trials(configs, tmp_path / "rec")]
+    out = tmp_path / "report"
+    rep = pipeline.evaluate(files, out, SMALL, EvalConfig(folds=2, passes=1))
+    held_out = next(p for p in files if p.name == rep["folds"][0]["test"][0])
+    trial = load(held_out)
+    data = read_rrd(out / "fig5.rrd")
+    for j, name in enumerate(JOINTS):
+        assert np.array_equal(data[views.activity_path(name)]["value"], trial.activity[:, j])
+        p = data[views.prediction_path(name)]["value"]
+        assert len(p) == trial.steps and np.isfinite(p).all()
+    cases = sw.switching_cases(sw.movements(trial.activity))
+    assert len(data[views.DECISION_LOG]["text"]) == len(cases)
+    assert len(data[views.emg_raw_path("emg1_extensor")]["value"]) == trial.steps * 40
+    with pytest.raises(RecordingError, match="exists"):
+        pipeline.evaluate(files, out, SMALL, EvalConfig(folds=2, passes=1))
