@@ -2,12 +2,28 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 from dynswitch.capture.config import RecordConfig
 from dynswitch.capture.session import record_sim_trial
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _rerun_analytics_off(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """Every rerun process a test starts reads a configuration with usage analytics off
+    (nothing a test runs may talk beyond this machine)."""
+    home = tmp_path_factory.mktemp("xdg")
+    os.environ["XDG_CONFIG_HOME"] = str(home)
+    os.environ["XDG_DATA_HOME"] = str(home)
+    exe = shutil.which("rerun") or shutil.which("rerun", path=str(Path(sys.executable).parent))
+    if exe is not None:
+        subprocess.run([exe, "analytics", "disable"], check=False, capture_output=True, timeout=60)
 
 
 @pytest.fixture(scope="session")
