@@ -252,6 +252,14 @@ class Ax12Bus:
             DeviceError: the port cannot be opened or a servo does not answer.
         """
         self.open()
+        timeout_s = (self._port.timeout_extra_ms + 0.2) / 1000.0
+        if 2 * timeout_s > self.config.io_budget_s:
+            self.close()
+            raise DeviceError(
+                f"{self.config.port}: a reply may take {timeout_s * 1e3:.1f} ms, too slow for "
+                f"the {self.config.io_budget_s * 1e3:.0f} ms I/O budget of a 50 Hz step"
+                + (f" ({self.warnings[0]})" if self.warnings else "")
+            )
         infos = self.identify()
         missing = [i.servo_id for i in infos if not i.found]
         if missing:
@@ -285,6 +293,9 @@ class Ax12Bus:
     def read(self) -> list[ServoReading]:
         """Registers 36-46 of every servo, one READ each, retried within the I/O budget.
 
+        A servo not read because the budget was spent (the bus was slow this step) is
+        reported like a silent one.
+
         Raises:
             BusDisconnected: the port failed (the loop ends the trial).
         """
@@ -301,7 +312,8 @@ class Ax12Bus:
             # the step of the others
             was_silent = len(self._last) > k and not self._last[k].ok
             max_tries = 0 if was_silent else c.max_retries
-            while True:
+            # no transaction starts that could outlast the budget: the step keeps its time
+            while time.monotonic() + timeout_s <= deadline:
                 block, err = self._read_state(sid)
                 if block is not None:
                     data = block

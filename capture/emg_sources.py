@@ -187,7 +187,8 @@ class NidaqEmgSource:
                 # fell behind by more than the buffer: jump to the oldest sample still there
                 s = self._task.in_stream
                 acquired = int(s.total_samp_per_chan_acquired)
-                oldest = acquired - self.buffer_samples + n_samples  # with a block of slack
+                size = int(s.input_buf_size)  # the driver may have rounded the buffer
+                oldest = acquired - size + n_samples  # with a block of slack
                 gap = max(oldest - self.next_index, 0)
                 s.relative_to = ReadRelativeTo.FIRST_SAMPLE
                 s.offset = self.next_index + gap
@@ -282,8 +283,10 @@ class LslEmgSource:
         if n_ch < len(CHANNELS):
             raise DeviceError(f"LSL stream {self.name!r} has {n_ch} channels, the rig needs 3")
         rate = info.nominal_srate()
-        if rate <= 0:
-            raise DeviceError(f"LSL stream {self.name!r} has no regular sample rate")
+        if rate != 2000.0:
+            raise DeviceError(
+                f"LSL stream {self.name!r} runs at {rate} Hz; the rig's EMG is 2000 Hz"
+            )
         self.sample_rate_hz = float(rate)
         self._n_channels = n_ch
         self._inlet = pylsl.StreamInlet(info, max_buflen=30, recover=False)

@@ -327,13 +327,16 @@ class RigLoop:
             res.reason = f"device failure: {e}"
             res.faults += 1
             fail_ns = start_ns + step * topics.STEP_NS
-            lost = [r._replace(ok=False) for r in readings]
-            rec.write(
-                topics.SERVOS,
-                messages.servos(step, lost, {**self.bus.status(), "connected": 0, "errors": 1}),
-                fail_ns,
-                fail_ns,
-            )
+            bus_status = self.bus.status()
+            if not bus_status.get("connected", 1):
+                # the servos' last word: nothing read this step, the bus gone
+                lost = [r._replace(ok=False) for r in readings]
+                rec.write(
+                    topics.SERVOS,
+                    messages.servos(step, lost, {**bus_status, "errors": len(lost)}),
+                    fail_ns,
+                    fail_ns,
+                )
             rec.write(topics.EVENTS, messages.event(step, "fault", text=str(e)), fail_ns, fail_ns)
         finally:
             end_ns = start_ns + max(step - (0 if failed else 1), 0) * topics.STEP_NS

@@ -207,7 +207,9 @@ def test_latency_timer_above_1ms_is_warned_about(tmp_path):
         bus = Ax12Bus(BusConfig(str(link), limits=LIMITS, sysfs=str(tmp_path / "sys")))
         bus.open()
         assert any("latency timer is 16 ms" in w for w in bus.warnings)
-        bus.close()
+        # replies that slow cannot fit a 50 Hz step: start refuses, saying why
+        with pytest.raises(DeviceError, match="too slow .* latency timer is 16 ms"):
+            bus.start()
         (dev / "latency_timer").write_text("1\n")
         bus = Ax12Bus(BusConfig(str(link), limits=LIMITS, sysfs=str(tmp_path / "sys")))
         bus.open()
