@@ -285,6 +285,7 @@ class Ax12Emulator:
         self.dropped = 0
         self.corrupted = 0
         self.bad_instructions = 0  # instruction packets with a wrong checksum
+        self.writes: dict[tuple[int, int], int] = {}  # WRITEs by (servo id, first address)
         self.unplugged = False
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)  # no echo, no line discipline: bytes pass unchanged
@@ -456,6 +457,8 @@ class Ax12Emulator:
             else:
                 self._reply(servo, servo.error_bits(), data, read=True)
         elif inst == INST_WRITE and len(params) >= 2:
+            key = (sid, params[0])
+            self.writes[key] = self.writes.get(key, 0) + 1
             err = servo.write(params[0], params[1:])
             self._reply(servo, servo.error_bits() | err, b"")
         elif inst == INST_REG_WRITE and len(params) >= 2:

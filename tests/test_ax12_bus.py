@@ -69,18 +69,19 @@ def test_start_sets_limits_holds_the_pose_and_enables_torque(rig):
         assert s.torque_enabled
         assert s.goal_position == round(s.position)  # no jump when the torque comes on
         assert s.moving_speed == bus.config.start_speed
-    # the EEPROM limits are written only when they differ
-    before = emu.instructions
+    assert all(emu.writes[(sid, ax12.CW_ANGLE_LIMIT[0])] == 1 for sid in (1, 2, 3, 4))
     bus.stop()
+    assert not any(s.torque_enabled for s in servos)  # torque off at stop
+    # the EEPROM limits are written only when they differ: not again at the next start
     bus2 = Ax12Bus(
         BusConfig(
             emu.port_name, limits=LIMITS, latency_timer_ms=0, margin_ms=2.5, io_budget_s=0.015
         )
     )
     bus2.start()
-    writes_second = emu.instructions - before
     bus2.stop()
-    assert writes_second < 40
+    assert all(emu.writes[(sid, ax12.CW_ANGLE_LIMIT[0])] == 1 for sid in (1, 2, 3, 4))
+    assert all(emu.writes[(sid, ax12.TORQUE_ENABLE[0])] == 4 for sid in (1, 2, 3, 4))
 
 
 def test_read_returns_the_registers_and_command_moves_the_servos(rig):
