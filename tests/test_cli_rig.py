@@ -184,3 +184,32 @@ def test_record_mtt_rig_end_to_end_on_a_serial_bus_and_a_daq(runner, tmp_path, m
     assert len(sig) == 50
     force = np.array([getattr(x.raw, catalogue.SIGNAL_NAMES[force_col]) for x in sig])
     np.testing.assert_allclose(force, 3.0, atol=0.01)  # channel 3 of the DAQ, in volts
+
+
+def test_rig_check_reads_a_daq_through_nidaqmx(runner, monkeypatch):
+    from nidaqmx import utils as daq_utils
+    from test_emg_nidaq import DaqInterpreter
+
+    daq = DaqInterpreter()
+    monkeypatch.setattr(daq_utils, "_select_interpreter", lambda *a, **k: daq)
+    res = runner.invoke(
+        main,
+        [
+            "rig",
+            "check",
+            "--emg",
+            "nidaq:Dev1/ai0:2",
+            "--force-sensor",
+            "nidaq:Dev1/ai3",
+            "--seconds",
+            "0.5",
+            "--json",
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    e = json.loads(res.stdout)["emg"]
+    assert e["samples"] == 1000 and e["gaps"] == 0 and e["contiguous"]
+    # the fake DAQ's channel c reads c + index * 1e-6 volts
+    assert [round(m) for m in e["mav_v"]] == [0, 1, 2]
+    assert e["force_v"] == pytest.approx(3.0, abs=0.01)
+    assert daq.tasks[1]["closed"]
