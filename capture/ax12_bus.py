@@ -405,7 +405,9 @@ class Ax12Bus:
             return fn()
         except _PORT_ERRORS as e:
             self._connected = False
-            raise BusDisconnected(f"servo bus {self.config.port} disconnected ({e})") from None
+            raise BusDisconnected(
+                f"servo bus {self.config.port} disconnected ({_reason(e)})"
+            ) from None
 
     def _read_state(self, sid: int) -> tuple[bytes | None, int]:
         return self._read_block_err(sid, ax12.STATE_BLOCK_START, ax12.STATE_BLOCK_LENGTH)
@@ -471,6 +473,15 @@ class Ax12Bus:
             retries=tries,
             ok=False,
         )
+
+
+def _reason(e: BaseException) -> str:
+    """``termios.error(5, 'Input/output error')`` and OSErrors alike -> their message."""
+    if isinstance(e, OSError) and e.strerror:
+        return e.strerror
+    if len(e.args) == 2 and isinstance(e.args[1], str):
+        return e.args[1]
+    return str(e)
 
 
 def _words(*values: int) -> list[int]:
