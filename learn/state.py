@@ -89,6 +89,14 @@ def read_state(
             wrong shapes, dtypes or values.
     """
     try:
+        with open(path, "rb") as f:
+            magic = f.read(4)
+    except OSError as exc:
+        raise LearnError(f"cannot read learner state {path}: {exc.strerror}") from exc
+    if magic != b"PK\x03\x04":
+        # np.load would take other bytes for a pickle; a state file is always an .npz archive
+        raise LearnError(f"{path} is not a learner state file (not an .npz archive)")
+    try:
         with np.load(path, allow_pickle=False) as npz:
             arrays = {key: npz[key] for key in npz.files}
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:

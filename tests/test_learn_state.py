@@ -100,3 +100,14 @@ def test_copy_is_independent_and_continues_identically():
     weights = twin.weights
     horde.run(S[:500], R[:500])
     np.testing.assert_array_equal(twin.weights, weights)
+
+
+def test_a_file_that_is_not_an_npz_archive_is_refused_without_unpickling(tmp_path):
+    import pickle
+
+    from dynswitch.learn import Horde, LearnError
+
+    p = tmp_path / "evil.npz"
+    p.write_bytes(pickle.dumps({"weights": [1, 2, 3]}))
+    with pytest.raises(LearnError, match="not an .npz archive"):
+        Horde.load(p)
