@@ -85,7 +85,7 @@ def test_mismatches_raise_one_line_errors(tmp_path):
             Horde.load(bad)
         assert "\n" not in str(info.value)
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
-    with pytest.raises(LearnError, match="cannot read"):
+    with pytest.raises(LearnError, match="not an .npz archive"):
         Horde.load(tmp_path / "junk.npz")
     with pytest.raises(LearnError, match="cannot read"):
         Horde.load(tmp_path / "missing.npz")
