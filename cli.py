@@ -292,7 +292,11 @@ def _record_on_rig(
     finally:
         status.close()
         if learner is not None and learner.n_steps:
-            learner.save(save)
+            try:
+                save.parent.mkdir(parents=True, exist_ok=True)
+                learner.save(save)
+            except OSError as e:
+                raise click.ClickException(f"cannot save the learner to {save}: {e}") from None
     for path, res in done:
         line = (
             f"{path}: {res.steps} steps ({res.steps / 50:.1f} s), {res.balls} balls, "
