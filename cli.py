@@ -926,10 +926,19 @@ def recover(src: Path, dst: Path, as_json: bool, force: bool) -> None:
 
 @main.command()
 @click.argument("files", nargs=-1, required=True, type=click.Path(path_type=Path))
-@click.option("--parquet", "out_dir", type=click.Path(file_okay=False, path_type=Path),
-              required=True, help="Directory for the tables (one folder per recording).")
-@click.option("--predictions", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              default=None, help="A predictions file (from `dynswitch replay`) to export too.")
+@click.option(
+    "--parquet",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="Directory for the tables (one folder per recording).",
+)
+@click.option(
+    "--predictions",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="A predictions file (from `dynswitch replay`) to export too.",
+)
 @click.option("--force", is_flag=True, help="Overwrite tables exported before.")
 def export(files: tuple[Path, ...], out_dir: Path, predictions: Path | None, force: bool) -> None:
     """Export recordings as Parquet tables: signals, servos, EMG (per sample), control,

@@ -118,7 +118,11 @@ class ChunkWriter:
             idx = self._index[channel_id] = []
         idx.append((log_time, self._chunk_size))
         head = _MESSAGE.pack(
-            Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id, sequence, log_time,
+            Opcode.MESSAGE,
+            _MESSAGE_FIXED + len(data),
+            channel_id,
+            sequence,
+            log_time,
             publish_time,
         )
         self._parts.append(head)
@@ -190,7 +194,8 @@ class ChunkWriter:
                 r.write(b)
             offsets.append(
                 SummaryOffset(
-                    group_opcode=opcode, group_start=summary_start + start,
+                    group_opcode=opcode,
+                    group_start=summary_start + start,
                     group_length=b.count - start,
                 )
             )
@@ -224,7 +229,8 @@ class ChunkWriter:
         self._out.write(summary)
         fb = RecordBuilder()
         Footer(
-            summary_start=summary_start, summary_offset_start=summary_offset_start,
+            summary_start=summary_start,
+            summary_offset_start=summary_offset_start,
             summary_crc=crc,
         ).write(fb)
         self._out.write(fb.end())

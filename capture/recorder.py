@@ -14,7 +14,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-
 from ..schemas import topics
 from ..schemas.errors import RecordingError
 from ..schemas.registry import file_descriptor_set
