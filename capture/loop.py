@@ -114,6 +114,19 @@ class RigLoop:
         self.display.selected = self.switching.selected
         self.display.in_force = self.switching.in_force()
 
+    def stop_when(self, event: Any) -> None:
+        """End the loop after the step in progress once ``event`` (a threading.Event) is
+        set; the trial then ends like any other and its file is finished."""
+        inner = self.on_step
+
+        def step_and_check(step: int) -> None:
+            if inner is not None:
+                inner(step)
+            if event.is_set():
+                self.request_stop()
+
+        self.on_step = step_and_check
+
     def request_stop(self) -> None:
         """Ask the loop to end after the current step (signal handlers call this)."""
         self.stop_requested = True

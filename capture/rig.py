@@ -298,14 +298,7 @@ def record_trial(
             on_display=on_display,
         )
         if stop is not None:
-
-            def step_and_check(step: int) -> None:
-                if on_step is not None:
-                    on_step(step)
-                if stop.is_set():
-                    loop.request_stop()
-
-            loop.on_step = step_and_check
+            loop.stop_when(stop)
         if on_devices is not None:
             on_devices(devices)
         try:

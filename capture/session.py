@@ -100,14 +100,7 @@ def record_sim_trial(
         on_step=on_step,
     )
     if stop is not None:
-
-        def step_and_check(step: int) -> None:
-            if on_step is not None:
-                on_step(step)
-            if stop.is_set():
-                loop.request_stop()
-
-        loop.on_step = step_and_check
+        loop.stop_when(stop)
     try:
         result = loop.run()
     except BaseException:
