@@ -279,15 +279,15 @@ class RigLoop:
                     log_ns,
                     log_ns,
                 )
-                rec.write(
+                rec.write_bytes(
                     topics.SERVOS,
-                    messages.servos(step, readings, self.bus.status()),
+                    messages.servos_bytes(step, readings, self.bus.status()),
                     log_ns,
                     log_ns,
                 )
-                rec.write(
+                rec.write_bytes(
                     topics.EMG,
-                    messages.emg_block(
+                    messages.emg_block_bytes(
                         step,
                         block.samples,
                         block.first_index,

@@ -69,6 +69,43 @@ def signals_bytes(
     return wire.encode_signals(step, raw, norm, activity, valid, status)
 
 
+def _servo_values(j: int, r: ServoReading) -> tuple:
+    """The 18 ``ServoState`` fields of one reading, in field-number order."""
+    speed = ax12.decode_signed(r.present_speed)
+    return (
+        JOINT_ENUM[j], r.servo_id, r.goal_position, r.moving_speed, r.present_position,
+        r.present_speed, r.present_load, r.present_voltage, r.present_temperature,
+        1 if r.moving else 0, ax12.position_to_rad(r.present_position),
+        ax12.speed_to_rad_s(speed), ax12.decode_signed(r.present_load) / 1023.0,
+        r.present_voltage / 10.0, float(r.present_temperature), r.error_bits, r.retries,
+        1 if r.ok else 0,
+    )  # fmt: skip
+
+
+def servos_bytes(step: int, readings: list[ServoReading], bus: dict[str, int]) -> bytes:
+    """The serialized form of :func:`servos`, built by the fast wire encoder."""
+    return wire.encode_servos(
+        step,
+        [_servo_values(j, r) for j, r in enumerate(readings)],
+        (
+            bus.get("errors", 0), bus.get("retries", 0), bus.get("timeouts", 0),
+            bus.get("checksum_errors", 0), 1 if bus.get("connected", 1) else 0,
+        ),
+    )  # fmt: skip
+
+
+def emg_block_bytes(
+    step: int,
+    samples: np.ndarray,
+    first_index: int,
+    gap: int,
+    rate_hz: float,
+    channel_names: tuple[str, ...],
+) -> bytes:
+    """The serialized form of :func:`emg_block`, built by the fast wire encoder."""
+    return wire.encode_emg_block(step, first_index, rate_hz, channel_names, samples, gap)
+
+
 def servos(step: int, readings: list[ServoReading], bus: dict[str, int]) -> servos_pb2.Servos:
     states = []
     for j, r in enumerate(readings):

@@ -1,4 +1,4 @@
-"""A fast protobuf encoder for the largest per-step message, ``Signals``.
+"""Fast protobuf encoders for the per-step messages ``Signals``, ``Servos`` and ``EmgBlock``.
 
 ``Signals`` (68 doubles) dominates the recorder's cost when built field by field through the
 protobuf runtime (about 2.5x slower, measured). This encoder writes the same message straight
@@ -10,9 +10,12 @@ Any protobuf decoder reads the bytes back to the message the protobuf runtime wo
 
 from __future__ import annotations
 
-import numpy as np
+import struct
 
-from . import common_pb2, signals_pb2
+import numpy as np
+from google.protobuf.descriptor import FieldDescriptor
+
+from . import common_pb2, emg_pb2, servos_pb2, signals_pb2
 
 _WIRE_VARINT = 0
 _WIRE_FIXED64 = 1
@@ -86,3 +89,128 @@ def encode_signals(
             _key(_F["status"].number, _WIRE_VARINT) + varint(status),
         )
     )
+
+
+# -- messages whose every field has a fixed width: one struct call each --------------------
+
+_FIXED_CHAR = {
+    FieldDescriptor.TYPE_DOUBLE: ("d", _WIRE_FIXED64),
+    FieldDescriptor.TYPE_FIXED32: ("I", 5),
+    FieldDescriptor.TYPE_BOOL: ("B", _WIRE_VARINT),
+    FieldDescriptor.TYPE_ENUM: ("B", _WIRE_VARINT),  # values below 128: one varint byte
+}
+
+
+def _fixed_fields(descriptor) -> list[tuple[bytes, str]]:  # noqa: ANN001
+    """(key bytes, struct char) of each field, in field-number order."""
+    out = []
+    for f in sorted(descriptor.fields, key=lambda f: f.number):
+        char, wire_type = _FIXED_CHAR[f.type]
+        out.append((_key(f.number, wire_type), char))
+    return out
+
+
+def _body_size(fields: list[tuple[bytes, str]]) -> int:
+    return sum(len(k) + struct.calcsize("<" + c) for k, c in fields)
+
+
+class _FixedMessage:
+    """A message of fixed-width fields (and repeated fixed sub-messages) packed by one
+    ``struct.Struct``: constant bytes (keys, and sub-message keys and lengths) alternate with
+    values, so a call only fills the value slots of a prepared argument list."""
+
+    def __init__(self, parts: list[tuple[bytes, str]]) -> None:
+        # merge each run of constants into the key before the next value
+        consts: list[bytes] = []
+        chars: list[str] = []
+        pending = b""
+        for const, char in parts:
+            pending += const
+            if char:
+                consts.append(pending)
+                chars.append(char)
+                pending = b""
+        self._tail = pending
+        self._struct = struct.Struct(
+            "<" + "".join(f"{len(k)}s{c}" for k, c in zip(consts, chars, strict=True))
+        )
+        self._template: list[object] = []
+        for k in consts:
+            self._template += [k, 0]
+
+    def pack(self, values: list) -> bytes:
+        args = self._template.copy()
+        args[1::2] = values
+        return self._struct.pack(*args) + self._tail
+
+
+def _servos_layout(n_servos: int) -> _FixedMessage:
+    state = _fixed_fields(servos_pb2.ServoState.DESCRIPTOR)
+    bus = _fixed_fields(servos_pb2.BusStatus.DESCRIPTOR)
+    fs = servos_pb2.Servos.DESCRIPTOR.fields_by_name
+    parts: list[tuple[bytes, str]] = []
+    for _ in range(n_servos):
+        parts.append((_key(fs["servos"].number, _WIRE_LEN) + varint(_body_size(state)), ""))
+        parts += state
+    parts.append((_key(fs["bus"].number, _WIRE_LEN) + varint(_body_size(bus)), ""))
+    parts += bus
+    return _FixedMessage(parts)
+
+
+_SERVOS = {4: _servos_layout(4)}
+_SERVOS_STEP_KEY = _key(servos_pb2.Servos.DESCRIPTOR.fields_by_name["step"].number, _WIRE_VARINT)
+SERVO_STATE_FIELDS = tuple(
+    f.name for f in sorted(servos_pb2.ServoState.DESCRIPTOR.fields, key=lambda f: f.number)
+)
+"""The order of the 18 values of each servo given to :func:`encode_servos`."""
+
+
+def encode_servos(step: int, states: list[tuple], bus: tuple) -> bytes:
+    """Serialized ``dynswitch.v1.Servos``: ``states`` holds one tuple of the 18 field values
+    per servo (in ``SERVO_STATE_FIELDS`` order), ``bus`` the 5 of ``BusStatus``."""
+    layout = _SERVOS.get(len(states))
+    if layout is None:
+        layout = _SERVOS[len(states)] = _servos_layout(len(states))
+    values: list = []
+    for s in states:
+        values += s
+    values += bus
+    return _SERVOS_STEP_KEY + varint(step) + layout.pack(values)
+
+
+_E = emg_pb2.EmgBlock.DESCRIPTOR.fields_by_name
+_EMG_KEYS = {n: _key(_E[n].number, w) for n, w in (
+    ("step", _WIRE_VARINT), ("first_sample_index", _WIRE_VARINT),
+    ("sample_rate_hz", _WIRE_FIXED64), ("samples_per_channel", _WIRE_VARINT),
+    ("samples", _WIRE_LEN), ("gap_samples", _WIRE_VARINT),
+)}  # fmt: skip
+_EMG_NAMES: dict[tuple[str, ...], bytes] = {}
+_DOUBLE = struct.Struct("<d")
+
+
+def encode_emg_block(
+    step: int,
+    first_sample_index: int,
+    sample_rate_hz: float,
+    channel_names: tuple[str, ...],
+    samples: np.ndarray,
+    gap_samples: int,
+) -> bytes:
+    """Serialized ``dynswitch.v1.EmgBlock`` from (channels, n) samples (stored as float32,
+    channel-major, packed)."""
+    names = _EMG_NAMES.get(channel_names)
+    if names is None:
+        key = _key(_E["channel_names"].number, _WIRE_LEN)
+        names = b"".join(key + varint(len(b)) + b for b in (n.encode() for n in channel_names))
+        _EMG_NAMES[channel_names] = names
+    data = np.ascontiguousarray(samples, dtype="<f4").tobytes()
+    k = _EMG_KEYS
+    return b"".join((
+        k["step"], varint(step),
+        k["first_sample_index"], varint(first_sample_index),
+        k["sample_rate_hz"], _DOUBLE.pack(sample_rate_hz),
+        names,
+        k["samples_per_channel"], varint(samples.shape[1]),
+        k["samples"], varint(len(data)), data,
+        k["gap_samples"], varint(gap_samples),
+    ))  # fmt: skip

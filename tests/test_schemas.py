@@ -49,3 +49,65 @@ def test_fast_signals_encoder_decodes_to_the_protobuf_message(step, raw, norm, a
     assert decoded == messages.signals(step, raw_a, norm_a, act_a, valid, status)
     # and -0.0 / explicit zeros survive as values, not as missing fields
     assert decoded.raw.shoulder_position == raw[0]
+
+
+regs = st.integers(0, 2**32 - 1)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    step=st.integers(0, 2**63 - 1),
+    rows=st.lists(
+        st.tuples(
+            regs,
+            regs,
+            regs,
+            regs,
+            st.integers(0, 2047),
+            st.integers(0, 2047),
+            st.integers(0, 255),
+            st.integers(0, 255),
+            st.booleans(),
+            regs,
+            regs,
+            st.booleans(),
+        ),
+        min_size=4,
+        max_size=4,
+    ),
+    bus=st.tuples(regs, regs, regs, regs, st.booleans()),
+)
+def test_fast_servos_encoder_decodes_to_the_protobuf_message(step, rows, bus):
+    from dynswitch.capture.devices import ServoReading
+    from dynswitch.schemas import servos_pb2
+
+    readings = [
+        ServoReading(
+            r[0], r[4], r[5], r[1] % 2048, r[6], r[7], r[8], r[2], r[3], r[9], r[10], r[11]
+        )
+        for r in rows
+    ]
+    status = dict(
+        zip(("errors", "retries", "timeouts", "checksum_errors", "connected"), bus, strict=True)
+    )
+    decoded = servos_pb2.Servos()
+    decoded.ParseFromString(messages.servos_bytes(step, readings, status))
+    assert decoded == messages.servos(step, readings, status)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    step=st.integers(0, 2**40),
+    first=st.integers(0, 2**50),
+    gap=st.integers(0, 2**30),
+    n=st.integers(0, 60),
+    seed=st.integers(0, 1000),
+)
+def test_fast_emg_encoder_decodes_to_the_protobuf_message(step, first, gap, n, seed):
+    from dynswitch.schemas import emg_pb2
+
+    samples = np.random.default_rng(seed).standard_normal((3, n))
+    names = ("emg1_extensor", "emg2_flexor", "emg_switch")
+    decoded = emg_pb2.EmgBlock()
+    decoded.ParseFromString(messages.emg_block_bytes(step, samples, first, gap, 2000.0, names))
+    assert decoded == messages.emg_block(step, samples, first, gap, 2000.0, names)
