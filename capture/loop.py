@@ -301,9 +301,9 @@ class RigLoop:
                 compute = (time.monotonic_ns() - started) if cfg.realtime else 0
                 if cfg.realtime and lateness + compute > topics.STEP_NS:
                     res.overruns += 1
-                rec.write(
+                rec.write_bytes(
                     topics.CONTROL,
-                    messages.control(
+                    messages.control_bytes(
                         step,
                         sel,
                         self.switching.in_force(),

@@ -187,6 +187,23 @@ def control(
     )
 
 
+def control_bytes(
+    step: int,
+    selected: int,
+    in_force: tuple[int, ...],
+    presses: int,
+    switched: bool,
+    velocity: np.ndarray,
+    mode: str,
+    timing: tuple[int, int, int, int],
+) -> bytes:
+    """The serialized form of :func:`control`, built by the fast wire encoder."""
+    return wire.encode_control(
+        step, JOINT_ENUM[selected], tuple(JOINT_ENUM[j] for j in in_force), presses, switched,
+        velocity, MODES[mode], timing,
+    )  # fmt: skip
+
+
 def event(step: int, kind: str, ball: int = 0, text: str = "") -> events_pb2.TaskEvent:
     return events_pb2.TaskEvent(step=step, kind=EVENT_KINDS[kind], ball=ball, text=text)
 

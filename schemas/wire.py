@@ -1,4 +1,4 @@
-"""Fast protobuf encoders for the per-step messages ``Signals``, ``Servos`` and ``EmgBlock``.
+"""Fast protobuf encoders for the per-step messages (signals, servos, EMG, control).
 
 ``Signals`` (68 doubles) dominates the recorder's cost when built field by field through the
 protobuf runtime (about 2.5x slower, measured). This encoder writes the same message straight
@@ -15,7 +15,7 @@ import struct
 import numpy as np
 from google.protobuf.descriptor import FieldDescriptor
 
-from . import common_pb2, emg_pb2, servos_pb2, signals_pb2
+from . import common_pb2, control_pb2, emg_pb2, servos_pb2, signals_pb2
 
 _WIRE_VARINT = 0
 _WIRE_FIXED64 = 1
@@ -75,20 +75,33 @@ _F = signals_pb2.Signals.DESCRIPTOR.fields_by_name
 assert [f.number for f in signals_pb2.SignalSet.DESCRIPTOR.fields] == list(range(1, 33))
 
 
+_SIGNAL_SET_SIZE = len(_SIGNAL_SET.encode(np.zeros(32)))
+_JOINT_VALUES_SIZE = len(_JOINT_VALUES.encode(np.zeros(4)))
+_SIG_STEP = _key(_F["step"].number, _WIRE_VARINT)
+_SIG_RAW = _key(_F["raw"].number, _WIRE_LEN) + varint(_SIGNAL_SET_SIZE)
+_SIG_NORM = _key(_F["normalised"].number, _WIRE_LEN) + varint(_SIGNAL_SET_SIZE)
+_SIG_ACT = _key(_F["activity"].number, _WIRE_LEN) + varint(_JOINT_VALUES_SIZE)
+_SIG_VALID = (
+    _key(_F["valid"].number, _WIRE_VARINT) + b"\x00",
+    _key(_F["valid"].number, _WIRE_VARINT) + b"\x01",
+)
+_SIG_STATUS = _key(_F["status"].number, _WIRE_VARINT)
+
+
 def encode_signals(
     step: int, raw: np.ndarray, norm: np.ndarray, activity: np.ndarray, valid: bool, status: int
 ) -> bytes:
     """Serialized ``dynswitch.v1.Signals``; arrays are float64 (32,), (32,), (4,)."""
     return b"".join(
         (
-            _key(_F["step"].number, _WIRE_VARINT) + varint(step),
-            _length_delimited(_F["raw"].number, _SIGNAL_SET.encode(raw)),
-            _length_delimited(_F["normalised"].number, _SIGNAL_SET.encode(norm)),
-            _length_delimited(_F["activity"].number, _JOINT_VALUES.encode(activity)),
-            _key(_F["valid"].number, _WIRE_VARINT) + (b"\x01" if valid else b"\x00"),
-            _key(_F["status"].number, _WIRE_VARINT) + varint(status),
+            _SIG_STEP, varint(step),
+            _SIG_RAW, _SIGNAL_SET.encode(raw),
+            _SIG_NORM, _SIGNAL_SET.encode(norm),
+            _SIG_ACT, _JOINT_VALUES.encode(activity),
+            _SIG_VALID[1 if valid else 0],
+            _SIG_STATUS, varint(status),
         )
-    )
+    )  # fmt: skip
 
 
 # -- messages whose every field has a fixed width: one struct call each --------------------
@@ -213,4 +226,44 @@ def encode_emg_block(
         k["samples_per_channel"], varint(samples.shape[1]),
         k["samples"], varint(len(data)), data,
         k["gap_samples"], varint(gap_samples),
+    ))  # fmt: skip
+
+
+_C = control_pb2.Control.DESCRIPTOR.fields_by_name
+_T = control_pb2.LoopTiming.DESCRIPTOR.fields_by_name
+_CTL = {n: _key(_C[n].number, w) for n, w in (
+    ("step", _WIRE_VARINT), ("selected_joint", _WIRE_VARINT), ("switching_order", _WIRE_LEN),
+    ("switch_presses", _WIRE_VARINT), ("switched", _WIRE_VARINT),
+    ("commanded_velocity_rad_s", _WIRE_LEN), ("mode", _WIRE_VARINT), ("timing", _WIRE_LEN),
+)}  # fmt: skip
+_TIMING = [_key(_T[n].number, _WIRE_VARINT) for n in
+           ("period_ns", "lateness_ns", "compute_ns", "overruns")]  # fmt: skip
+_VELOCITY_HEAD = _CTL["commanded_velocity_rad_s"] + varint(_JOINT_VALUES_SIZE)
+
+
+def encode_control(
+    step: int,
+    selected_joint: int,
+    switching_order: tuple[int, ...],
+    switch_presses: int,
+    switched: bool,
+    velocity: np.ndarray,
+    mode: int,
+    timing: tuple[int, int, int, int],
+) -> bytes:
+    """Serialized ``dynswitch.v1.Control``. Joints and mode are enum values (below 128);
+    ``timing`` is (period_ns, lateness_ns (may be negative), compute_ns, overruns)."""
+    t = b"".join(
+        k + varint(v if v >= 0 else v + (1 << 64))  # int64 in two's complement, 10 bytes
+        for k, v in zip(_TIMING, timing, strict=True)
+    )
+    return b"".join((
+        _CTL["step"], varint(step),
+        _CTL["selected_joint"], bytes((selected_joint,)),
+        _CTL["switching_order"], varint(len(switching_order)), bytes(switching_order),
+        _CTL["switch_presses"], varint(switch_presses),
+        _CTL["switched"], b"\x01" if switched else b"\x00",
+        _VELOCITY_HEAD, _JOINT_VALUES.encode(velocity),
+        _CTL["mode"], bytes((mode,)),
+        _CTL["timing"], varint(len(t)), t,
     ))  # fmt: skip

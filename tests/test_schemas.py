@@ -111,3 +111,31 @@ def test_fast_emg_encoder_decodes_to_the_protobuf_message(step, first, gap, n, s
     decoded = emg_pb2.EmgBlock()
     decoded.ParseFromString(messages.emg_block_bytes(step, samples, first, gap, 2000.0, names))
     assert decoded == messages.emg_block(step, samples, first, gap, 2000.0, names)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    step=st.integers(0, 2**63 - 1),
+    selected=st.integers(0, 3),
+    order=st.permutations([0, 1, 2, 3]),
+    presses=st.integers(0, 2**32 - 1),
+    switched=st.booleans(),
+    vel=st.lists(finite, min_size=4, max_size=4),
+    mode=st.sampled_from(["fixed", "adaptive"]),
+    timing=st.tuples(
+        st.integers(0, 2**63),
+        st.integers(-(2**63), 2**63 - 1),
+        st.integers(0, 2**63),
+        st.integers(0, 2**32 - 1),
+    ),
+)
+def test_fast_control_encoder_decodes_to_the_protobuf_message(
+    step, selected, order, presses, switched, vel, mode, timing
+):
+    from dynswitch.schemas import control_pb2
+
+    v = np.array(vel)
+    args = (step, selected, tuple(order), presses, switched, v, mode, timing)
+    decoded = control_pb2.Control()
+    decoded.ParseFromString(messages.control_bytes(*args))
+    assert decoded == messages.control(*args)
