@@ -8,8 +8,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from ..learn import LearnerConfig, switching_orders
 from ..replay.recording import load
 from ..replay.scan import check_path
@@ -126,8 +124,3 @@ def evaluate(
     report.write_atomic(out_dir / "report.json", report.dumps(rep))
     report.write_atomic(out_dir / "report.md", report.markdown(rep).encode())
     return rep
-
-
-def fold_predictions(folds: list[FoldResult]) -> dict[int, np.ndarray]:
-    """Test trial index -> its final-pass predictions."""
-    return {i: p for f in folds for i, p in zip(f.test, f.predictions, strict=True)}

@@ -7,7 +7,6 @@ channels are registered up front in a fixed order.
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from collections.abc import Callable
@@ -142,8 +141,3 @@ def _library() -> str:
     from .. import __version__
 
     return f"dynswitch {__version__}"
-
-
-def metadata_json(value: Any) -> str:
-    """Deterministic JSON for metadata values."""
-    return json.dumps(value, sort_keys=True)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import platform
 import signal
 import threading
 from collections.abc import Callable
@@ -108,10 +107,6 @@ def record_sim_trial(
         raise
     rec.finish()
     return result
-
-
-def host() -> str:
-    return platform.node()
 
 
 def _record_one(

@@ -20,7 +20,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..schemas.catalogue import JOINTS
 from . import ax12, task
 from .control import ControlConfig
 from .noise import NormalStream
@@ -251,5 +250,3 @@ def _cyclic(order: tuple[int, ...]) -> tuple[int, ...]:
     i = order.index(min(order))
     return tuple(order[i:] + order[:i])
 
-
-JOINT_NAMES = JOINTS
