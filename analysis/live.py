@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from ..replay.recording import Trial
+from ..replay.recording import Trial, joint_index, joint_order, servo_rows
 from ..schemas import catalogue, topics
 from ..schemas.errors import DynswitchError
 from . import switching as sw
@@ -352,9 +352,6 @@ class _LiveWorker:
             self.host = None
 
 
-_ENUM_TO_JOINT = np.array([-1, 0, 1, 2, 3])
-
-
 class _LiveTrial:
     """One trial of a live view: assembles rows from messages or replay steps and sends."""
 
@@ -449,11 +446,11 @@ class _LiveTrial:
                 [_jv(p[topics.SIGNALS].activity) for _, p in rows], dtype=np.float64
             ).reshape(n, 4),
             selected=np.array(
-                [_ENUM_TO_JOINT[min(max(p[topics.CONTROL].selected_joint, 0), 4)] for _, p in rows],
+                [joint_index(p[topics.CONTROL].selected_joint) for _, p in rows],
                 dtype=np.int64,
             ),
             order_in_force=np.array(
-                [_order4(p[topics.CONTROL].switching_order) for _, p in rows], dtype=np.int64
+                [joint_order(p[topics.CONTROL].switching_order) for _, p in rows], dtype=np.int64
             ).reshape(n, 4),
             presses=np.array([p[topics.CONTROL].switch_presses for _, p in rows], dtype=np.int64),
             raw=np.array(
@@ -462,10 +459,14 @@ class _LiveTrial:
             events=events,
         )
         if all(topics.SERVOS in p for _, p in rows):
-            b.servo = np.array([_registers(p[topics.SERVOS]) for _, p in rows]).reshape(n, 4, 8)
+            b.servo = np.array([servo_rows(p[topics.SERVOS].servos) for _, p in rows]).reshape(
+                n, 4, 8
+            )
         if n and all(topics.PREDICTIONS in p for _, p in rows):
             b.normalised = np.array([_jv(p[topics.PREDICTIONS].normalised) for _, p in rows])
-            b.offered = np.array([_order4(p[topics.PREDICTIONS].switching_order) for _, p in rows])
+            b.offered = np.array(
+                [joint_order(p[topics.PREDICTIONS].switching_order) for _, p in rows]
+            )
         if emg:
             b.emg = np.concatenate([a for _, _, a, _ in emg], axis=1)
             sizes = np.array([a.shape[1] for _, _, a, _ in emg], dtype=np.int64)
@@ -562,24 +563,3 @@ def _empty_batch() -> StepBatch:
 
 def _jv(v: Any) -> tuple[float, float, float, float]:
     return (v.shoulder, v.elbow, v.wrist, v.hand)
-
-
-def _order4(order: Any) -> list[int]:
-    o = [int(_ENUM_TO_JOINT[min(max(j, 0), 4)]) for j in order][:4]
-    return o + [-1] * (4 - len(o))
-
-
-def _registers(m: Any) -> list[list[int]]:
-    out = [[0] * 8 for _ in range(4)]
-    for j, s in enumerate(m.servos[:4]):
-        out[j] = [
-            s.present_position,
-            s.present_speed,
-            s.present_load,
-            s.present_voltage,
-            s.present_temperature,
-            int(s.moving),
-            s.error_bits,
-            int(s.ok),
-        ]
-    return out

@@ -22,6 +22,38 @@ REQUIRED_TOPICS = (topics.SIGNALS, topics.CONTROL)
 _JOINT_FROM_ENUM = np.array([-1, 0, 1, 2, 3])
 
 
+def joint_index(value: int) -> int:
+    """A ``dynswitch.v1.Joint`` enum value -> joint index (0-3), -1 for none or unknown."""
+    return int(_JOINT_FROM_ENUM[min(max(value, 0), 4)])
+
+
+def joint_order(values: Any) -> list[int]:
+    """A repeated ``Joint`` field -> four joint indices, padded with -1."""
+    o = [joint_index(j) for j in values][:4]
+    return o + [-1] * (4 - len(o))
+
+
+def servo_row(state: Any) -> tuple[int, ...]:
+    """The 8 registers of a ``ServoState`` kept per step: position, speed, load, voltage,
+    temperature, moving, error bits, ok (the layout of ``Trial.servo_registers``)."""
+    return (
+        state.present_position,
+        state.present_speed,
+        state.present_load,
+        state.present_voltage,
+        state.present_temperature,
+        int(state.moving),
+        state.error_bits,
+        int(state.ok),
+    )
+
+
+def servo_rows(servos: Any) -> list[tuple[int, ...]]:
+    """:func:`servo_row` of the first four servos of a ``Servos`` message, zero-padded."""
+    rows = [servo_row(x) for x in servos[:4]]
+    return rows + [(0,) * 8] * (4 - len(rows))
+
+
 @dataclass
 class Trial:
     """One recording decoded into arrays of T steps (one row per /rig/signals message)."""
@@ -197,9 +229,8 @@ def load(path: str | Path, required: tuple[str, ...] = REQUIRED_TOPICS) -> Trial
         if k < 0:
             continue
         c = ctl[k]
-        selected[i] = _JOINT_FROM_ENUM[min(max(c.selected_joint, 0), 4)]
-        o = [_JOINT_FROM_ENUM[min(max(j, 0), 4)] for j in c.switching_order][:4]
-        order[i, : len(o)] = o
+        selected[i] = joint_index(c.selected_joint)
+        order[i] = joint_order(c.switching_order)
         presses[i] = c.switch_presses
         v = c.commanded_velocity_rad_s
         vel[i] = (v.shoulder, v.elbow, v.wrist, v.hand)
@@ -249,17 +280,7 @@ def load(path: str | Path, required: tuple[str, ...] = REQUIRED_TOPICS) -> Trial
         for i, k in enumerate(_align(t_sig, t_srv)):
             if k < 0:
                 continue
-            for j, s in enumerate(srv[k].servos[:4]):
-                regs[i, j] = (
-                    s.present_position,
-                    s.present_speed,
-                    s.present_load,
-                    s.present_voltage,
-                    s.present_temperature,
-                    int(s.moving),
-                    s.error_bits,
-                    int(s.ok),
-                )
+            regs[i] = servo_rows(srv[k].servos)
         trial.servo_registers = regs
         limits = np.array([1023, 2047, 2047, 255, 255, 1, 255, 1])
         bad = (regs < 0) | (regs > limits)
@@ -335,10 +356,7 @@ def load_predictions(path: str | Path) -> PredictionTrack:
     def jv(v: Any) -> tuple[float, float, float, float]:
         return (v.shoulder, v.elbow, v.wrist, v.hand)
 
-    order = np.full((n, 4), -1, dtype=np.int64)
-    for i, r in enumerate(rows):
-        o = [_JOINT_FROM_ENUM[min(max(j, 0), 4)] for j in r.switching_order][:4]
-        order[i, : len(o)] = o
+    order = np.array([joint_order(r.switching_order) for r in rows], dtype=np.int64).reshape(n, 4)
     return PredictionTrack(
         path=res.path,
         metadata=res.metadata,
@@ -347,9 +365,7 @@ def load_predictions(path: str | Path) -> PredictionTrack:
         prediction=np.array([jv(r.prediction) for r in rows]).reshape(n, 4),
         normalised=np.array([jv(r.normalised) for r in rows]).reshape(n, 4),
         order=order,
-        selected=np.array(
-            [_JOINT_FROM_ENUM[min(max(r.selected_joint, 0), 4)] for r in rows], dtype=np.int64
-        ),
+        selected=np.array([joint_index(r.selected_joint) for r in rows], dtype=np.int64),
         pass_number=np.array([getattr(r, "pass") for r in rows], dtype=np.int64),
         warnings=list(res.problems),
     )
