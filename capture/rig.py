@@ -27,7 +27,6 @@ from typing import Any
 
 import numpy as np
 
-from ..schemas import topics
 from ..schemas.catalogue import JOINT_LIMITS, JOINTS
 from ..schemas.errors import ConfigError, RecordingError
 from .ax12_bus import Ax12Bus, BusConfig
@@ -35,8 +34,7 @@ from .ax12_emulator import Ax12Emulator, FaultPlan
 from .config import RecordConfig
 from .devices import DisplayState, EmgSource, ForceSensor, ServoBus
 from .loop import LoopResult, OnlineLearner, RigLoop
-from .recorder import Recorder
-from .session import SIM_DESCRIPTION, STOP, metadata, record_sim_trial, trial_path
+from .session import SIM_DESCRIPTION, STOP, metadata, open_recorder, record_sim_trial, trial_path
 from .sim_rig import SERVO_IDS, SimEmgSource, SimForceSensor, SimServoBus, SimWorld
 
 log = logging.getLogger(__name__)
@@ -276,16 +274,7 @@ def record_trial(
         meta["rig_config"] = {"json": rig.to_json()}
         if learner is not None and hasattr(learner.config, "to_json"):
             meta["learner"] = {"json": learner.config.to_json()}  # type: ignore[attr-defined]
-        names = topics.RIG_TOPICS + ((topics.PREDICTIONS,) if learner is not None else ())
-        rec = Recorder(
-            path,
-            meta,
-            topic_names=names,
-            force=force,
-            flush_interval_s=config.flush_interval_s,
-            fsync_interval_s=config.fsync_interval_s,
-            observer=observer,
-        )
+        rec = open_recorder(config, path, meta, learner is not None, force, observer)
         loop = RigLoop(
             config,
             devices.bus,

@@ -59,6 +59,28 @@ STOP = threading.Event()
 """Set (by a signal handler) to end the trial in progress cleanly and record no more."""
 
 
+def open_recorder(
+    config: RecordConfig,
+    path: str | Path,
+    meta: dict[str, dict[str, str]],
+    with_predictions: bool,
+    force: bool,
+    observer: Callable[[str, bytes, int], None] | None,
+) -> Recorder:
+    """The recorder of one trial: the rig topics (and the learner's, if one runs), flushed
+    and fsynced as ``config`` says."""
+    names = topics.RIG_TOPICS + ((topics.PREDICTIONS,) if with_predictions else ())
+    return Recorder(
+        path,
+        meta,
+        topic_names=names,
+        force=force,
+        flush_interval_s=config.flush_interval_s,
+        fsync_interval_s=config.fsync_interval_s,
+        observer=observer,
+    )
+
+
 def record_sim_trial(
     config: RecordConfig,
     path: str | Path,
@@ -78,15 +100,8 @@ def record_sim_trial(
     if config.rig != "sim":
         raise RecordingError(f"record_sim_trial needs rig 'sim', not {config.rig!r}")
     world = SimWorld(config.sim, config.control, config.seed, config.trial)
-    topic_names = topics.RIG_TOPICS + ((topics.PREDICTIONS,) if learner is not None else ())
-    rec = Recorder(
-        path,
-        metadata(config, SIM_DESCRIPTION),
-        topic_names=topic_names,
-        force=force,
-        flush_interval_s=config.flush_interval_s,
-        fsync_interval_s=config.fsync_interval_s,
-        observer=observer,
+    rec = open_recorder(
+        config, path, metadata(config, SIM_DESCRIPTION), learner is not None, force, observer
     )
     loop = RigLoop(
         config,

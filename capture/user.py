@@ -249,4 +249,3 @@ def _cyclic(order: tuple[int, ...]) -> tuple[int, ...]:
         return ()
     i = order.index(min(order))
     return tuple(order[i:] + order[:i])
-
