@@ -11,7 +11,7 @@ from os import PathLike
 
 import numpy as np
 
-from dynswitch.learn import lazy, offline
+from dynswitch.learn import lazy, offline, resident
 from dynswitch.learn.config import LearnerConfig
 from dynswitch.learn.errors import LearnError
 from dynswitch.learn.step_args import pack_step_args
@@ -23,6 +23,7 @@ from dynswitch.learn.true_online_td import true_online_run, true_online_step
 _KERNELS = {
     "td_lambda": (td_lambda_step, td_lambda_run),
     "true_online": (true_online_step, true_online_run),
+    "resident": (resident.resident_step, resident.resident_run),
 }
 
 
@@ -56,12 +57,16 @@ class Horde:
         self.n_features = self.tile_coder.n_features
         self.n_active = self.tile_coder.n_active
         self.n_gvfs = self.config.n_gvfs
-        self._step_kernel, self._run_kernel = _KERNELS[self.config.algorithm]
+        # TD(lambda) with a replacing trace (the paper's) keeps its active features resident
+        self._resident = self.config.algorithm == "td_lambda" and self.config.trace == "replacing"
+        self._step_kernel, self._run_kernel = _KERNELS[
+            "resident" if self._resident else self.config.algorithm
+        ]
         kind = DUTCH if self.config.algorithm == "true_online" else KINDS[self.config.trace]
         self._params = (self.config.gamma, self.config.decay, self.config.step_size, kind)
         self._s_shape = (self.config.tiles.n_inputs,)
         self._r_shape = (self.n_gvfs,)
-        self._x_next = np.zeros(self.n_active, dtype=np.int64)
+        self._new_scratch()
         self._set_state(self._fresh_state())
 
     def __repr__(self) -> str:
@@ -73,8 +78,15 @@ class Horde:
 
     # -- state ------------------------------------------------------------------------------
 
+    def _new_scratch(self) -> None:
+        # work arrays of the kernels, not state
+        self._x_next = np.zeros(self.n_active, dtype=np.int64)
+        self._changed = np.zeros(self.n_active, dtype=np.int64)
+        self._work = np.zeros((4, max(self.n_gvfs, self.n_active)))
+
     def _fresh_state(self) -> dict[str, np.ndarray]:
         state = lazy.new_state(self.n_features, self.n_gvfs)
+        state.update(resident.new_arrays(self.n_active, self.n_gvfs))
         state["x"] = np.zeros(self.n_active, dtype=np.int64)
         state["p"] = np.zeros(self.n_gvfs)
         state["v_old"] = np.zeros(self.n_gvfs)
@@ -92,10 +104,12 @@ class Horde:
             st["table"], st["frame"], st["counters"],
             st["hist_z"], st["hist_d"], st["p"], st["v_old"],
         )  # fmt: skip
+        held = (st["base"], st["acc"], st["entry"], st["since"], self._changed, self._work)
         self._step_args = pack_step_args(
-            *self.tile_coder.kernel_args(), st["x"], self._x_next, *learner, *self._params
+            *self.tile_coder.kernel_args(), st["x"], self._x_next, *learner, *held, *self._params
         )
-        self._run_args = (st["x"], *learner, *self._params)
+        self._run_args = (st["x"], *learner, *(held if self._resident else ()), *self._params)
+        self._learner_args = (st["x"], *learner, *self._params)
 
     def _grow_history(self) -> None:
         st = self._state
@@ -199,10 +213,10 @@ class Horde:
         t = 0
         if learn and X.shape[0] and self._state["counters"][lazy.HAS_X] == 0:
             t = self._run_per_step(X[:1], R[:1], True, P[:1], 0)
-        if learn and t < X.shape[0] and self._one_position_per_feature(lo, hi):
+        if not self._resident and learn and t < X.shape[0] and self._one_position_per_feature(lo, hi):
             # one pass over the active features per step (offline.py)
             self._reserve_history(offline.epochs_bound(X.shape[0] - t, self.config.decay))
-            offline.run_learning(X, R, P, t, *self._run_args)
+            offline.run_learning(X, R, P, t, *self._learner_args)
             return P
         self._run_per_step(X, R, bool(learn), P, t)
         return P
@@ -244,6 +258,7 @@ class Horde:
             self._set_state(self._fresh_state())
             return
         # O(G), not O(n_features): the traces are zeroed lazily (lazy.forget_trace)
+        self._flush()
         st = self._state
         if st["counters"][lazy.EPOCH] + 1 >= st["hist_d"].shape[0]:
             self._grow_history()
@@ -260,17 +275,28 @@ class Horde:
         """
         other = Horde.__new__(Horde)
         other.__dict__.update(self.__dict__)
-        other._x_next = np.zeros_like(self._x_next)
+        other._new_scratch()
         other._set_state({k: v.copy() for k, v in self._state.items()})
         return other
 
     # -- reading ----------------------------------------------------------------------------
 
+    def _flush(self, table: np.ndarray | None = None, counters: np.ndarray | None = None) -> None:
+        # resident features back into the table (by default the learner's own)
+        st = self._state
+        resident.flush(
+            st["x"], st["base"], st["acc"], st["entry"], st["since"],
+            st["table"] if table is None else table, st["frame"],
+            st["counters"] if counters is None else counters,
+        )  # fmt: skip
+
     def _settled(self) -> tuple[np.ndarray, np.ndarray]:
         st = self._state
-        return lazy.settled_values(
-            st["table"], st["frame"], st["counters"], st["hist_z"], st["hist_d"]
-        )
+        table, counters = st["table"], st["counters"]
+        if counters[lazy.RESIDENT]:
+            table, counters = table.copy(), counters.copy()
+            self._flush(table, counters)
+        return lazy.settled_values(table, st["frame"], counters, st["hist_z"], st["hist_d"])
 
     @property
     def predictions(self) -> np.ndarray:
@@ -316,7 +342,7 @@ class Horde:
         saved_config, arrays = read_state(path, config)
         horde = cls(saved_config)
         state = horde._fresh_state()
-        for key in ("frame", "counters", "x", "p", "v_old"):
+        for key in ("frame", "counters", "x", "p", "v_old", "base", "acc", "entry", "since"):
             state[key][:] = arrays[key]
         rows = arrays["touched"]
         state["table"][rows] = arrays["rows"]

@@ -44,7 +44,8 @@ Memory layout, for G GVFs:
             the compiled step).
     frame:  (G + 1,) float64, [D, Z[0..G-1]] of the current epoch.
     hist_z: (capacity, G) float64, final Z of closed epochs; hist_d: (capacity,), final D.
-    counters: (4,) int64, [current epoch, steps in the epoch, has previous x, steps seen].
+    counters: (5,) int64, [current epoch, steps in the epoch, has previous x, steps seen,
+              resident mode (see resident.py)].
 """
 
 # Compiled with numba's cache=True. The cache of a kernel holds the code of the kernels it
@@ -66,7 +67,8 @@ EPOCH = 0
 EPOCH_STEPS = 1
 HAS_X = 2
 N_STEPS = 3
-N_COUNTERS = 4
+RESIDENT = 4
+N_COUNTERS = 5
 
 OK = 0
 NEED_HISTORY = 1
@@ -165,6 +167,35 @@ def _settle_step(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_
     return trace_sum * frame[0]
 
 
+@numba.njit(cache=True, inline="always")
+def settle_row(i, g, m, table, frame, hist_z, hist_d):
+    """Settle feature ``i`` into epoch ``m``: the arithmetic of :func:`settle_step` for one row."""
+    k = int(table[i, 2 * g + 1])
+    ehat = table[i, 2 * g]
+    if k == m:
+        if ehat != 0.0:
+            for j in range(g):
+                table[i, j] += ehat * (frame[1 + j] - table[i, g + j])
+    else:
+        if ehat != 0.0:
+            for j in range(g):
+                table[i, j] += ehat * (hist_z[k, j] - table[i, g + j])
+            e = ehat * hist_d[k]
+            q = k + 1
+            while q < m and e != 0.0:
+                for j in range(g):
+                    table[i, j] += e * hist_z[q, j]
+                e *= hist_d[q]
+                q += 1
+            if e != 0.0:
+                for j in range(g):
+                    table[i, j] += e * frame[1 + j]
+            table[i, 2 * g] = e
+        table[i, 2 * g + 1] = m
+    for j in range(g):
+        table[i, g + j] = frame[1 + j]
+
+
 def forget_trace(frame, counters, hist_z, hist_d) -> None:
     """Set every trace to zero in O(G): close the epoch with a final scale of exactly 0.
 
@@ -182,18 +213,19 @@ def forget_trace(frame, counters, hist_z, hist_d) -> None:
     counters[HAS_X] = 0
 
 
-@numba.njit(cache=True)
-def advance(c, decay, frame, counters, hist_z, hist_d):
+@numba.njit(cache=True, inline="always")
+def advance(C, row, g, decay, frame, counters, hist_z, hist_d):
     """Decay the scale and add ``c * D`` to Z, for every feature at once; close the epoch.
 
-    After this, a feature settled before the call has (implicitly) its trace decayed once and
-    its weights increased by ``c * e``. Returns the scale before the call.
+    ``c`` is ``C[row, :g]`` (a row of the caller's work array: indexing it here, rather than
+    taking a view, saves the view's reference counting in a compiled step). After this, a
+    feature settled before the call has (implicitly) its trace decayed once and its weights
+    increased by ``c * e``. Returns the scale before the call.
     """
-    g = c.shape[0]
     scale_before = frame[0]
     scale = scale_before * decay
     for j in range(g):
-        frame[1 + j] += c[j] * scale
+        frame[1 + j] += C[row, j] * scale
     counters[EPOCH_STEPS] += 1
     if scale < MIN_SCALE or counters[EPOCH_STEPS] >= MAX_EPOCH_STEPS:
         m = counters[EPOCH]

@@ -32,11 +32,12 @@ import numpy as np
 
 from dynswitch.learn.lazy import (
     EPOCH,
-    EPOCH_STEPS,
     HAS_X,
     MAX_EPOCH_STEPS,
     MIN_SCALE,
     N_STEPS,
+    advance,
+    settle_row,
     settle_step,
 )
 from dynswitch.learn.traces import DUTCH, active_trace
@@ -73,35 +74,6 @@ def epochs_bound(n_steps: int, decay: float) -> int:
     return n_steps // k + 1
 
 
-@numba.njit(cache=True, inline="always")
-def _settle(i, g, m, table, frame, hist_z, hist_d):
-    """Settle feature ``i`` into epoch ``m`` (the arithmetic of ``lazy.settle_step``)."""
-    k = int(table[i, 2 * g + 1])
-    ehat = table[i, 2 * g]
-    if k == m:
-        if ehat != 0.0:
-            for j in range(g):
-                table[i, j] += ehat * (frame[1 + j] - table[i, g + j])
-    else:
-        if ehat != 0.0:
-            for j in range(g):
-                table[i, j] += ehat * (hist_z[k, j] - table[i, g + j])
-            e = ehat * hist_d[k]
-            q = k + 1
-            while q < m and e != 0.0:
-                for j in range(g):
-                    table[i, j] += e * hist_z[q, j]
-                e *= hist_d[q]
-                q += 1
-            if e != 0.0:
-                for j in range(g):
-                    table[i, j] += e * frame[1 + j]
-            table[i, 2 * g] = e
-        table[i, 2 * g + 1] = m
-    for j in range(g):
-        table[i, g + j] = frame[1 + j]
-
-
 # fmt: off
 @numba.njit(cache=True, inline="always")
 def _run(
@@ -133,23 +105,7 @@ def _run(
             else:
                 c[j] = alpha * delta
         alpha_ex = alpha * decay * e_dot_x if true_online else 0.0
-        # lazy.advance
-        scale_before = frame[0]
-        scale = scale_before * decay
-        for j in range(g):
-            frame[1 + j] += c[j] * scale
-        counters[EPOCH_STEPS] += 1
-        if scale < MIN_SCALE or counters[EPOCH_STEPS] >= MAX_EPOCH_STEPS:
-            m = counters[EPOCH]
-            for j in range(g):
-                hist_z[m, j] = frame[1 + j]
-                frame[1 + j] = 0.0
-            hist_d[m] = scale
-            frame[0] = 1.0
-            counters[EPOCH] = m + 1
-            counters[EPOCH_STEPS] = 0
-        else:
-            frame[0] = scale
+        scale_before = advance(work, 1, g, decay, frame, counters, hist_z, hist_d)
         m = counters[EPOCH]
         scale = frame[0]
         more = t + 1 < T
@@ -183,12 +139,12 @@ def _run(
             if more:
                 # the first visit of step t + 1: x_{t+1}[n] and x_{t+2}[n], settled
                 if y != i:
-                    _settle(y, g, m, table, frame, hist_z, hist_d)
+                    settle_row(y, g, m, table, frame, hist_z, hist_d)
                 if true_online:
                     e_dot_next += table[y, 2 * g]
                 z = zs[n]
                 if z != y and z != i:
-                    _settle(z, g, m, table, frame, hist_z, hist_d)
+                    settle_row(z, g, m, table, frame, hist_z, hist_d)
                 trace_sum += table[z, 2 * g]
                 for j in range(g):
                     v_after[j] += table[z, j]

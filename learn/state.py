@@ -14,10 +14,19 @@ Keys (G GVFs, n_active active features, k stored rows, m closed epochs):
     hist_z          (m, G) float64      final accumulator of each closed epoch
     hist_d          (m,) float64        final scale of each closed epoch
     frame           (G + 1,) float64    scale and accumulator of the current epoch
-    counters        (4,) int64          current epoch (= m), steps in it, has x, steps seen
+    counters        (5,) int64          current epoch (= m), steps in it, has x, steps seen,
+                                        resident mode
     x               (n_active,) int64   previous active indices
     p               (G,) float64        current predictions
     v_old           (G,) float64        true online TD(lambda): v' of the previous step
+    base            (n_active, G) f8    resident features (resident.py): bases,
+    acc             (G,) float64        the sum of updates since the last rebase,
+    entry           (n_active,) f8      the traces they became resident with,
+    since           (n_active,) int64   and the step counts then
+
+In resident mode the rows of the features of x hold the marker ``-1 - n`` as their epoch.
+Format 1 (before resident features) had 4 counters and none of the last four arrays; it is
+read as a learner in the table's mode.
 """
 
 from __future__ import annotations
@@ -28,11 +37,12 @@ from os import PathLike
 
 import numpy as np
 
-from dynswitch.learn import lazy
+from dynswitch.learn import lazy, resident
 from dynswitch.learn.config import LearnerConfig
 from dynswitch.learn.errors import LearnError
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+RESIDENT_KEYS = ("base", "acc", "entry", "since")
 
 
 def write_state(
@@ -54,13 +64,22 @@ def write_state(
         "x": state["x"],
         "p": state["p"],
         "v_old": state["v_old"],
+        **{key: state[key] for key in RESIDENT_KEYS},
     }
     with open(path, "wb") as f:
         np.savez(f, **arrays)
 
 
-def _expected(config: LearnerConfig, k: int, m: int) -> dict[str, tuple[tuple[int, ...], str]]:
-    g = config.n_gvfs
+def _expected(
+    config: LearnerConfig, k: int, m: int, version: int
+) -> dict[str, tuple[tuple[int, ...], str]]:
+    g, n_active = config.n_gvfs, config.tiles.n_active
+    if version == 1:
+        expected = _expected(config, k, m, 2)
+        expected["counters"] = ((lazy.N_COUNTERS - 1,), "int64")
+        for key in RESIDENT_KEYS:
+            del expected[key]
+        return expected
     return {
         "format_version": ((), "int64"),
         "touched": ((k,), "int64"),
@@ -72,6 +91,10 @@ def _expected(config: LearnerConfig, k: int, m: int) -> dict[str, tuple[tuple[in
         "x": ((config.tiles.n_active,), "int64"),
         "p": ((g,), "float64"),
         "v_old": ((g,), "float64"),
+        "base": ((n_active, g), "float64"),
+        "acc": ((g,), "float64"),
+        "entry": ((n_active,), "float64"),
+        "since": ((n_active,), "int64"),
     }
 
 
@@ -104,10 +127,12 @@ def read_state(
     for key in ("format_version", "config_json", "touched", "hist_d"):
         if key not in arrays:
             raise LearnError(f"{path} is not a learner state file (no {key!r})")
-    if arrays["format_version"].shape != () or int(arrays["format_version"]) != FORMAT_VERSION:
+    version = arrays["format_version"]
+    if version.shape != () or int(version) not in (1, FORMAT_VERSION):
         raise LearnError(
-            f"{path} has state format {arrays['format_version']!s}, expected {FORMAT_VERSION}"
+            f"{path} has state format {version!s}, expected {FORMAT_VERSION} (or 1)"
         )
+    version = int(version)
     text = arrays.pop("config_json")
     if text.shape != () or text.dtype.kind != "U":
         raise LearnError(f"{path} has a malformed configuration")
@@ -118,7 +143,7 @@ def read_state(
     if config is not None and saved != config:
         raise LearnError(f"{path} was saved with another configuration: {saved.to_json()}")
     k, m = arrays["touched"].shape[0], arrays["hist_d"].shape[0]
-    expected = _expected(saved, k, m)
+    expected = _expected(saved, k, m, version)
     for key in sorted(set(arrays) ^ set(expected)):
         what = "unexpected" if key in arrays else "missing"
         raise LearnError(f"{path}: {what} array {key!r}")
@@ -133,13 +158,36 @@ def read_state(
     x = arrays["x"]
     if x.size and (x.min() < 0 or x.max() >= n):
         raise LearnError(f"{path}: previous features outside [0, {n})")
+    if version == 1:
+        arrays["counters"] = np.append(arrays["counters"], 0)
+        arrays.update(resident.new_arrays(saved.tiles.n_active, saved.n_gvfs))
     counters = arrays["counters"]
-    if counters[lazy.EPOCH] != m or np.any(counters < 0) or counters[lazy.HAS_X] > 1:
+    can_hold = saved.algorithm == "td_lambda" and saved.trace == "replacing"
+    if (
+        counters[lazy.EPOCH] != m
+        or np.any(counters < 0)
+        or counters[lazy.HAS_X] > 1
+        or counters[lazy.RESIDENT] > (counters[lazy.HAS_X] if can_hold else 0)
+    ):
         raise LearnError(f"{path}: inconsistent counters {counters.tolist()}")
     epochs = arrays["rows"][:, 2 * saved.n_gvfs + 1]
-    if k and (epochs.min() < 0 or epochs.max() > m or np.any(epochs != np.floor(epochs))):
+    held = epochs < 0
+    if k and (epochs.max() > m or np.any(epochs != np.floor(epochs))):
         raise LearnError(f"{path}: feature epochs outside [0, {m}]")
-    for key in ("rows", "hist_z", "hist_d", "frame", "p", "v_old"):
+    # resident mode: exactly the rows of x carry markers, -1 - (their position)
+    markers = np.full(x.shape[0], np.nan)
+    if counters[lazy.RESIDENT] and k:
+        at = np.searchsorted(touched, x)
+        if np.all(at < k) and np.array_equal(touched[np.minimum(at, k - 1)], x):
+            markers = epochs[at]
+    expected_markers = -1.0 - np.arange(x.shape[0])
+    if (counters[lazy.RESIDENT] and not np.array_equal(markers, expected_markers)) or (
+        held.sum() != (x.shape[0] if counters[lazy.RESIDENT] else 0)
+    ):
+        raise LearnError(f"{path}: resident features do not match the previous features")
+    if np.any(arrays["since"] > counters[lazy.N_STEPS]):
+        raise LearnError(f"{path}: resident features from the future")
+    for key in ("rows", "hist_z", "hist_d", "frame", "p", "v_old", "base", "acc", "entry"):
         if not np.isfinite(arrays[key]).all():
             raise LearnError(f"{path}: {key!r} holds non-finite values")
     return saved, arrays
@@ -149,7 +197,7 @@ def describe(path: str | PathLike[str]) -> dict:
     """The configuration (as a dict) and step count of a state file, for reports."""
     saved, arrays = read_state(path)
     return {
-        "format_version": FORMAT_VERSION,
+        "format_version": int(arrays["format_version"]),
         "config": json.loads(saved.to_json()),
         "n_steps": int(arrays["counters"][lazy.N_STEPS]),
     }

@@ -19,6 +19,8 @@ FIELDS = (
     "columns", "dims", "offsets", "tile_bases", "strides", "used", "n_bins", "bias_index",
     # the learner (see lazy)
     "x", "x_next", "table", "frame", "counters", "hist_z", "hist_d", "p", "v_old",
+    # resident features (see resident; scratch arrays last)
+    "base", "acc", "entry", "since", "changed", "work",
     # the parameters
     "gamma", "decay", "alpha", "kind",
 )  # fmt: skip
@@ -42,6 +44,7 @@ structref.define_proxy(StepArgs, StepArgsType, list(FIELDS))
 def pack_step_args(
     columns, dims, offsets, tile_bases, strides, used, n_bins, bias_index,
     x, x_next, table, frame, counters, hist_z, hist_d, p, v_old,
+    base, acc, entry, since, changed, work,
     gamma, decay, alpha, kind,
 ):
     # fmt: on
@@ -49,5 +52,6 @@ def pack_step_args(
     return StepArgs(
         columns, dims, offsets, tile_bases, strides, used, n_bins, bias_index,
         x, x_next, table, frame, counters, hist_z, hist_d, p, v_old,
+        base, acc, entry, since, changed, work,
         gamma, decay, alpha, kind,
     )  # fmt: skip

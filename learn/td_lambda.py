@@ -61,7 +61,7 @@ def td_lambda_update(
             delta = r[j] + gamma * v_next[j] - p[j]
             c[j] = alpha * delta
         # every feature: e <- decay * e ; w += alpha * delta * e (lazily, in O(1))
-        scale_before = advance(c, decay, frame, counters, hist_z, hist_d)
+        scale_before = advance(work, 1, g, decay, frame, counters, hist_z, hist_d)
         # active features x: their trace gets x (replacing or accumulating), explicitly
         increments, _ = update_active(
             x, c, work[2], scale_before, decay, kind, 0.0, stamp, table, frame, counters

@@ -67,7 +67,7 @@ def true_online_update(
             c[j] = alpha * (delta + v - v_old[j])
             correction[j] = alpha * (v - v_old[j])
         # every feature: e <- decay * e ; w += alpha * (delta + v - v_old) * e (lazily)
-        scale_before = advance(c, decay, frame, counters, hist_z, hist_d)
+        scale_before = advance(work, 1, g, decay, frame, counters, hist_z, hist_d)
         # active features x: e += (1 - alpha * decay * e . x) ; w -= alpha * (v - v_old)
         increments, n_both = update_active(
             x, c, correction, scale_before, decay, DUTCH, alpha * decay * e_dot_x, stamp,

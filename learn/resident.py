@@ -1,0 +1,323 @@
+"""TD(lambda) with a replacing trace in O(changed features) a step: resident features.
+
+With a replacing trace an active feature's trace is exactly 1 after every step it is active
+in (``min(decay * e + 1, 1) = 1`` for ``e >= 0``), so while a feature stays in x its weights
+grow by the same ``c(t) = alpha * delta(t)`` as every other feature of x. At 50 Hz most tiles
+stay active from one step to the next (93% for the paper's coder on rig data), so instead of
+updating 169 rows a step, this kernel keeps the features of x *resident*: position ``n`` of x
+(the tile coder's output position) holds a base ``B[n]`` (G,) with
+
+    W[x[n]] = B[n] + C,     C = sum of c(t) over the steps since the last rebase (G,)
+
+and a step only visits the positions whose feature changes. For such a position, the
+feature leaving x gets its last explicit update (``W = B + C``, trace 1) written back to the
+table of :mod:`dynswitch.learn.lazy`, where it decays lazily from then on; the feature
+entering is settled from the table and becomes resident. The predictions follow without a
+pass over x' either: ``w . x' = w . x + sum over changed positions of (W_new - W_old)``, and
+after the update each staying feature received ``c`` and each entering one ``c * decay * e``.
+Every ``REBASE_STEPS`` steps ``C`` is folded into the bases and the predictions are summed
+afresh from them, so rounding cannot accumulate.
+
+Resident rows of the table carry a marker instead of their epoch, ``-1 - n``, and nothing
+else of theirs is read while they are resident. The marker lets a step detect input that
+breaks the one-position-per-feature layout (a feature moving to another position): the
+learner then *flushes* (writes every resident feature back to the table) and takes the step
+with the general kernel of :mod:`dynswitch.learn.td_lambda`, which any input suits. Frozen
+steps and episode resets flush too. So every input is handled exactly, and tile-coded
+streams, where positions never swap, run at the speed of the changes.
+
+The table format is the lazy module's; a Horde in resident mode adds (for n_active positions):
+    base (n_active, G), acc C (G,), entry (n_active,) the trace a feature had when it became
+    resident, since (n_active,) the step count then; ``counters[RESIDENT]`` is 1.
+"""
+
+# Compiled with numba's cache=True. The cache of a kernel holds the code of the kernels it
+# calls from other modules and is not invalidated when only those change: after editing any
+# kernel module of this package, delete the package's __pycache__ directory.
+
+import numba
+import numpy as np
+
+from dynswitch.learn.lazy import (
+    BAD_CUMULANT,
+    BAD_OBSERVATION,
+    EPOCH,
+    EPOCH_STEPS,
+    HAS_X,
+    MAX_EPOCH_STEPS,
+    MIN_SCALE,
+    N_STEPS,
+    NEED_HISTORY,
+    OK,
+    RESIDENT,
+    settle_row,
+)
+from dynswitch.learn.td_lambda import td_lambda_update
+from dynswitch.learn.tiles import encode_rows
+from dynswitch.learn.traces import REPLACING
+
+REBASE_STEPS = 1024
+"""Every this many steps C is folded into the bases and the predictions are re-summed."""
+
+
+
+def new_arrays(n_active: int, n_gvfs: int) -> dict:
+    """The resident arrays of a fresh learner (not in resident mode)."""
+    return {
+        "base": np.zeros((n_active, n_gvfs)),
+        "acc": np.zeros(n_gvfs),
+        "entry": np.zeros(n_active),
+        "since": np.zeros(n_active, dtype=np.int64),
+    }
+
+
+@numba.njit(cache=True)
+def flush(x, base, acc, entry, since, table, frame, counters):
+    """Write every resident feature back to the table and leave resident mode.
+
+    A feature that became resident at the last step still has the trace it entered with;
+    any other has been in x at a learning step since, so its trace is 1. Afterwards the
+    table alone is the learner's exact state (the lazy module's invariant).
+    """
+    if counters[RESIDENT] == 0:
+        return
+    g = acc.shape[0]
+    m = counters[EPOCH]
+    scale = frame[0]
+    now = counters[N_STEPS]
+    for n in range(x.shape[0]):
+        i = x[n]
+        trace = entry[n] if since[n] == now else 1.0
+        for j in range(g):
+            table[i, j] = base[n, j] + acc[j]
+            table[i, g + j] = frame[1 + j]
+        table[i, 2 * g] = trace / scale
+        table[i, 2 * g + 1] = m
+        table[i, 2 * g + 3] = -1.0
+    counters[RESIDENT] = 0
+
+
+@numba.njit(cache=True)
+def enter(x, base, acc, entry, since, table, frame, counters, hist_z, hist_d):
+    """Make the features of x resident (their table rows are exact, or lazily exact)."""
+    g = acc.shape[0]
+    m = counters[EPOCH]
+    now = counters[N_STEPS]
+    for n in range(x.shape[0]):
+        i = x[n]
+        settle_row(i, g, m, table, frame, hist_z, hist_d)
+        for j in range(g):
+            base[n, j] = table[i, j] - acc[j]
+        entry[n] = table[i, 2 * g] * frame[0]
+        since[n] = now
+        table[i, 2 * g + 1] = -1.0 - n
+    counters[RESIDENT] = 1
+
+
+# fmt: off
+@numba.njit(cache=True, inline="always")
+def _rows(
+    X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
+    base, acc, entry, since, changed, work, gamma, decay, alpha, g,
+):
+    # fmt: on
+    """Steps ``start..T-1`` on ``X`` (T, n_active), ``R`` (T, G); the predictions into ``P``.
+
+    Returns the first step not taken: T, or earlier when the epoch history is full. The
+    per-step kernel calls this on one row, the whole-trial kernel on a trial: the same code,
+    so the same numbers bit for bit.
+
+    The resident step is written out in this loop, the settling of a row and the advance of
+    the lazy frame included (the arithmetic of ``lazy.settle_row`` and ``lazy.advance``):
+    a compiled call, inlined or not, takes and releases a reference to each array argument
+    with atomic operations, which cost more than the step itself. Arrays are indexed, never
+    sliced, for the same reason. ``work`` rows: 0 = w . x' - w . x, 1 = c, 2 = w . x', 3 = the
+    traces of the entering features.
+    """
+    n_active = x.shape[0]
+    for t in range(start, X.shape[0]):
+        if counters[EPOCH] >= hist_d.shape[0]:
+            return t
+        resident = learn and counters[HAS_X] == 1 and counters[RESIDENT] == 1
+        k = 0
+        enter_sum = 0.0
+        if resident:
+            m = counters[EPOCH]
+            scale_before = frame[0]
+            for j in range(g):
+                work[0, j] = 0.0
+            for n in range(n_active):
+                y = X[t, n]
+                if y == x[n]:
+                    continue
+                epoch = table[y, 2 * g + 1]
+                if epoch < 0.0:
+                    resident = False  # resident at another position: the general step
+                    break
+                # settle y into epoch m (lazy.settle_row)
+                q = int(epoch)
+                ehat = table[y, 2 * g]
+                if q == m:
+                    if ehat != 0.0:
+                        for j in range(g):
+                            table[y, j] += ehat * (frame[1 + j] - table[y, g + j])
+                else:
+                    if ehat != 0.0:
+                        for j in range(g):
+                            table[y, j] += ehat * (hist_z[q, j] - table[y, g + j])
+                        e = ehat * hist_d[q]
+                        q += 1
+                        while q < m and e != 0.0:
+                            for j in range(g):
+                                table[y, j] += e * hist_z[q, j]
+                            e *= hist_d[q]
+                            q += 1
+                        if e != 0.0:
+                            for j in range(g):
+                                table[y, j] += e * frame[1 + j]
+                        table[y, 2 * g] = e
+                    table[y, 2 * g + 1] = m
+                for j in range(g):
+                    table[y, g + j] = frame[1 + j]
+                e_prev = table[y, 2 * g] * scale_before
+                changed[k] = n
+                work[3, k] = e_prev
+                k += 1
+                enter_sum += e_prev
+                for j in range(g):
+                    work[0, j] += table[y, j] - (base[n, j] + acc[j])
+        if not resident:
+            # the general kernel: episode starts, frozen steps, input that swaps positions
+            # (settling above changed no value)
+            flush(x, base, acc, entry, since, table, frame, counters)
+            td_lambda_update(
+                x, X[t], R[t], learn, table, frame, counters, hist_z, hist_d, p, v_old,
+                gamma, decay, alpha, REPLACING,
+            )  # fmt: skip
+            if learn:
+                enter(x, base, acc, entry, since, table, frame, counters, hist_z, hist_d)
+            for j in range(g):
+                P[t, j] = p[j]
+            continue
+        for j in range(g):
+            v_next = p[j] + work[0, j]
+            work[2, j] = v_next
+            work[1, j] = alpha * (R[t, j] + gamma * v_next - p[j])
+        # every other feature: e <- decay * e, w += c * e, lazily (lazy.advance)
+        scale = scale_before * decay
+        for j in range(g):
+            frame[1 + j] += work[1, j] * scale
+        counters[EPOCH_STEPS] += 1
+        if scale < MIN_SCALE or counters[EPOCH_STEPS] >= MAX_EPOCH_STEPS:
+            m = counters[EPOCH]
+            for j in range(g):
+                hist_z[m, j] = frame[1 + j]
+                frame[1 + j] = 0.0
+            hist_d[m] = scale
+            frame[0] = 1.0
+            counters[EPOCH] = m + 1
+            counters[EPOCH_STEPS] = 0
+        else:
+            frame[0] = scale
+        for j in range(g):
+            acc[j] += work[1, j]
+        m = counters[EPOCH]
+        scale = frame[0]
+        now = counters[N_STEPS] + 1
+        for q in range(k):
+            n = changed[q]
+            i = x[n]
+            y = X[t, n]
+            # the leaving feature: its last explicit update (trace 1), then lazy decay
+            for j in range(g):
+                table[i, j] = base[n, j] + acc[j]
+                table[i, g + j] = frame[1 + j]
+            table[i, 2 * g] = 1.0 / scale
+            table[i, 2 * g + 1] = m
+            table[i, 2 * g + 3] = -1.0
+            # the entering feature: received c * e with its decayed trace, becomes resident
+            e = decay * work[3, q]
+            for j in range(g):
+                base[n, j] = (table[y, j] + work[1, j] * e) - acc[j]
+            entry[n] = e
+            since[n] = now
+            table[y, 2 * g + 1] = -1.0 - n
+            x[n] = y
+        received = (n_active - k) + decay * enter_sum
+        for j in range(g):
+            p[j] = work[2, j] + work[1, j] * received
+        counters[N_STEPS] = now
+        if now % REBASE_STEPS == 0:
+            for j in range(g):
+                p[j] = 0.0
+            for n in range(n_active):
+                for j in range(g):
+                    base[n, j] += acc[j]
+                    p[j] += base[n, j]
+            for j in range(g):
+                acc[j] = 0.0
+        for j in range(g):
+            P[t, j] = p[j]
+    return X.shape[0]
+
+
+@numba.njit(cache=True)
+def resident_step(s, r, learn, a):
+    """Encode observation ``s`` and take one step; returns a status code of ``lazy``.
+
+    ``a`` is the :class:`StepArgs` of the Horde. Nothing changes unless the status is OK.
+    """
+    for j in range(r.shape[0]):
+        if not np.isfinite(r[j]):
+            return BAD_CUMULANT
+    n_inputs, n_active, g = s.shape[0], a.x_next.shape[0], r.shape[0]
+    X = a.x_next.reshape((1, n_active))
+    R = r.reshape((1, g))
+    P = a.p.reshape((1, g))
+    if (
+        encode_rows(
+            s.reshape((1, n_inputs)), X, a.columns, a.dims,
+            a.offsets, a.tile_bases, a.strides, a.used, a.n_bins, a.bias_index,
+        )
+        >= 0
+    ):  # fmt: skip
+        return BAD_OBSERVATION
+    taken = resident_run(
+        X, R, learn, P, 0, a.x, a.table, a.frame, a.counters, a.hist_z, a.hist_d, a.p,
+        a.v_old, a.base, a.acc, a.entry, a.since, a.changed, a.work,
+        a.gamma, a.decay, a.alpha, a.kind,
+    )  # fmt: skip
+    return OK if taken == 1 else NEED_HISTORY
+
+
+# fmt: off
+@numba.njit(cache=True)
+def resident_run(
+    X, R, learn, P, start,
+    x, table, frame, counters, hist_z, hist_d, p, v_old,
+    base, acc, entry, since, changed, work,
+    gamma, decay, alpha, kind,
+):
+    # fmt: on
+    """Steps ``start..T-1`` over indices ``X`` (T, n_active) and cumulants ``R`` (T, G).
+
+    Writes the predictions of step t into ``P[t]``. Returns the first step not taken: T, or
+    earlier when the epoch history is full (grow it and call again from there). ``kind``
+    is unused (always replacing). :func:`resident_step` takes its steps here too.
+    """
+    g = p.shape[0]
+    # the G loops have a constant length in the common cases (unrolled, vectorised)
+    if g == 4:
+        return _rows(
+            X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
+            base, acc, entry, since, changed, work, gamma, decay, alpha, 4,
+        )  # fmt: skip
+    if g == 8:
+        return _rows(
+            X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
+            base, acc, entry, since, changed, work, gamma, decay, alpha, 8,
+        )  # fmt: skip
+    return _rows(
+        X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
+        base, acc, entry, since, changed, work, gamma, decay, alpha, g,
+    )  # fmt: skip
