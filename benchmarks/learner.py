@@ -2,8 +2,10 @@
 
 Per-step cost of encode + update + predict through ``Horde.step`` for 4 and 8 GVFs, the same
 for the dense numpy reference (the tests' oracle) in the same run, their ratio, and the
-throughput of whole-trial replay (``Horde.run``: vectorised encoding plus learning in one
-compiled call). The stream is synthetic and rig-like (smooth positions, runs of activity).
+throughput of whole-trial replay (``Horde.run``: vectorised encoding on a second thread while
+the learner runs over the previous chunk), with each half alone on one thread and the
+general kernel (every active feature updated at every step) as the baseline. The stream is
+synthetic and rig-like (smooth positions, runs of activity).
 
     python benchmarks/learner.py            # a table for people
     python benchmarks/learner.py --json     # one JSON object for scripts
@@ -22,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from dynswitch.learn import Horde, LearnerConfig
+from dynswitch.learn.td_lambda import td_lambda_run
 
 
 def _reference_module():
@@ -47,6 +50,16 @@ def time_steps(step, S: np.ndarray, R: np.ndarray, warmup: int, steps: int) -> n
     return elapsed
 
 
+def _general_run(horde: Horde, X: np.ndarray, R: np.ndarray, P: np.ndarray) -> None:
+    """Learn over X with the general TD(lambda) kernel, which updates every active feature
+    at every step (what the Horde used before resident features), in place of its own."""
+    t = 0
+    while t < X.shape[0]:
+        t = td_lambda_run(X, R, True, P, t, *horde._learner_args)
+        if t < X.shape[0]:
+            horde._grow_history()
+
+
 def summary_us(elapsed_ns: np.ndarray) -> dict[str, float]:
     us = elapsed_ns / 1000.0
     return {
@@ -62,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--warmup", type=int, default=2_000, help="untimed steps first")
     parser.add_argument("--dense-steps", type=int, default=100, help="timed dense steps")
     parser.add_argument("--replay-steps", type=int, default=60_000, help="replayed trial length")
+    parser.add_argument("--replay-repeats", type=int, default=3, help="replays timed (median)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic stream")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
@@ -101,20 +115,41 @@ def main(argv: list[str] | None = None) -> int:
     result["dense_p99_step_us_4"] = stats["p99"]
     result["ratio_dense_over_lazy_4"] = stats["median"] / result["median_step_us_4"]
 
-    # whole-trial replay: vectorised encoding + learning in one call
+    # whole-trial replay (Horde.run): vectorised encoding on a second thread, learning in
+    # order on this one; then each half alone on one thread, and the general kernel (every
+    # active feature every step, no resident features) over the same trial as the baseline
     T = args.replay_steps
     R = np.ascontiguousarray(R8[:T, :4])
     Horde(config).run(S[:100], R[:100])  # compile (or load the cache) outside the timing
-    horde = Horde(config)
-    start = time.perf_counter()
-    X = horde.tile_coder.encode_batch(S[:T])
-    encoded = time.perf_counter()
-    horde.run_features(X, R)
-    done = time.perf_counter()
+    runs: dict[str, list[float]] = {"run": [], "encode": [], "learn": [], "general": []}
+    for _ in range(args.replay_repeats):
+        horde = Horde(config)
+        start = time.perf_counter()
+        P = horde.run(S[:T], R)
+        runs["run"].append(time.perf_counter() - start)
+        horde = Horde(config)
+        start = time.perf_counter()
+        X = horde.tile_coder.encode_batch(S[:T])
+        encoded = time.perf_counter()
+        P_serial = horde.run_features(X, R)
+        runs["encode"].append(encoded - start)
+        runs["learn"].append(time.perf_counter() - encoded)
+        general = Horde(config)
+        P_general = np.empty_like(P)
+        start = time.perf_counter()
+        _general_run(general, X, R, P_general)
+        runs["general"].append(time.perf_counter() - start)
+        assert np.array_equal(P, P_serial)
+        assert np.allclose(P, P_general, rtol=0.0, atol=1e-9 * (1.0 + np.abs(P).max()))
+    seconds = {key: float(np.median(value)) for key, value in runs.items()}
     result["replay_steps"] = T
-    result["replay_steps_per_s"] = T / (done - start)
-    result["replay_encode_steps_per_s"] = T / (encoded - start)
-    result["replay_learn_steps_per_s"] = T / (done - encoded)
+    result["replay_repeats"] = args.replay_repeats
+    result["replay_steps_per_s"] = T / seconds["run"]
+    result["replay_encode_steps_per_s"] = T / seconds["encode"]
+    result["replay_learn_steps_per_s"] = T / seconds["learn"]
+    result["replay_one_thread_steps_per_s"] = T / (seconds["encode"] + seconds["learn"])
+    result["general_learn_steps_per_s"] = T / seconds["general"]
+    result["ratio_learn_over_general"] = seconds["general"] / seconds["learn"]
     result["machine"] = f"{platform.machine()} {platform.processor() or ''}".strip()
     result["python"] = platform.python_version()
 
@@ -139,9 +174,18 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(f"dense / lazy (median, 4 GVFs): {result['ratio_dense_over_lazy_4']:,.0f}x")
     print(
-        f"replay of {T:,} steps: {result['replay_steps_per_s']:,.0f} steps/s "
+        f"replay of {T:,} steps (median of {args.replay_repeats}): "
+        f"{result['replay_steps_per_s']:,.0f} steps/s, encoding on a second thread"
+    )
+    print(
+        f"  one thread: {result['replay_one_thread_steps_per_s']:,.0f} steps/s "
         f"(encode {result['replay_encode_steps_per_s']:,.0f}/s, "
         f"learn {result['replay_learn_steps_per_s']:,.0f}/s)"
+    )
+    print(
+        f"  baseline, general kernel (every active feature every step): learn "
+        f"{result['general_learn_steps_per_s']:,.0f}/s; resident / general: "
+        f"{result['ratio_learn_over_general']:.1f}x"
     )
     return 0
 

@@ -7,8 +7,10 @@ vector, and picks the algorithm of its :class:`LearnerConfig`. It is the one obj
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from os import PathLike
 
+import numba
 import numpy as np
 
 from dynswitch.learn import lazy, offline, resident
@@ -16,7 +18,7 @@ from dynswitch.learn.config import LearnerConfig
 from dynswitch.learn.errors import LearnError
 from dynswitch.learn.step_args import pack_step_args
 from dynswitch.learn.td_lambda import td_lambda_run, td_lambda_step
-from dynswitch.learn.tiles import TileCoder
+from dynswitch.learn.tiles import TileCoder, encode_rows
 from dynswitch.learn.traces import DUTCH, KINDS
 from dynswitch.learn.true_online_td import true_online_run, true_online_step
 
@@ -25,6 +27,10 @@ _KERNELS = {
     "true_online": (true_online_step, true_online_run),
     "resident": (resident.resident_step, resident.resident_run),
 }
+
+
+RUN_CHUNK = 4096
+"""Rows :meth:`Horde.run` encodes at a time, on a second thread, while it learns the last."""
 
 
 def normalised(predictions: np.ndarray, gamma: float) -> np.ndarray:
@@ -81,7 +87,7 @@ class Horde:
     def _new_scratch(self) -> None:
         # work arrays of the kernels, not state
         self._x_next = np.zeros(self.n_active, dtype=np.int64)
-        self._changed = np.zeros(self.n_active, dtype=np.int64)
+        self._changed = np.zeros((2, self.n_active), dtype=np.int64)
         self._work = np.zeros((4, max(self.n_gvfs, self.n_active)))
 
     def _fresh_state(self) -> dict[str, np.ndarray]:
@@ -108,8 +114,18 @@ class Horde:
         self._step_args = pack_step_args(
             *self.tile_coder.kernel_args(), st["x"], self._x_next, *learner, *held, *self._params
         )
+        self._step_entry = None  # bound at the first step (see _bind_step)
         self._run_args = (st["x"], *learner, *(held if self._resident else ()), *self._params)
         self._learner_args = (st["x"], *learner, *self._params)
+
+    def _bind_step(self):
+        # The compiled step for exactly the argument types step() passes, called without the
+        # dispatcher's type resolution (about a microsecond of a step). step() checks the
+        # types itself (float64, C-contiguous, aligned, writeable) before calling it.
+        s, r = np.zeros(self._s_shape), np.zeros(self._r_shape)
+        signature = (numba.typeof(s), numba.typeof(r), numba.types.boolean)
+        self._step_entry = self._step_kernel.compile((*signature, numba.typeof(self._step_args)))
+        return self._step_entry
 
     def _grow_history(self) -> None:
         st = self._state
@@ -146,11 +162,21 @@ class Horde:
             and cumulants.shape == self._r_shape
         ):
             cumulants = self._check_cumulants(cumulants, self._r_shape)
-        if not (s.flags.c_contiguous and cumulants.flags.c_contiguous):
-            s, cumulants = np.ascontiguousarray(s), np.ascontiguousarray(cumulants)
-        status = self._step_kernel(s, cumulants, bool(learn), self._step_args)
+        fs, fr = s.flags, cumulants.flags
+        if not (fs.c_contiguous and fr.c_contiguous and fs.aligned and fr.aligned):
+            s, cumulants = (
+                np.require(s, requirements="CA"),
+                np.require(cumulants, requirements="CA"),
+            )
+        learn = bool(learn)
+        if fs.writeable and fr.writeable:
+            entry = self._step_entry or self._bind_step()
+            status = entry(s, cumulants, learn, self._step_args)
+        else:
+            # the dispatcher resolves other argument types itself
+            status = self._step_kernel(s, cumulants, learn, self._step_args)
         if status:
-            self._retry_step(status, s, cumulants, bool(learn))
+            self._retry_step(status, s, cumulants, learn)
         return self._state["p"].copy()
 
     def _retry_step(self, status: int, s: np.ndarray, r: np.ndarray, learn: bool) -> None:
@@ -179,8 +205,32 @@ class Horde:
             LearnError: wrong shapes, NaN observations or non-finite cumulants (checked
                 before anything changes).
         """
-        X = self.tile_coder.encode_batch(S)
-        return self.run_features(X, cumulants, learn)
+        S = self.tile_coder.check_batch(S)
+        R = self._check_cumulants(cumulants, (S.shape[0], self.n_gvfs))
+        T = S.shape[0]
+        if T <= RUN_CHUNK:
+            return self._run_valid(self.tile_coder.encode_batch(S), R, bool(learn))
+        # encode the next chunk on a second thread while this one learns (both kernels
+        # release the GIL), into two buffers taken in turn; learning stays in order, so the
+        # numbers are those of one call
+        P = np.empty((T, self.n_gvfs))
+        buffers = np.empty((2, RUN_CHUNK, self.n_active), dtype=np.int64)
+        kernel_args = self.tile_coder.kernel_args()
+
+        def encode_chunk(a: int) -> np.ndarray:
+            b = min(a + RUN_CHUNK, T)
+            X = buffers[(a // RUN_CHUNK) % 2, : b - a]
+            encode_rows(S[a:b], X, *kernel_args)
+            return X
+
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            pending = pool.submit(encode_chunk, 0)
+            for a in range(0, T, RUN_CHUNK):
+                X = pending.result()
+                if a + RUN_CHUNK < T:
+                    pending = pool.submit(encode_chunk, a + RUN_CHUNK)
+                self._run_valid(X, R[a : a + RUN_CHUNK], bool(learn), P[a : a + RUN_CHUNK])
+        return P
 
     def run_features(self, X: np.ndarray, cumulants: np.ndarray, learn: bool = True) -> np.ndarray:
         """Like :meth:`run` on precomputed active indices (``tile_coder.encode_batch``).
@@ -209,16 +259,28 @@ class Horde:
             if lo.min() < 0 or hi.max() >= self.n_features:
                 raise LearnError(f"feature indices must lie in [0, {self.n_features})")
         R = self._check_cumulants(cumulants, (X.shape[0], self.n_gvfs))
-        P = np.empty((X.shape[0], self.n_gvfs))
+        return self._run_valid(X, R, bool(learn), bounds=(lo, hi))
+
+    def _run_valid(self, X, R, learn: bool, P=None, bounds=None) -> np.ndarray:
+        # X and R checked (or made by the tile coder); P (T, G) receives the predictions
+        if P is None:
+            P = np.empty((X.shape[0], self.n_gvfs))
         t = 0
-        if learn and X.shape[0] and self._state["counters"][lazy.HAS_X] == 0:
+        if self._resident or not learn or not X.shape[0]:
+            # resident.py takes any input (it detects what breaks its layout itself)
+            self._run_per_step(X, R, learn, P, t)
+            return P
+        if self._state["counters"][lazy.HAS_X] == 0:
             t = self._run_per_step(X[:1], R[:1], True, P[:1], 0)
-        if not self._resident and learn and t < X.shape[0] and self._one_position_per_feature(lo, hi):
+        lo, hi = (
+            bounds if bounds is not None and bounds[0] is not None else offline.column_ranges(X)
+        )
+        if t < X.shape[0] and self._one_position_per_feature(lo, hi):
             # one pass over the active features per step (offline.py)
             self._reserve_history(offline.epochs_bound(X.shape[0] - t, self.config.decay))
             offline.run_learning(X, R, P, t, *self._learner_args)
             return P
-        self._run_per_step(X, R, bool(learn), P, t)
+        self._run_per_step(X, R, learn, P, t)
         return P
 
     def _run_per_step(self, X, R, learn: bool, P, t: int) -> int:

@@ -165,7 +165,7 @@ def _run(
 
 
 # fmt: off
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def run_learning(
     X, R, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
     gamma, decay, alpha, kind,

@@ -52,13 +52,13 @@ from dynswitch.learn.lazy import (
     RESIDENT,
     settle_row,
 )
+from dynswitch.learn.prefetch import prefetch_row
 from dynswitch.learn.td_lambda import td_lambda_update
 from dynswitch.learn.tiles import encode_rows
 from dynswitch.learn.traces import REPLACING
 
 REBASE_STEPS = 1024
 """Every this many steps C is folded into the bases and the predictions are re-summed."""
-
 
 
 def new_arrays(n_active: int, n_gvfs: int) -> dict:
@@ -116,16 +116,16 @@ def enter(x, base, acc, entry, since, table, frame, counters, hist_z, hist_d):
 
 # fmt: off
 @numba.njit(cache=True, inline="always")
-def _rows(
-    X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
+def _resident_rows(
+    X, R, P, start, x, table, frame, counters, hist_z, hist_d, p,
     base, acc, entry, since, changed, work, gamma, decay, alpha, g,
 ):
     # fmt: on
-    """Steps ``start..T-1`` on ``X`` (T, n_active), ``R`` (T, G); the predictions into ``P``.
+    """Learning steps in resident mode from ``start`` on ``X`` (T, n_active), ``R`` (T, G).
 
-    Returns the first step not taken: T, or earlier when the epoch history is full. The
-    per-step kernel calls this on one row, the whole-trial kernel on a trial: the same code,
-    so the same numbers bit for bit.
+    Writes the predictions of step t to ``P[t]`` and returns the first step not taken: T,
+    or a step that needs the general kernel (see :func:`general_step`), or the step at
+    which the epoch history is full. Call it only in resident mode (a previous x, learning).
 
     The resident step is written out in this loop, the settling of a row and the advance of
     the lazy frame included (the arithmetic of ``lazy.settle_row`` and ``lazy.advance``):
@@ -135,70 +135,75 @@ def _rows(
     traces of the entering features.
     """
     n_active = x.shape[0]
-    for t in range(start, X.shape[0]):
+    T = X.shape[0]
+    # the positions whose feature changes, compacted without a branch; a step finds the
+    # next step's (X[t + 1] against X[t], which x equals after the step) and asks for their
+    # rows, so the rows arrive while it works: they are usually far apart in a large table
+    # and not in any cache (a prefetch is a hint, it changes no value)
+    cur = 0
+    n_changed = 0
+    if start < T:
+        for n in range(n_active):
+            changed[0, n_changed] = n
+            n_changed += X[start, n] != x[n]
+        for q in range(n_changed):
+            prefetch_row(table, X[start, changed[0, q]])
+    for t in range(start, T):
         if counters[EPOCH] >= hist_d.shape[0]:
             return t
-        resident = learn and counters[HAS_X] == 1 and counters[RESIDENT] == 1
+        nxt = 1 - cur
+        n_next = 0
+        if t + 1 < T:
+            for n in range(n_active):
+                changed[nxt, n_next] = n
+                n_next += X[t + 1, n] != X[t, n]
+            for q in range(n_next):
+                prefetch_row(table, X[t + 1, changed[nxt, q]])
         k = 0
         enter_sum = 0.0
-        if resident:
-            m = counters[EPOCH]
-            scale_before = frame[0]
-            for j in range(g):
-                work[0, j] = 0.0
-            for n in range(n_active):
-                y = X[t, n]
-                if y == x[n]:
-                    continue
-                epoch = table[y, 2 * g + 1]
-                if epoch < 0.0:
-                    resident = False  # resident at another position: the general step
-                    break
-                # settle y into epoch m (lazy.settle_row)
-                q = int(epoch)
-                ehat = table[y, 2 * g]
-                if q == m:
-                    if ehat != 0.0:
+        m = counters[EPOCH]
+        scale_before = frame[0]
+        for j in range(g):
+            work[0, j] = 0.0
+        for q in range(n_changed):
+            n = changed[cur, q]
+            y = X[t, n]
+            epoch = table[y, 2 * g + 1]
+            if epoch < 0.0:
+                # resident at another position: the general step takes this row (the
+                # rows settled before changed no value)
+                return t
+            # settle y into epoch m (lazy.settle_row)
+            ep = int(epoch)
+            ehat = table[y, 2 * g]
+            if ep == m:
+                if ehat != 0.0:
+                    for j in range(g):
+                        table[y, j] += ehat * (frame[1 + j] - table[y, g + j])
+            else:
+                if ehat != 0.0:
+                    for j in range(g):
+                        table[y, j] += ehat * (hist_z[ep, j] - table[y, g + j])
+                    e = ehat * hist_d[ep]
+                    ep += 1
+                    while ep < m and e != 0.0:
                         for j in range(g):
-                            table[y, j] += ehat * (frame[1 + j] - table[y, g + j])
-                else:
-                    if ehat != 0.0:
+                            table[y, j] += e * hist_z[ep, j]
+                        e *= hist_d[ep]
+                        ep += 1
+                    if e != 0.0:
                         for j in range(g):
-                            table[y, j] += ehat * (hist_z[q, j] - table[y, g + j])
-                        e = ehat * hist_d[q]
-                        q += 1
-                        while q < m and e != 0.0:
-                            for j in range(g):
-                                table[y, j] += e * hist_z[q, j]
-                            e *= hist_d[q]
-                            q += 1
-                        if e != 0.0:
-                            for j in range(g):
-                                table[y, j] += e * frame[1 + j]
-                        table[y, 2 * g] = e
-                    table[y, 2 * g + 1] = m
-                for j in range(g):
-                    table[y, g + j] = frame[1 + j]
-                e_prev = table[y, 2 * g] * scale_before
-                changed[k] = n
-                work[3, k] = e_prev
-                k += 1
-                enter_sum += e_prev
-                for j in range(g):
-                    work[0, j] += table[y, j] - (base[n, j] + acc[j])
-        if not resident:
-            # the general kernel: episode starts, frozen steps, input that swaps positions
-            # (settling above changed no value)
-            flush(x, base, acc, entry, since, table, frame, counters)
-            td_lambda_update(
-                x, X[t], R[t], learn, table, frame, counters, hist_z, hist_d, p, v_old,
-                gamma, decay, alpha, REPLACING,
-            )  # fmt: skip
-            if learn:
-                enter(x, base, acc, entry, since, table, frame, counters, hist_z, hist_d)
+                            table[y, j] += e * frame[1 + j]
+                    table[y, 2 * g] = e
+                table[y, 2 * g + 1] = m
             for j in range(g):
-                P[t, j] = p[j]
-            continue
+                table[y, g + j] = frame[1 + j]
+            e_prev = table[y, 2 * g] * scale_before
+            work[3, k] = e_prev
+            k += 1
+            enter_sum += e_prev
+            for j in range(g):
+                work[0, j] += table[y, j] - (base[n, j] + acc[j])
         for j in range(g):
             v_next = p[j] + work[0, j]
             work[2, j] = v_next
@@ -225,7 +230,7 @@ def _rows(
         scale = frame[0]
         now = counters[N_STEPS] + 1
         for q in range(k):
-            n = changed[q]
+            n = changed[cur, q]
             i = x[n]
             y = X[t, n]
             # the leaving feature: its last explicit update (trace 1), then lazy decay
@@ -258,7 +263,28 @@ def _rows(
                 acc[j] = 0.0
         for j in range(g):
             P[t, j] = p[j]
-    return X.shape[0]
+        cur = nxt
+        n_changed = n_next
+    return T
+
+
+# fmt: off
+@numba.njit(cache=True)
+def general_step(
+    x, X, t, R, learn, table, frame, counters, hist_z, hist_d, p, v_old,
+    base, acc, entry, since, gamma, decay, alpha,
+):
+    # fmt: on
+    """Step ``t`` with the general kernel: episode starts, frozen steps, input that moves a
+    feature to another position. Flushes first; a learning step makes x resident again.
+    The caller guarantees room in the history for one more epoch."""
+    flush(x, base, acc, entry, since, table, frame, counters)
+    td_lambda_update(
+        x, X[t], R[t], learn, table, frame, counters, hist_z, hist_d, p, v_old,
+        gamma, decay, alpha, REPLACING,
+    )  # fmt: skip
+    if learn:
+        enter(x, base, acc, entry, since, table, frame, counters, hist_z, hist_d)
 
 
 @numba.njit(cache=True)
@@ -277,7 +303,7 @@ def resident_step(s, r, learn, a):
     if (
         encode_rows(
             s.reshape((1, n_inputs)), X, a.columns, a.dims,
-            a.offsets, a.tile_bases, a.strides, a.used, a.n_bins, a.bias_index,
+            a.lane_offsets, a.lane_bases, a.axis_strides, a.used, a.n_bins, a.bias_index,
         )
         >= 0
     ):  # fmt: skip
@@ -291,7 +317,36 @@ def resident_step(s, r, learn, a):
 
 
 # fmt: off
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
+def _run(
+    X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
+    base, acc, entry, since, changed, work, gamma, decay, alpha, g,
+):
+    # fmt: on
+    T = X.shape[0]
+    t = start
+    while t < T:
+        if learn and counters[HAS_X] == 1 and counters[RESIDENT] == 1:
+            t = _resident_rows(
+                X, R, P, t, x, table, frame, counters, hist_z, hist_d, p,
+                base, acc, entry, since, changed, work, gamma, decay, alpha, g,
+            )  # fmt: skip
+            if t == T:
+                break
+        if counters[EPOCH] >= hist_d.shape[0]:
+            return t
+        general_step(
+            x, X, t, R, learn, table, frame, counters, hist_z, hist_d, p, v_old,
+            base, acc, entry, since, gamma, decay, alpha,
+        )  # fmt: skip
+        for j in range(g):
+            P[t, j] = p[j]
+        t += 1
+    return T
+
+
+# fmt: off
+@numba.njit(cache=True, nogil=True)
 def resident_run(
     X, R, learn, P, start,
     x, table, frame, counters, hist_z, hist_d, p, v_old,
@@ -303,21 +358,22 @@ def resident_run(
 
     Writes the predictions of step t into ``P[t]``. Returns the first step not taken: T, or
     earlier when the epoch history is full (grow it and call again from there). ``kind``
-    is unused (always replacing). :func:`resident_step` takes its steps here too.
+    is unused (always replacing). :func:`resident_step` takes its steps here too, so both
+    give the same numbers bit for bit.
     """
     g = p.shape[0]
     # the G loops have a constant length in the common cases (unrolled, vectorised)
     if g == 4:
-        return _rows(
+        return _run(
             X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
             base, acc, entry, since, changed, work, gamma, decay, alpha, 4,
         )  # fmt: skip
     if g == 8:
-        return _rows(
+        return _run(
             X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
             base, acc, entry, since, changed, work, gamma, decay, alpha, 8,
         )  # fmt: skip
-    return _rows(
+    return _run(
         X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
         base, acc, entry, since, changed, work, gamma, decay, alpha, g,
     )  # fmt: skip

@@ -129,9 +129,7 @@ def read_state(
             raise LearnError(f"{path} is not a learner state file (no {key!r})")
     version = arrays["format_version"]
     if version.shape != () or int(version) not in (1, FORMAT_VERSION):
-        raise LearnError(
-            f"{path} has state format {version!s}, expected {FORMAT_VERSION} (or 1)"
-        )
+        raise LearnError(f"{path} has state format {version!s}, expected {FORMAT_VERSION} (or 1)")
     version = int(version)
     text = arrays.pop("config_json")
     if text.shape != () or text.dtype.kind != "U":

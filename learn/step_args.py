@@ -16,7 +16,8 @@ from numba.experimental import structref
 
 FIELDS = (
     # the tile coder (see tiles.encode_rows)
-    "columns", "dims", "offsets", "tile_bases", "strides", "used", "n_bins", "bias_index",
+    "columns", "dims", "lane_offsets", "lane_bases", "axis_strides", "used", "n_bins",
+    "bias_index",
     # the learner (see lazy)
     "x", "x_next", "table", "frame", "counters", "hist_z", "hist_d", "p", "v_old",
     # resident features (see resident; scratch arrays last)
@@ -42,7 +43,7 @@ structref.define_proxy(StepArgs, StepArgsType, list(FIELDS))
 # fmt: off
 @numba.njit(cache=True)
 def pack_step_args(
-    columns, dims, offsets, tile_bases, strides, used, n_bins, bias_index,
+    columns, dims, lane_offsets, lane_bases, axis_strides, used, n_bins, bias_index,
     x, x_next, table, frame, counters, hist_z, hist_d, p, v_old,
     base, acc, entry, since, changed, work,
     gamma, decay, alpha, kind,
@@ -50,7 +51,7 @@ def pack_step_args(
     # fmt: on
     """A StepArgs over these arrays (shared, not copied) and parameters, in FIELDS order."""
     return StepArgs(
-        columns, dims, offsets, tile_bases, strides, used, n_bins, bias_index,
+        columns, dims, lane_offsets, lane_bases, axis_strides, used, n_bins, bias_index,
         x, x_next, table, frame, counters, hist_z, hist_d, p, v_old,
         base, acc, entry, since, changed, work,
         gamma, decay, alpha, kind,

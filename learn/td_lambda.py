@@ -94,7 +94,7 @@ def td_lambda_step(s, r, learn, a):
     if (
         encode_rows(
             s.reshape((1, n_inputs)), x_next.reshape((1, n_active)), a.columns, a.dims,
-            a.offsets, a.tile_bases, a.strides, a.used, a.n_bins, a.bias_index,
+            a.lane_offsets, a.lane_bases, a.axis_strides, a.used, a.n_bins, a.bias_index,
         )
         >= 0
     ):  # fmt: skip
@@ -108,7 +108,7 @@ def td_lambda_step(s, r, learn, a):
 
 
 # fmt: off
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def td_lambda_run(
     X, R, learn, P, start,
     x, table, frame, counters, hist_z, hist_d, p, v_old,

@@ -92,7 +92,7 @@ class TileCoderConfig:
                 raise LearnError(
                     f"tile coder array {array} has a column outside 0..{self.n_inputs - 1}"
                 )
-        if self.n_features >= 2**62:
+        if self.n_features >= 2**53:
             raise LearnError(f"tile coder has too many features ({self.n_features})")
 
     @classmethod
@@ -147,20 +147,20 @@ class TileCoderConfig:
         return cls.from_dict(d)
 
 
-@numba.njit(cache=True)
-def encode_rows(S, out, columns, dims, offsets, tile_bases, strides, used, n_bins, bias_index):
-    """Write the active indices of each row of ``S`` into ``out``; -1, or the first NaN row.
+LANES = 8
+"""The tilings of an array are computed together, padded to a multiple of this (one vector)."""
 
-    ``S`` (T, n_inputs) float64; ``out`` (T, n_active) int64; ``columns`` (n_arrays,
-    max_dims) int64; ``dims`` (n_arrays,) int64; ``offsets`` (n_arrays, n_tilings,
-    max_dims) float64 in tile widths; ``tile_bases`` (n_arrays, n_tilings) int64 first
-    index of each tiling; ``strides`` (max_dims,) int64 = n_bins ** axis; ``used``
-    int64 the columns read; ``bias_index`` -1 for no bias. Rows from the returned one on
-    are left unspecified.
-    """
-    n_arrays, n_tilings = tile_bases.shape
-    top = n_bins - 1
-    scaled = np.empty(S.shape[1])
+
+@numba.njit(cache=True, inline="always")
+def _encode_rows(S, out, columns, dims, lane_offsets, lane_bases, axis_strides, used, n_bins,
+                 bias_index, n_axes):  # fmt: skip
+    n_arrays = dims.shape[0]
+    n_lanes = lane_offsets.shape[2]
+    n_tilings = (out.shape[1] - (1 if bias_index >= 0 else 0)) // max(n_arrays, 1)
+    top = float(n_bins - 1)
+    scaled = np.zeros(S.shape[1])
+    values = np.empty(n_axes)
+    lanes = np.empty(n_lanes, dtype=np.int64)
     for t in range(S.shape[0]):
         for n in range(used.shape[0]):
             v = S[t, used[n]]
@@ -169,17 +169,46 @@ def encode_rows(S, out, columns, dims, offsets, tile_bases, strides, used, n_bin
             scaled[used[n]] = min(max(v, 0.0), 1.0) * n_bins
         j = 0
         for k in range(n_arrays):
+            for a in range(n_axes):
+                values[a] = scaled[columns[k, a]]
+            # every tiling of the array at once: the lane loop vectorises
+            for lane in range(n_lanes):
+                # tile numbers and their weighted sum in float64 (exact below 2**53, and
+                # faster than 64-bit integer multiplies)
+                within = 0.0
+                for a in range(n_axes):
+                    c = np.floor(values[a] + lane_offsets[k, a, lane])
+                    within += min(c, top) * axis_strides[k, a]
+                lanes[lane] = lane_bases[k, lane] + int(within)
             for tiling in range(n_tilings):
-                index = tile_bases[k, tiling]
-                for a in range(dims[k]):
-                    # scaled + offset >= 0, so truncation is the floor
-                    c = int(scaled[columns[k, a]] + offsets[k, tiling, a])
-                    index += min(c, top) * strides[a]
-                out[t, j] = index
-                j += 1
+                out[t, j + tiling] = lanes[tiling]
+            j += n_tilings
         if bias_index >= 0:
             out[t, j] = bias_index
     return -1
+
+
+@numba.njit(cache=True, nogil=True)
+def encode_rows(S, out, columns, dims, lane_offsets, lane_bases, axis_strides, used, n_bins,
+                bias_index):  # fmt: skip
+    """Write the active indices of each row of ``S`` into ``out``; -1, or the first NaN row.
+
+    ``S`` (T, n_inputs) float64; ``out`` (T, n_active) int64; ``columns`` (n_arrays,
+    max_dims) int64, the columns of each array (unused axes repeat a used column);
+    ``dims`` (n_arrays,) int64; ``lane_offsets`` (n_arrays, max_dims, n_lanes) float64,
+    tiling offsets in tile widths, tilings last and padded with zeros to ``n_lanes``;
+    ``lane_bases`` (n_arrays, n_lanes) int64, first index of each tiling; ``axis_strides``
+    (n_arrays, max_dims) float64, ``n_bins ** axis`` and 0 for unused axes; ``used`` int64 the
+    columns read; ``bias_index`` -1 for no bias. Rows from the returned one on are left
+    unspecified.
+    """
+    n_axes = columns.shape[1]
+    # a constant number of axes for the paper's arrays (the axis loop unrolls)
+    if n_axes == 5:
+        return _encode_rows(S, out, columns, dims, lane_offsets, lane_bases, axis_strides,
+                            used, n_bins, bias_index, 5)  # fmt: skip
+    return _encode_rows(S, out, columns, dims, lane_offsets, lane_bases, axis_strides, used,
+                        n_bins, bias_index, n_axes)  # fmt: skip
 
 
 class TileCoder:
@@ -218,20 +247,33 @@ class TileCoder:
         self.used_columns = np.unique(
             np.concatenate([np.array(a, dtype=np.int64) for a in cfg.arrays] or [[0]])
         ).astype(np.int64)
+        # the kernel's layout: tilings last, padded to whole vectors; unused axes count 0
+        n_lanes = -(-cfg.n_tilings // LANES) * LANES
+        self._lane_offsets = np.zeros((n_arrays, max_dims, n_lanes))
+        self._lane_offsets[:, :, : cfg.n_tilings] = self.offsets.transpose(0, 2, 1)
+        self._lane_bases = np.zeros((n_arrays, n_lanes), dtype=np.int64)
+        self._lane_bases[:, : cfg.n_tilings] = self.tile_bases
+        self._axis_strides = np.zeros((n_arrays, max_dims))  # float64, see encode_rows
+        self._columns = self.columns.copy()
+        for k, array in enumerate(cfg.arrays):
+            self._axis_strides[k, : len(array)] = self.strides[: len(array)]
+            self._lane_offsets[k, len(array) :] = 0.0
+            self._columns[k, len(array) :] = array[0]
         for a in (
             self.columns, self.dims, self.bases, self.offsets, self.tile_bases, self.strides,
-            self.used_columns,
+            self.used_columns, self._lane_offsets, self._lane_bases, self._axis_strides,
+            self._columns,
         ):  # fmt: skip
             a.setflags(write=False)
 
     def kernel_args(self) -> tuple:
         """The arrays and scalars :func:`encode_rows` takes after ``S`` and ``out``."""
         return (
-            self.columns,
+            self._columns,
             self.dims,
-            self.offsets,
-            self.tile_bases,
-            self.strides,
+            self._lane_offsets,
+            self._lane_bases,
+            self._axis_strides,
             self.used_columns,
             self.config.n_bins,
             self.bias_index,
@@ -264,6 +306,22 @@ class TileCoder:
             raise LearnError("observation holds NaN in a tile-coded column")
         return out[0]
 
+    def check_batch(self, S: np.ndarray) -> np.ndarray:
+        """``S`` as a contiguous float64 (T, n_inputs) array free of NaN where it is coded.
+
+        Raises:
+            LearnError: wrong shape, or NaN in a column the coder reads (names the row).
+        """
+        S = np.ascontiguousarray(S, dtype=np.float64)
+        if S.ndim != 2 or S.shape[1] != self.config.n_inputs:
+            raise LearnError(
+                f"observations must have shape (T, {self.config.n_inputs}), got {S.shape}"
+            )
+        bad = np.isnan(S[:, self.used_columns]).any(axis=1)
+        if bad.any():
+            raise LearnError(f"observation {int(np.argmax(bad))} holds NaN in a tile-coded column")
+        return S
+
     def encode_batch(self, S: np.ndarray) -> np.ndarray:
         """Active indices of every observation of a trial.
 
@@ -276,13 +334,7 @@ class TileCoder:
         Raises:
             LearnError: wrong shape, or NaN in a column the coder reads (names the row).
         """
-        S = np.ascontiguousarray(S, dtype=np.float64)
-        if S.ndim != 2 or S.shape[1] != self.config.n_inputs:
-            raise LearnError(
-                f"observations must have shape (T, {self.config.n_inputs}), got {S.shape}"
-            )
+        S = self.check_batch(S)
         out = np.empty((S.shape[0], self.n_active), dtype=np.int64)
-        bad = encode_rows(S, out, *self.kernel_args())
-        if bad >= 0:
-            raise LearnError(f"observation {bad} holds NaN in a tile-coded column")
+        encode_rows(S, out, *self.kernel_args())  # releases the GIL
         return out
