@@ -52,6 +52,8 @@ Memory layout, for G GVFs:
 # calls from other modules and is not invalidated when only those change: after editing any
 # kernel module of this package, delete the package's __pycache__ directory.
 
+import mmap
+
 import numba
 import numpy as np
 
@@ -76,14 +78,43 @@ BAD_OBSERVATION = 2
 BAD_CUMULANT = 3
 
 
+HUGE_PAGE = 2 << 20
+
+
+def new_table(n_rows: int, n_columns: int, like: np.ndarray | None = None) -> np.ndarray:
+    """A zeroed (or ``like``'s copy) float64 table, in transparent huge pages where possible.
+
+    A step reads the rows of the tiles that become active, far apart in a large table: with
+    4 KiB pages nearly every one of those reads, and its prefetch, first walks the page
+    tables, so huge pages (2 MiB, Linux ``madvise``) make the resident kernel about a third
+    faster. The memory is written here, not just mapped: pages fault in now, not at the first
+    touch of a feature during a real-time step.
+    """
+    n_bytes = n_rows * n_columns * 8
+    advise = getattr(mmap, "MADV_HUGEPAGE", None)
+    if advise is None or n_bytes < HUGE_PAGE:
+        table = np.empty((n_rows, n_columns))
+    else:
+        # an anonymous private mapping: page aligned, zero, and freed with the array
+        region = mmap.mmap(-1, -(-n_bytes // HUGE_PAGE) * HUGE_PAGE)
+        try:
+            region.madvise(advise)
+        except OSError:
+            pass  # a kernel without transparent huge pages: small pages, same numbers
+        table = np.frombuffer(region, dtype=np.float64, count=n_rows * n_columns)
+        table = table.reshape(n_rows, n_columns)
+    if like is None:
+        table.fill(0.0)
+    else:
+        np.copyto(table, like)
+    return table
+
+
 def new_state(n_features: int, n_gvfs: int, history_capacity: int = 64) -> dict:
     """Fresh bookkeeping arrays for zero weights and zero traces (see the module docstring)."""
     frame = np.zeros(n_gvfs + 1)
     frame[0] = 1.0
-    # written, not just allocated: the pages are mapped now, not at the first touch of a
-    # feature during a real-time step (a page fault costs about a microsecond)
-    table = np.empty((n_features, 2 * n_gvfs + 4))
-    table.fill(0.0)
+    table = new_table(n_features, 2 * n_gvfs + 4)
     return {
         "table": table,
         "frame": frame,
