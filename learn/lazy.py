@@ -52,11 +52,10 @@ Memory layout, for G GVFs:
 # calls from other modules and is not invalidated when only those change: after editing any
 # kernel module of this package, delete the package's __pycache__ directory.
 
-import mmap
-
 import numba
 import numpy as np
 
+from dynswitch.learn.memory import huge_empty
 from dynswitch.learn.traces import active_trace
 
 MIN_SCALE = 2.0**-10
@@ -78,31 +77,16 @@ BAD_OBSERVATION = 2
 BAD_CUMULANT = 3
 
 
-HUGE_PAGE = 2 << 20
-
-
 def new_table(n_rows: int, n_columns: int, like: np.ndarray | None = None) -> np.ndarray:
     """A zeroed (or ``like``'s copy) float64 table, in transparent huge pages where possible.
 
     A step reads the rows of the tiles that become active, far apart in a large table: with
     4 KiB pages nearly every one of those reads, and its prefetch, first walks the page
-    tables, so huge pages (2 MiB, Linux ``madvise``) make the resident kernel about a third
-    faster. The memory is written here, not just mapped: pages fault in now, not at the first
-    touch of a feature during a real-time step.
+    tables, so huge pages (see :func:`dynswitch.learn.memory.huge_empty`) make the resident
+    kernel about a third faster. The memory is written here, not just mapped: pages fault
+    in now, not at the first touch of a feature during a real-time step.
     """
-    n_bytes = n_rows * n_columns * 8
-    advise = getattr(mmap, "MADV_HUGEPAGE", None)
-    if advise is None or n_bytes < HUGE_PAGE:
-        table = np.empty((n_rows, n_columns))
-    else:
-        # an anonymous private mapping: page aligned, zero, and freed with the array
-        region = mmap.mmap(-1, -(-n_bytes // HUGE_PAGE) * HUGE_PAGE)
-        try:
-            region.madvise(advise)
-        except OSError:
-            pass  # a kernel without transparent huge pages: small pages, same numbers
-        table = np.frombuffer(region, dtype=np.float64, count=n_rows * n_columns)
-        table = table.reshape(n_rows, n_columns)
+    table = huge_empty((n_rows, n_columns), np.float64)
     if like is None:
         table.fill(0.0)
     else:
