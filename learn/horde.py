@@ -338,9 +338,9 @@ class Horde:
         other = Horde.__new__(Horde)
         other.__dict__.update(self.__dict__)
         other._new_scratch()
-        state = {k: v.copy() for k, v in self._state.items() if k != "table"}
-        state["table"] = lazy.new_table(*self._state["table"].shape, like=self._state["table"])
-        other._set_state(state)
+        # small pages for the copy: mapping 125 MB in huge pages costs more than a copy
+        # (which cross-validation makes after every pass) gains while learning one trial
+        other._set_state({k: v.copy() for k, v in self._state.items()})
         return other
 
     # -- reading ----------------------------------------------------------------------------

@@ -77,8 +77,8 @@ BAD_OBSERVATION = 2
 BAD_CUMULANT = 3
 
 
-def new_table(n_rows: int, n_columns: int, like: np.ndarray | None = None) -> np.ndarray:
-    """A zeroed (or ``like``'s copy) float64 table, in transparent huge pages where possible.
+def new_table(n_rows: int, n_columns: int) -> np.ndarray:
+    """A zeroed float64 table, in transparent huge pages where possible.
 
     A step reads the rows of the tiles that become active, far apart in a large table: with
     4 KiB pages nearly every one of those reads, and its prefetch, first walks the page
@@ -87,10 +87,7 @@ def new_table(n_rows: int, n_columns: int, like: np.ndarray | None = None) -> np
     in now, not at the first touch of a feature during a real-time step.
     """
     table = huge_empty((n_rows, n_columns), np.float64)
-    if like is None:
-        table.fill(0.0)
-    else:
-        np.copyto(table, like)
+    table.fill(0.0)
     return table
 
 

@@ -222,14 +222,13 @@ def test_inconsistent_resident_state_is_refused(tmp_path):
         assert "\n" not in str(info.value)
 
 
-def test_tables_are_zeroed_writable_and_copied_exactly():
+def test_tables_are_zeroed_writable_and_independent():
     big = lazy.new_table(300_000, 12)  # 28.8 MB: mapped in huge pages where the kernel can
     small = lazy.new_table(10, 12)
     for table in (big, small):
-        assert table.dtype == np.float64 and table.flags.c_contiguous and table.flags.writeable
+        assert table.shape[1] == 12 and table.dtype == np.float64
+        assert table.flags.c_contiguous and table.flags.writeable
         assert not table.any()
+    other = lazy.new_table(300_000, 12)
     big[123_456, 7] = 2.5
-    twin = lazy.new_table(*big.shape, like=big)
-    np.testing.assert_array_equal(twin, big)
-    twin[0, 0] = 1.0
-    assert big[0, 0] == 0.0
+    assert big[123_456, 7] == 2.5 and not other.any()
