@@ -302,8 +302,8 @@ def resident_step(s, r, learn, a):
     P = a.p.reshape((1, g))
     if (
         encode_rows(
-            s.reshape((1, n_inputs)), X, a.columns, a.dims,
-            a.lane_offsets, a.lane_bases, a.axis_strides, a.used, a.n_bins, a.bias_index,
+            s.reshape((1, n_inputs)), X, a.shared_columns, a.lane_columns,
+            a.lane_offsets, a.lane_strides, a.lane_bases, a.used, a.n_bins, a.bias_index,
         )
         >= 0
     ):  # fmt: skip

@@ -16,8 +16,8 @@ from numba.experimental import structref
 
 FIELDS = (
     # the tile coder (see tiles.encode_rows)
-    "columns", "dims", "lane_offsets", "lane_bases", "axis_strides", "used", "n_bins",
-    "bias_index",
+    "shared_columns", "lane_columns", "lane_offsets", "lane_strides", "lane_bases", "used",
+    "n_bins", "bias_index",
     # the learner (see lazy)
     "x", "x_next", "table", "frame", "counters", "hist_z", "hist_d", "p", "v_old",
     # resident features (see resident; scratch arrays last)
@@ -43,7 +43,8 @@ structref.define_proxy(StepArgs, StepArgsType, list(FIELDS))
 # fmt: off
 @numba.njit(cache=True)
 def pack_step_args(
-    columns, dims, lane_offsets, lane_bases, axis_strides, used, n_bins, bias_index,
+    shared_columns, lane_columns, lane_offsets, lane_strides, lane_bases, used, n_bins,
+    bias_index,
     x, x_next, table, frame, counters, hist_z, hist_d, p, v_old,
     base, acc, entry, since, changed, work,
     gamma, decay, alpha, kind,
@@ -51,7 +52,8 @@ def pack_step_args(
     # fmt: on
     """A StepArgs over these arrays (shared, not copied) and parameters, in FIELDS order."""
     return StepArgs(
-        columns, dims, lane_offsets, lane_bases, axis_strides, used, n_bins, bias_index,
+        shared_columns, lane_columns, lane_offsets, lane_strides, lane_bases, used, n_bins,
+        bias_index,
         x, x_next, table, frame, counters, hist_z, hist_d, p, v_old,
         base, acc, entry, since, changed, work,
         gamma, decay, alpha, kind,

@@ -147,68 +147,54 @@ class TileCoderConfig:
         return cls.from_dict(d)
 
 
-LANES = 8
-"""The tilings of an array are computed together, padded to a multiple of this (one vector)."""
+@numba.njit(cache=True, nogil=True)
+def encode_rows(S, out, shared_columns, lane_columns, lane_offsets, lane_strides, lane_bases,
+                used, n_bins, bias_index):  # fmt: skip
+    """Write the active indices of each row of ``S`` into ``out``; -1, or the first NaN row.
 
-
-@numba.njit(cache=True, inline="always")
-def _encode_rows(S, out, columns, dims, lane_offsets, lane_bases, axis_strides, used, n_bins,
-                 bias_index, n_axes):  # fmt: skip
-    n_arrays = dims.shape[0]
-    n_lanes = lane_offsets.shape[2]
-    n_tilings = (out.shape[1] - (1 if bias_index >= 0 else 0)) // max(n_arrays, 1)
+    ``S`` (T, n_inputs) float64; ``out`` (T, n_active) int64. The tilings of every array
+    are *lanes*, ``k * n_tilings + tiling`` (n_lanes = n_arrays * n_tilings), and each axis
+    is computed for all lanes in one vectorised loop: ``lane_columns`` (max_dims, n_lanes)
+    int64 the column each lane reads on each axis (an array with fewer axes repeats a column
+    it reads), ``lane_offsets`` (max_dims, n_lanes) float64 the tiling offsets in tile
+    widths, ``lane_strides`` (max_dims, n_lanes) float64 ``n_bins ** axis`` (0 where an
+    array has no such axis), ``lane_bases`` (n_lanes,) int64 the first index of each
+    tiling; ``shared_columns`` (max_dims,) int64 the column every lane reads on an axis, or
+    -1 (the paper's four servo positions are shared: no gather). ``used`` int64 the columns
+    read; ``bias_index`` -1 for no bias. Rows from the returned one on are left unspecified.
+    """
+    n_axes, n_lanes = lane_offsets.shape
     top = float(n_bins - 1)
     scaled = np.zeros(S.shape[1])
-    values = np.empty(n_axes)
-    lanes = np.empty(n_lanes, dtype=np.int64)
+    within = np.empty(n_lanes)
+    values = np.empty(n_lanes)
     for t in range(S.shape[0]):
         for n in range(used.shape[0]):
             v = S[t, used[n]]
             if np.isnan(v):
                 return t
             scaled[used[n]] = min(max(v, 0.0), 1.0) * n_bins
-        j = 0
-        for k in range(n_arrays):
-            for a in range(n_axes):
-                values[a] = scaled[columns[k, a]]
-            # every tiling of the array at once: the lane loop vectorises
-            for lane in range(n_lanes):
-                # tile numbers and their weighted sum in float64 (exact below 2**53, and
-                # faster than 64-bit integer multiplies)
-                within = 0.0
-                for a in range(n_axes):
-                    c = np.floor(values[a] + lane_offsets[k, a, lane])
-                    within += min(c, top) * axis_strides[k, a]
-                lanes[lane] = lane_bases[k, lane] + int(within)
-            for tiling in range(n_tilings):
-                out[t, j + tiling] = lanes[tiling]
-            j += n_tilings
+        for j in range(n_lanes):
+            within[j] = 0.0
+        # the tile numbers (scaled + offset >= 0: the floor) and their weighted sum, in
+        # float64: exact below 2**53, and faster than 64-bit integer multiplies
+        for a in range(n_axes):
+            column = shared_columns[a]
+            if column >= 0:
+                v = scaled[column]
+                for j in range(n_lanes):
+                    within[j] += min(np.floor(v + lane_offsets[a, j]), top) * lane_strides[a, j]
+            else:
+                for j in range(n_lanes):
+                    values[j] = scaled[lane_columns[a, j]]
+                for j in range(n_lanes):
+                    c = np.floor(values[j] + lane_offsets[a, j])
+                    within[j] += min(c, top) * lane_strides[a, j]
+        for j in range(n_lanes):
+            out[t, j] = lane_bases[j] + int(within[j])
         if bias_index >= 0:
-            out[t, j] = bias_index
+            out[t, n_lanes] = bias_index
     return -1
-
-
-@numba.njit(cache=True, nogil=True)
-def encode_rows(S, out, columns, dims, lane_offsets, lane_bases, axis_strides, used, n_bins,
-                bias_index):  # fmt: skip
-    """Write the active indices of each row of ``S`` into ``out``; -1, or the first NaN row.
-
-    ``S`` (T, n_inputs) float64; ``out`` (T, n_active) int64; ``columns`` (n_arrays,
-    max_dims) int64, the columns of each array (unused axes repeat a used column);
-    ``dims`` (n_arrays,) int64; ``lane_offsets`` (n_arrays, max_dims, n_lanes) float64,
-    tiling offsets in tile widths, tilings last and padded with zeros to ``n_lanes``;
-    ``lane_bases`` (n_arrays, n_lanes) int64, first index of each tiling; ``axis_strides``
-    (n_arrays, max_dims) float64, ``n_bins ** axis`` and 0 for unused axes; ``used`` int64 the
-    columns read; ``bias_index`` -1 for no bias. Rows from the returned one on are left
-    unspecified.
-    """
-    n_axes = columns.shape[1]
-    # a constant number of axes for the paper's arrays (the axis loop unrolls)
-    if n_axes == 5:
-        return _encode_rows(S, out, columns, dims, lane_offsets, lane_bases, axis_strides,
-                            used, n_bins, bias_index, 5)  # fmt: skip
-    return _encode_rows(S, out, columns, dims, lane_offsets, lane_bases, axis_strides, used,
-                        n_bins, bias_index, n_axes)  # fmt: skip
 
 
 class TileCoder:
@@ -247,33 +233,41 @@ class TileCoder:
         self.used_columns = np.unique(
             np.concatenate([np.array(a, dtype=np.int64) for a in cfg.arrays] or [[0]])
         ).astype(np.int64)
-        # the kernel's layout: tilings last, padded to whole vectors; unused axes count 0
-        n_lanes = -(-cfg.n_tilings // LANES) * LANES
-        self._lane_offsets = np.zeros((n_arrays, max_dims, n_lanes))
-        self._lane_offsets[:, :, : cfg.n_tilings] = self.offsets.transpose(0, 2, 1)
-        self._lane_bases = np.zeros((n_arrays, n_lanes), dtype=np.int64)
-        self._lane_bases[:, : cfg.n_tilings] = self.tile_bases
-        self._axis_strides = np.zeros((n_arrays, max_dims))  # float64, see encode_rows
-        self._columns = self.columns.copy()
+        # the kernel's layout (see encode_rows): one lane per tiling of every array
+        n_lanes = n_arrays * cfg.n_tilings
+        self._lane_columns = np.zeros((max_dims, n_lanes), dtype=np.int64)
+        self._lane_offsets = np.zeros((max_dims, n_lanes))
+        self._lane_strides = np.zeros((max_dims, n_lanes))
+        self._lane_bases = self.tile_bases.reshape(-1).copy()
+        self._shared_columns = np.full(max_dims, -1, dtype=np.int64)
         for k, array in enumerate(cfg.arrays):
-            self._axis_strides[k, : len(array)] = self.strides[: len(array)]
-            self._lane_offsets[k, len(array) :] = 0.0
-            self._columns[k, len(array) :] = array[0]
+            lanes = slice(k * cfg.n_tilings, (k + 1) * cfg.n_tilings)
+            for a in range(max_dims):
+                if a < len(array):
+                    self._lane_columns[a, lanes] = array[a]
+                    self._lane_offsets[a, lanes] = self.offsets[k, :, a]
+                    self._lane_strides[a, lanes] = self.strides[a]
+                else:
+                    self._lane_columns[a, lanes] = array[0]
+        for a in range(max_dims):
+            columns = {array[a] if a < len(array) else -1 for array in cfg.arrays}
+            if len(columns) == 1 and -1 not in columns:
+                self._shared_columns[a] = columns.pop()
         for a in (
             self.columns, self.dims, self.bases, self.offsets, self.tile_bases, self.strides,
-            self.used_columns, self._lane_offsets, self._lane_bases, self._axis_strides,
-            self._columns,
+            self.used_columns, self._lane_columns, self._lane_offsets, self._lane_strides,
+            self._lane_bases, self._shared_columns,
         ):  # fmt: skip
             a.setflags(write=False)
 
     def kernel_args(self) -> tuple:
         """The arrays and scalars :func:`encode_rows` takes after ``S`` and ``out``."""
         return (
-            self._columns,
-            self.dims,
+            self._shared_columns,
+            self._lane_columns,
             self._lane_offsets,
+            self._lane_strides,
             self._lane_bases,
-            self._axis_strides,
             self.used_columns,
             self.config.n_bins,
             self.bias_index,

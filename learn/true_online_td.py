@@ -101,8 +101,9 @@ def true_online_step(s, r, learn, a):
     n_inputs, n_active = s.shape[0], x_next.shape[0]
     if (
         encode_rows(
-            s.reshape((1, n_inputs)), x_next.reshape((1, n_active)), a.columns, a.dims,
-            a.lane_offsets, a.lane_bases, a.axis_strides, a.used, a.n_bins, a.bias_index,
+            s.reshape((1, n_inputs)), x_next.reshape((1, n_active)), a.shared_columns,
+            a.lane_columns, a.lane_offsets, a.lane_strides, a.lane_bases, a.used, a.n_bins,
+            a.bias_index,
         )
         >= 0
     ):  # fmt: skip
