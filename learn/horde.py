@@ -208,14 +208,16 @@ class Horde:
         S = self.tile_coder.check_batch(S)
         R = self._check_cumulants(cumulants, (S.shape[0], self.n_gvfs))
         T = S.shape[0]
+        kernel_args = self.tile_coder.kernel_args()
         if T <= RUN_CHUNK:
-            return self._run_valid(self.tile_coder.encode_batch(S), R, bool(learn))
+            X = np.empty((T, self.n_active), dtype=np.int64)
+            encode_rows(S, X, *kernel_args)
+            return self._run_valid(X, R, bool(learn))
         # encode the next chunk on a second thread while this one learns (both kernels
         # release the GIL), into two buffers taken in turn; learning stays in order, so the
         # numbers are those of one call
         P = np.empty((T, self.n_gvfs))
         buffers = np.empty((2, RUN_CHUNK, self.n_active), dtype=np.int64)
-        kernel_args = self.tile_coder.kernel_args()
 
         def encode_chunk(a: int) -> np.ndarray:
             b = min(a + RUN_CHUNK, T)

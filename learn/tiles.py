@@ -215,12 +215,10 @@ class TileCoder:
         self.n_active = cfg.n_active
         n_arrays = len(cfg.arrays)
         max_dims = max((len(a) for a in cfg.arrays), default=1)
-        self.columns = np.zeros((n_arrays, max_dims), dtype=np.int64)
         self.dims = np.zeros(n_arrays, dtype=np.int64)
         self.bases = np.zeros(n_arrays, dtype=np.int64)
         base = 0
         for k, array in enumerate(cfg.arrays):
-            self.columns[k, : len(array)] = array
             self.dims[k] = len(array)
             self.bases[k] = base
             base += cfg.n_tilings * cfg.n_bins ** len(array)
@@ -254,7 +252,7 @@ class TileCoder:
             if len(columns) == 1 and -1 not in columns:
                 self._shared_columns[a] = columns.pop()
         for a in (
-            self.columns, self.dims, self.bases, self.offsets, self.tile_bases, self.strides,
+            self.dims, self.bases, self.offsets, self.tile_bases, self.strides,
             self.used_columns, self._lane_columns, self._lane_offsets, self._lane_strides,
             self._lane_bases, self._shared_columns,
         ):  # fmt: skip
