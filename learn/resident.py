@@ -39,8 +39,6 @@ import numba
 import numpy as np
 
 from dynswitch.learn.lazy import (
-    BAD_CUMULANT,
-    BAD_OBSERVATION,
     EPOCH,
     EPOCH_STEPS,
     HAS_X,
@@ -53,8 +51,8 @@ from dynswitch.learn.lazy import (
     settle_row,
 )
 from dynswitch.learn.prefetch import prefetch_row
+from dynswitch.learn.step_args import encode_step
 from dynswitch.learn.td_lambda import td_lambda_update
-from dynswitch.learn.tiles import encode_rows
 from dynswitch.learn.traces import REPLACING
 
 REBASE_STEPS = 1024
@@ -293,21 +291,13 @@ def resident_step(s, r, learn, a):
 
     ``a`` is the :class:`StepArgs` of the Horde. Nothing changes unless the status is OK.
     """
-    for j in range(r.shape[0]):
-        if not np.isfinite(r[j]):
-            return BAD_CUMULANT
-    n_inputs, n_active, g = s.shape[0], a.x_next.shape[0], r.shape[0]
-    X = a.x_next.reshape((1, n_active))
+    status = encode_step(s, r, a)
+    if status != OK:
+        return status
+    g = r.shape[0]
+    X = a.x_next.reshape((1, a.x_next.shape[0]))
     R = r.reshape((1, g))
     P = a.p.reshape((1, g))
-    if (
-        encode_rows(
-            s.reshape((1, n_inputs)), X, a.shared_columns, a.lane_columns,
-            a.lane_offsets, a.lane_strides, a.lane_bases, a.used, a.n_bins, a.bias_index,
-        )
-        >= 0
-    ):  # fmt: skip
-        return BAD_OBSERVATION
     taken = resident_run(
         X, R, learn, P, 0, a.x, a.table, a.frame, a.counters, a.hist_z, a.hist_d, a.p,
         a.v_old, a.base, a.acc, a.entry, a.since, a.changed, a.work,

@@ -11,8 +11,12 @@ argument: about 1.5 us less per step.
 # kernel module of this package, delete the package's __pycache__ directory.
 
 import numba
+import numpy as np
 from numba.core import types
 from numba.experimental import structref
+
+from dynswitch.learn.lazy import BAD_CUMULANT, BAD_OBSERVATION, OK
+from dynswitch.learn.tiles import encode_rows
 
 FIELDS = (
     # the tile coder (see tiles.encode_rows)
@@ -58,3 +62,26 @@ def pack_step_args(
         base, acc, entry, since, changed, work,
         gamma, decay, alpha, kind,
     )  # fmt: skip
+
+
+@numba.njit(cache=True)
+def encode_step(s, r, a):
+    """The checks and encoding every per-step kernel starts with: OK, or a ``lazy`` status.
+
+    Cumulants ``r`` must be finite; observation ``s`` is encoded into ``a.x_next`` (NaN in
+    a coded column is BAD_OBSERVATION). Nothing of the learner changes.
+    """
+    for j in range(r.shape[0]):
+        if not np.isfinite(r[j]):
+            return BAD_CUMULANT
+    n_inputs, n_active = s.shape[0], a.x_next.shape[0]
+    if (
+        encode_rows(
+            s.reshape((1, n_inputs)), a.x_next.reshape((1, n_active)), a.shared_columns,
+            a.lane_columns, a.lane_offsets, a.lane_strides, a.lane_bases, a.used, a.n_bins,
+            a.bias_index,
+        )
+        >= 0
+    ):  # fmt: skip
+        return BAD_OBSERVATION
+    return OK

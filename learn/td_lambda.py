@@ -23,8 +23,6 @@ import numba
 import numpy as np
 
 from dynswitch.learn.lazy import (
-    BAD_CUMULANT,
-    BAD_OBSERVATION,
     HAS_X,
     N_STEPS,
     NEED_HISTORY,
@@ -33,7 +31,7 @@ from dynswitch.learn.lazy import (
     settle_step,
     update_active,
 )
-from dynswitch.learn.tiles import encode_rows
+from dynswitch.learn.step_args import encode_step
 
 
 # fmt: off
@@ -86,20 +84,10 @@ def td_lambda_step(s, r, learn, a):
     """
     if a.counters[0] >= a.hist_d.shape[0]:
         return NEED_HISTORY
-    for j in range(r.shape[0]):
-        if not np.isfinite(r[j]):
-            return BAD_CUMULANT
+    status = encode_step(s, r, a)
+    if status != OK:
+        return status
     x_next = a.x_next
-    n_inputs, n_active = s.shape[0], x_next.shape[0]
-    if (
-        encode_rows(
-            s.reshape((1, n_inputs)), x_next.reshape((1, n_active)), a.shared_columns,
-            a.lane_columns, a.lane_offsets, a.lane_strides, a.lane_bases, a.used, a.n_bins,
-            a.bias_index,
-        )
-        >= 0
-    ):  # fmt: skip
-        return BAD_OBSERVATION
     td_lambda_update(
         a.x, x_next, r, learn,
         a.table, a.frame, a.counters, a.hist_z, a.hist_d, a.p, a.v_old,
