@@ -5,7 +5,7 @@ its slave end (:attr:`Ax12Emulator.port_name`) exactly as a bus of AX-12 servos 
 packet framing with the ``0xFF 0xFF`` header, checksums, PING, READ, WRITE, REG_WRITE,
 ACTION, RESET and SYNC_WRITE, status packets carrying the error byte, the status return
 level and the return delay of each servo's control table. The registers are those of the
-simulated servos (:class:`~dynswitch.capture.servo_model.SimServo`), so a bus driver that
+simulated servos (:class:`~dynswitch.capture.sim.servo.SimServo`), so a bus driver that
 opens the slave end as a serial port drives the same physics the simulated rig uses.
 
 Faults can be injected (:meth:`Ax12Emulator.inject`): dropped replies, corrupt checksums,
@@ -28,7 +28,7 @@ import numpy as np
 
 from ..schemas.errors import DeviceError
 from . import ax12
-from .servo_model import SimServo
+from .sim.servo import SimServo
 
 log = logging.getLogger(__name__)
 

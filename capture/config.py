@@ -13,7 +13,7 @@ from typing import Any
 
 from ..schemas.catalogue import EXPERT_ORDER, JOINTS
 from .control import ControlConfig
-from .sim_rig import SimConfig
+from .sim.world import SimConfig
 
 DEFAULT_EPOCH_NS = 1_341_100_800_000_000_000  # 2012-07-01T00:00:00Z, the simulated rig's clock
 

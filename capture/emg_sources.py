@@ -9,7 +9,7 @@ never papered over.
   hardware-timed acquisition read with the multichannel stream reader; the grip-force sensor
   may be one more analog channel of the same task (:meth:`NidaqEmgSource.force_sensor`).
 - :class:`LslEmgSource`: any Lab Streaming Layer stream (an amplifier's LSL app).
-- The simulated source lives with the simulated rig (``sim_rig.SimEmgSource``).
+- The simulated source lives with the simulated rig (``sim.world.SimEmgSource``).
 """
 
 from __future__ import annotations

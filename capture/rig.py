@@ -35,7 +35,7 @@ from .config import RecordConfig
 from .devices import DisplayState, EmgSource, ForceSensor, ServoBus
 from .loop import LoopResult, OnlineLearner, RigLoop
 from .session import SIM_DESCRIPTION, STOP, metadata, open_recorder, record_sim_trial, trial_path
-from .sim_rig import SERVO_IDS, SimEmgSource, SimForceSensor, SimServoBus, SimWorld
+from .sim.world import SERVO_IDS, SimEmgSource, SimForceSensor, SimServoBus, SimWorld
 
 log = logging.getLogger(__name__)
 

@@ -90,7 +90,7 @@ def check_servos(
     if port == EMULATED:
         from .ax12_emulator import Ax12Emulator
         from .control import ControlConfig
-        from .sim_rig import SimConfig, SimWorld
+        from .sim.world import SimConfig, SimWorld
 
         world = SimWorld(SimConfig(), ControlConfig(), 0, 1)
         emulator = Ax12Emulator(world.servos)  # the simulated arm: ids 1-4
@@ -115,7 +115,7 @@ def check_emg(spec: str, seconds: float = 3.0, force: str = "none") -> EmgCheck:
 
     if spec == "sim":
         from .control import ControlConfig
-        from .sim_rig import SimConfig, SimEmgSource, SimWorld
+        from .sim.world import SimConfig, SimEmgSource, SimWorld
 
         world = SimWorld(SimConfig(), ControlConfig(), 0, 1)
         source: Any = SimEmgSource(world)

@@ -15,7 +15,7 @@ from ..schemas.errors import RecordingError
 from .config import RecordConfig
 from .loop import LoopResult, OnlineLearner, RigLoop
 from .recorder import Recorder
-from .sim_rig import SimEmgSource, SimForceSensor, SimServoBus, SimWorld
+from .sim.world import SimEmgSource, SimForceSensor, SimServoBus, SimWorld
 
 
 def trial_path(out_dir: str | Path, trial: int) -> Path:

@@ -19,7 +19,7 @@ from dynswitch.capture.ax12_emulator import (  # noqa: E402
     checksum,
     status_packet,
 )
-from dynswitch.capture.servo_model import ServoParams, SimServo  # noqa: E402
+from dynswitch.capture.sim.servo import ServoParams, SimServo  # noqa: E402
 from dynswitch.schemas.errors import DeviceError  # noqa: E402
 
 LIMITS = ((256, 768), (300, 720), (300, 720), (350, 650))

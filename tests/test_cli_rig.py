@@ -137,7 +137,7 @@ def test_record_mtt_rig_end_to_end_on_a_serial_bus_and_a_daq(runner, tmp_path, m
 
     from dynswitch.capture.ax12_emulator import Ax12Emulator
     from dynswitch.capture.control import ControlConfig
-    from dynswitch.capture.sim_rig import SimConfig, SimWorld
+    from dynswitch.capture.sim.world import SimConfig, SimWorld
     from dynswitch.schemas import catalogue
 
     daq = DaqInterpreter()

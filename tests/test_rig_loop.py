@@ -27,7 +27,7 @@ from dynswitch.capture.loop import RigLoop  # noqa: E402
 from dynswitch.capture.recorder import Recorder  # noqa: E402
 from dynswitch.capture.rig import RigConfig, record_trial  # noqa: E402
 from dynswitch.capture.session import metadata  # noqa: E402
-from dynswitch.capture.sim_rig import SimConfig, SimServoBus, SimWorld  # noqa: E402
+from dynswitch.capture.sim.world import SimConfig, SimServoBus, SimWorld  # noqa: E402
 from dynswitch.learn import Horde, LearnerConfig, switching_order  # noqa: E402
 from dynswitch.replay.scan import scan  # noqa: E402
 from dynswitch.schemas import common_pb2, topics  # noqa: E402

@@ -4,10 +4,11 @@ import numpy as np
 import pytest
 
 from dynswitch.analysis import switching as sw
-from dynswitch.capture import ax12, emg
+from dynswitch.capture import ax12
 from dynswitch.capture.control import ControlConfig
-from dynswitch.capture.servo_model import POS_UNITS_PER_SPEED_UNIT
-from dynswitch.capture.sim_rig import servo_params
+from dynswitch.capture.sim import emg
+from dynswitch.capture.sim.servo import POS_UNITS_PER_SPEED_UNIT
+from dynswitch.capture.sim.world import servo_params
 from dynswitch.replay.recording import load
 from dynswitch.schemas import catalogue
 

@@ -20,8 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import ax12, task
-from .control import ControlConfig
+from .. import ax12
+from ..control import ControlConfig
+from . import task
 from .noise import NormalStream
 
 SHOULDER, ELBOW, WRIST, HAND = range(4)

@@ -12,12 +12,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..schemas.catalogue import JOINT_LIMITS, JOINTS
+from ...schemas.catalogue import JOINT_LIMITS, JOINTS
+from ..control import ControlConfig
+from ..devices import DisplayState, EmgBlock, ServoReading
+from ..emg import CHANNELS
 from . import task
-from .control import ControlConfig
-from .devices import DisplayState, EmgBlock, ServoReading
-from .emg import CHANNELS, EmgSynth, EmgSynthConfig
-from .servo_model import ServoParams, SimServo
+from .emg import EmgSynth, EmgSynthConfig
+from .servo import ServoParams, SimServo
 from .user import SimUser, UserConfig
 
 SERVO_IDS = (1, 2, 3, 4)
