@@ -252,13 +252,26 @@ def _record_on_rig(
         servo_faults=o["servo_faults"],
         rt_priority=o["rt_priority"],
     )
+    import dataclasses
+
+    from .capture.sim import subjects as sim_subjects
+    from .capture.sim.world import SimConfig
+
+    # on the simulated rig the subject is a profile too; on the real arm only an id
+    subj = sim_subjects.profile(subject) if rig == "sim" else None
+    sim_cfg = (
+        SimConfig()
+        if subj is None
+        else dataclasses.replace(SimConfig(), user=subj.user, subject_seed=subj.seed)
+    )
     configs = [
         RecordConfig(
             rig=rig,
             seed=seed,
             trial=first_trial + i,
-            subject=subject,
+            subject=subject if subj is None else subj.name,
             session=session_name,
+            sim=sim_cfg,
             duration_s=duration_s,
             order=order_t,
             realtime=realtime,
@@ -369,7 +382,22 @@ def _record_on_rig(
     default=None,
     help="End each trial after this many seconds of rig time, even if balls remain.",
 )
-@click.option("--subject", default="sim-subject", show_default=True, help="Subject id.")
+@click.option(
+    "--subject",
+    default="sim-subject",
+    show_default=True,
+    help="Subject id. With --rig sim also the simulated subject: a profile name (default, "
+    "regular, varied), a profile file (.toml or .json of the user's knobs, see "
+    "docs/subjects.md), or any other id for the default habits.",
+)
+@click.option(
+    "--subjects",
+    "n_subjects",
+    type=click.IntRange(1, 999),
+    default=None,
+    help="With --rig sim: a seeded population of N subjects whose habits differ, recorded "
+    "to OUT/subject-NN/trial-MM.mcap.",
+)
 @click.option(
     "--session", "session_name", default="sim-session", show_default=True, help="Session id."
 )
@@ -392,6 +420,7 @@ def record(
     realtime: bool,
     duration_s: float | None,
     subject: str,
+    n_subjects: int | None,
     session_name: str,
     jobs: int | None,
     rerun_mode: str | None,
@@ -401,13 +430,21 @@ def record(
     """Record trials to OUT/trial-NN.mcap (one MCAP file per trial).
 
     \b
-    Example:
+    Examples:
       dynswitch record --rig sim --trials 10 --seed 7 --out data/
+      dynswitch record --rig sim --subject varied --trials 5 --out varied/
+      dynswitch record --rig sim --subjects 8 --trials 5 --seed 1 --out population/
     """
+    import dataclasses
+
     from .capture.config import RecordConfig
     from .capture.session import STOP, record_sim_trials
+    from .capture.sim import subjects as sim_subjects
+    from .capture.sim.world import SimConfig
 
     order_t = _order_option(order)
+    if n_subjects is not None and (rig != "sim" or _on_rig(rig, rig_opts)):
+        raise click.UsageError("--subjects simulates a population: it needs --rig sim")
     if _on_rig(rig, rig_opts):
         _record_on_rig(
             rig,
@@ -425,38 +462,53 @@ def record(
             rerun_mode=rerun_mode,
         )
         return
-    configs = [
-        RecordConfig(
-            rig=rig,
-            seed=seed,
-            trial=first_trial + i,
-            subject=subject,
-            session=session_name,
-            duration_s=duration_s,
-            order=order_t,
-            realtime=realtime,
-            fsync_interval_s=0.0 if realtime else 1.0,
+    if n_subjects is None:
+        groups = [(out_dir, sim_subjects.profile(subject))]
+    else:
+        groups = [(out_dir / s.name, s) for s in sim_subjects.population(n_subjects, seed)]
+    work = [
+        (
+            where,
+            [
+                RecordConfig(
+                    rig=rig,
+                    seed=seed,
+                    trial=first_trial + i,
+                    subject=subj.name,
+                    session=session_name,
+                    duration_s=duration_s,
+                    order=order_t,
+                    realtime=realtime,
+                    fsync_interval_s=0.0 if realtime else 1.0,
+                    sim=dataclasses.replace(SimConfig(), user=subj.user, subject_seed=subj.seed),
+                )
+                for i in range(trials)
+            ],
         )
-        for i in range(trials)
+        for where, subj in groups
     ]
     if jobs is None:
         jobs = 1 if realtime else min(trials, os.cpu_count() or 1)
     done: list[tuple[str, Any]] = []
-    with click.progressbar(length=trials, label="recording", file=sys.stderr) as bar:
+    total = trials * len(groups)
+    with click.progressbar(length=total, label="recording", file=sys.stderr) as bar:
 
         def on_trial(path: str, res: Any) -> None:
             done.append((path, res))
             bar.update(1)
 
         with _stop_on_signals(STOP), _live_view(rerun_mode, force=force) as live:
-            record_sim_trials(
-                configs,
-                out_dir,
-                force=force,
-                jobs=jobs,
-                on_trial=on_trial,
-                observer=None if live is None else live.on_message,
-            )
+            for where, configs in work:
+                if STOP.is_set():
+                    break
+                record_sim_trials(
+                    configs,
+                    where,
+                    force=force,
+                    jobs=jobs,
+                    on_trial=on_trial,
+                    observer=None if live is None else live.on_message,
+                )
     for path, res in done:
         click.echo(
             f"{path}: {res.steps} steps ({res.steps / 50:.1f} s), {res.balls} balls, "

@@ -20,6 +20,7 @@ from ..learn import Horde, LearnerConfig, switching_orders
 from ..replay.recording import Trial
 from ..schemas.catalogue import EXPERT_ORDER, JOINTS
 from ..schemas.errors import ConfigError
+from . import calibration
 from . import switching as sw
 from .returns import mean_abs_normalised_error, true_returns
 
@@ -52,6 +53,7 @@ class TrialData:
     cases: list[sw.SwitchingCase]
     duration_s: float
     measured_transition_s: float  # time from each decision point to the next movement
+    calibration: calibration.TrialCases | None = None  # cases with their timing, exclusions
 
 
 @dataclass
@@ -72,13 +74,12 @@ def prepare(trials: list[Trial], learner: LearnerConfig, cfg: EvalConfig) -> lis
     coder = TileCoder(learner.tiles)
     out = []
     for t in trials:
-        moves = sw.movements(t.activity, cfg.merge_steps)
-        cases = sw.switching_cases(moves)
-        starts = {}
-        for a, b in zip(moves, moves[1:], strict=False):
-            if a.joint != b.joint:
-                starts[a.end] = b.start
-        transition = sum(starts[c.decision] - c.decision for c in cases) / 50.0
+        # the paper's cases: movements the user made, each followed by the next of another joint
+        tc = calibration.trial_cases(
+            t.activity, t.velocity, t.order_in_force, t.duration_s, cfg.merge_steps
+        )
+        cases = tc.cases
+        transition = sum(s - c.decision for c, s in zip(cases, tc.next_start, strict=True)) / 50.0
         out.append(
             TrialData(
                 name=t.name,
@@ -89,6 +90,7 @@ def prepare(trials: list[Trial], learner: LearnerConfig, cfg: EvalConfig) -> lis
                 cases=cases,
                 duration_s=t.duration_s,
                 measured_transition_s=transition,
+                calibration=tc,
             )
         )
     return out
@@ -231,9 +233,12 @@ def summarise(data: list[TrialData], folds: list[FoldResult], cfg: EvalConfig) -
         }
     passes = len(folds[0].errors) if folds else 0
     error_by_pass = [round(float(np.mean([f.errors[p] for f in folds])), 12) for p in range(passes)]
+    tested_cases = [data[i].calibration for i in tested if data[i].calibration is not None]
     return {
         "summary": summary,
         "savings": savings,
+        "calibration": calibration.report(tested_cases),
+        "excluded_activity_runs": calibration.excluded_runs(tested_cases),
         "experiment": {
             "test_trials": len(tested),
             "total_time_min": round(total_s / 60.0, 6),

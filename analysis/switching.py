@@ -2,8 +2,10 @@
 
 Definitions (PAPER-NOTES.md, "Our definitions where the paper is silent"):
 
-- a *movement* of joint j is a maximal run of steps with r_j = 1; gaps shorter than the merge
-  window do not end it;
+- a *movement* of joint j is a maximal run of steps with r_j = 1, gaps shorter than the merge
+  window not ending it, that the user made: the controller commanded joint j during it (as
+  the paper counts movements made by the user; runs of a joint nobody drove, such as servos
+  settling at the start of a trial, are left out and counted);
 - a *switching case* is a pair of consecutive movements of different joints; its *decision
   point* is the step at which the first movement ends;
 - under a fixed cyclic list the cost of a case is the forward distance from the current joint
@@ -20,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 DEFAULT_MERGE_STEPS = 5  # 0.1 s at 50 Hz
+COMMAND_LEAD_STEPS = 3  # a servo's first active step may follow its command by this many
 SWITCH_COST_S = (1.09, 1.75, 2.21)  # Sec. V: mean switching time for 1, 2, 3 switch actions
 
 
@@ -58,6 +61,42 @@ def movements(activity: np.ndarray, merge_steps: int = DEFAULT_MERGE_STEPS) -> l
         out.append(Movement(j, int(s0), int(e0)))
     out.sort(key=lambda m: (m.start, m.joint))
     return out
+
+
+def user_movements(
+    activity: np.ndarray,
+    commanded: np.ndarray,
+    merge_steps: int = DEFAULT_MERGE_STEPS,
+    lead_steps: int = COMMAND_LEAD_STEPS,
+) -> tuple[list[Movement], dict[str, int]]:
+    """The movements the user made, and the activity runs left out, counted by reason.
+
+    A movement is the user's when the controller commanded that joint (``commanded``, (T, J)
+    rad/s, non-zero only for the selected joint under the user's EMG) at some step from
+    ``lead_steps`` before its first active step to its last. Runs the user never commanded are
+    left out: ``"startup"`` for those that end before the user's first command of any joint
+    (servos settling at the start of a trial), ``"uncommanded"`` for the rest (a joint carried
+    or pushed while another was driven).
+    """
+    cmd = np.asarray(commanded) != 0.0
+    runs = movements(activity, merge_steps)
+    T = cmd.shape[0]
+    # cumulative command counts per joint: a run [s, e] was commanded iff the count rises
+    counts = np.vstack([np.zeros((1, cmd.shape[1]), np.int64), np.cumsum(cmd, axis=0)])
+    any_cmd = np.flatnonzero(cmd.any(axis=1))
+    first_cmd = int(any_cmd[0]) if len(any_cmd) else T
+    kept: list[Movement] = []
+    excluded = {"startup": 0, "uncommanded": 0}
+    for m in runs:
+        a = max(0, m.start - lead_steps)
+        b = min(T, m.end + 1)
+        if counts[b, m.joint] - counts[a, m.joint] > 0:
+            kept.append(m)
+        elif m.end < first_cmd:
+            excluded["startup"] += 1
+        else:
+            excluded["uncommanded"] += 1
+    return kept, excluded
 
 
 def switching_cases(moves: list[Movement]) -> list[SwitchingCase]:

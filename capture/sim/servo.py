@@ -39,6 +39,7 @@ class ServoParams:
     position_noise: float = 0.6  # position units (std)
     speed_noise: float = 1.5  # speed units (std)
     load_noise: float = 4.0  # load units (std)
+    compliance_margin: int = 1  # registers 26/27: no drive within this many units of goal
 
 
 class SimServo:
@@ -79,7 +80,9 @@ class SimServo:
             speed = self.moving_speed if self.moving_speed > 0 else ax12.MAX_SPEED_UNITS
             v_max = speed * POS_UNITS_PER_SPEED_UNIT
             # the AX-12's own position loop slows the approach over its last few units
-            v_cmd = math.copysign(min(v_max, abs(err) * 12.0), err) if abs(err) > 0.5 else 0.0
+            # and does not act inside its compliance margin
+            margin = p.compliance_margin + 0.5
+            v_cmd = math.copysign(min(v_max, abs(err) * 12.0), err) if abs(err) > margin else 0.0
         else:
             v_cmd = 0.0
         a = min(dt_s / p.lag_s, 1.0)

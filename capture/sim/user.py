@@ -7,10 +7,15 @@ learns the user's intent except through the EMG it produces.
 
 Each decision picks the next movement from the state of the task, as in Fig. 3 of the paper:
 rotate the shoulder to the ball, lower the elbow and/or flex the wrist to reach it, grip,
-raise the elbow, rotate to the right compartment, release. Human variety comes from the state
-(a ball that needs the wrist or not, a poor grasp that slips, a shoulder that stops short) and
-from random choices (elbow or wrist first, speed, hesitations). Switching costs time per press,
-calibrated to the paper's 1.09 / 1.75 / 2.21 s for 1 / 2 / 3 presses.
+raise the elbow, rotate to the right compartment, release. The variety the paper describes
+(Sec. V, Fig. 5-6) comes from the state (a ball that needs the wrist or not, a grasp that
+slips) and from the person: wrist or elbow first, a shoulder that passes the ball and is
+brought back once the gripper is near the floor, a grasp judged poor and taken again,
+unplanned corrective moves of another joint, hesitations, slower and error-prone reading of
+a switching list that has just changed (less so with familiarity), and fatigue across and
+within trials. A subject is a :class:`UserConfig` (see ``sim/subjects.py`` for profiles and a
+population); the default is calibrated to the paper's statistics under the expert order
+(docs/calibration.md), never to the learned order's.
 """
 
 from __future__ import annotations
@@ -30,25 +35,56 @@ SHOULDER, ELBOW, WRIST, HAND = range(4)
 
 @dataclass(frozen=True)
 class UserConfig:
-    """Behaviour of the simulated user. Times in seconds, speeds in position units per second."""
+    """A simulated subject's habits: every knob with its unit and default.
 
-    switch_time_s: tuple[float, float, float] = (1.09, 1.75, 2.21)  # for 1, 2, 3 presses
-    switch_time_jitter: float = 0.12  # lognormal sigma of each switching period
-    pre_press_s: float = 0.40  # from the end of a movement to the first press
-    post_press_s: float = 0.30  # from the last press to the start of the movement
+    Times are in seconds, speeds in AX-12 position units per second, chances are
+    probabilities per opportunity (per movement, per ball or per switch, as noted). The
+    default subject is calibrated to the paper's statistics under the expert order
+    (docs/calibration.md); ``variability`` scales every source of random variety at once:
+    0 gives a regular user whose plan is a function of the task's state, 1 the default
+    subject, 2 twice the default's variety.
+    """
+
+    # switching: the time from the end of a movement to the start of the next, by presses
+    switch_time_s: tuple[float, float, float] = (0.85, 1.50, 2.00)  # for 1, 2, 3 presses
+    switch_time_jitter: float = 0.12  # lognormal sigma of each switching period (x variability)
+    pre_press_s: float = 0.40  # least time from the end of a movement to the first press
+    post_press_s: float = 0.30  # from the end of the last press to the start of the movement
     press_s: float = 0.14  # duration of one switch contraction
-    press_activation: float = 0.55
-    weak_press_chance: float = 0.03  # a press too weak for the detector
-    max_speed: tuple[float, float, float, float] = (160.0, 135.0, 110.0, 150.0)
-    speed_sigma: float = 0.2  # lognormal sigma of per-movement speed
-    approach_gain_per_s: float = 3.5  # slows the arm near the target
-    tolerance: tuple[float, float, float, float] = (10.0, 10.0, 10.0, 8.0)
-    aim_sd: tuple[float, float, float, float] = (11.0, 8.0, 6.0, 3.0)
-    wrist_first_chance: float = 0.15
-    hesitation_chance: float = 0.06
-    long_pause_chance: float = 0.08
-    slip_chance: float = 0.05
-    give_up_s: float = 5.0
+    min_press_spacing_s: float = 0.30  # least time between the starts of two presses
+    press_activation: float = 0.55  # switch channel activation of a press, of full
+    weak_press_chance: float = 0.03  # per press: too weak for the detector (x variability)
+    # moving a joint
+    max_speed: tuple[float, float, float, float] = (160.0, 135.0, 110.0, 150.0)  # S, E, W, H
+    speed_sigma: float = 0.2  # lognormal sigma of each movement's speed (x variability)
+    approach_gain_per_s: float = 3.5  # slows the arm near the target (1/s)
+    tolerance: tuple[float, float, float, float] = (10.0, 10.0, 10.0, 8.0)  # units, S, E, W, H
+    aim_sd: tuple[float, float, float, float] = (11.0, 8.0, 6.0, 3.0)  # units (x variability)
+    give_up_s: float = 5.0  # a movement that has not arrived by then ends anyway
+    # the plan of a ball, and its variety (each chance x variability)
+    wrist_first_chance: float = 0.08  # per ball: wrist before elbow on the approach
+    overshoot_chance: float = 0.10  # per ball: the shoulder passes the ball, noticed late
+    overshoot_units: tuple[float, float] = (32.0, 60.0)  # how far past the ball (uniform)
+    regrasp_chance: float = 0.12  # per grasp: judged poor, opened, wrist adjusted, closed
+    correction_chance: float = 0.06  # per movement: an unplanned small move of another joint
+    correction_sd_units: float = 28.0  # size of a corrective move (normal sd)
+    hesitation_chance: float = 0.06  # per movement: a pause before going on
+    hesitation_s: tuple[float, float] = (0.4, 1.4)  # its length (uniform)
+    between_balls_s: tuple[float, float] = (0.1, 0.8)  # pause after a release (uniform)
+    long_pause_chance: float = 0.08  # per ball: a longer pause after the release
+    long_pause_s: tuple[float, float] = (1.5, 3.5)
+    slip_chance: float = 0.05  # per grasp: the ball slips as it is lifted (a fumble)
+    # reading a switching list that has changed since the user last switched (adaptive)
+    list_reaction_s: float = 0.35  # extra reading time for an unfamiliar user
+    list_error_chance: float = 0.15  # per switch: one press too many (x variability)
+    familiarity_half_switches: float = 60.0  # changed-list switches that halve both costs
+    switches_per_earlier_trial: float = 20.0  # changed-list switches seen per earlier trial
+    # fatigue: 0 (fresh) to 1; slows movements and reactions, shifts the EMG (see sim/emg)
+    fatigue_per_trial: float = 0.03  # fatigue carried into each later trial of a session
+    fatigue_per_min: float = 0.02  # fatigue gained per minute of a trial
+    fatigue_speed_loss: float = 0.25  # movement speed lost at full fatigue, of the fresh speed
+    fatigue_reaction_gain: float = 0.5  # reaction times gained at full fatigue, of fresh
+    variability: float = 1.0  # scales every random variety above (0: none, 1: default)
 
 
 @dataclass
@@ -68,6 +104,7 @@ class SimUser:
         full_activation_mav_v: float,
         the_task: task.BoxAndBlocks,
         rng: np.random.Generator,
+        trial: int = 1,
     ) -> None:
         self.cfg = config
         self.control = control
@@ -75,6 +112,8 @@ class SimUser:
         self.task = the_task
         self.rng = rng
         self.normal = NormalStream(rng)
+        self.v = max(0.0, float(config.variability))
+        self.trial = int(trial)
         self.phase = "pause"
         self.until_s = 0.6  # a moment to settle at the start of a trial
         self.movement: Movement | None = None
@@ -82,11 +121,35 @@ class SimUser:
         self.press_end_s = -1.0
         self.start_move_s = 0.0
         self.move_started_s = 0.0
+        self.t_s = 0.0
         self.wrist_first: dict[int, bool] = {}
+        self.overshot: set[int] = set()  # balls whose approach passed them, not yet noticed
+        self.fine_wrist: set[int] = set()  # balls to be re-aligned after a poor grasp
+        self.regrasp_due = False
+        self.correction_due = False
         self.finished = False
         self.last_joint: int | None = None
+        self._last_seen_list: tuple[int, ...] | None = None  # the list at the last switch
+        self._changed_switches = config.switches_per_earlier_trial * max(0, trial - 1)
         self._planned_list: tuple[int, ...] = ()  # the list (up to rotation) presses were
         self._spacing_s = 0.0  # planned on, and their spacing
+        self._press_strength = config.press_activation
+
+    # -- state of the person ------------------------------------------------------------
+    @property
+    def fatigue(self) -> float:
+        """Fatigue in [0, 1]: carried from earlier trials and grown within this one."""
+        c = self.cfg
+        f = c.fatigue_per_trial * max(0, self.trial - 1) + c.fatigue_per_min * self.t_s / 60.0
+        return min(1.0, max(0.0, f))
+
+    @property
+    def familiarity(self) -> float:
+        """In [0, 1): how used the user is to reading a list that has just changed."""
+        return 1.0 - 0.5 ** (self._changed_switches / max(self.cfg.familiarity_half_switches, 1e-9))
+
+    def _chance(self, p: float) -> bool:
+        return bool(self.rng.random() < p * self.v)
 
     # -- decisions ----------------------------------------------------------------------
     def decide(self, pos: np.ndarray) -> Movement | None:
@@ -98,33 +161,59 @@ class SimUser:
         s, e, w, h = pos
 
         def aim(joint: int, target: float) -> Movement:
-            speed = c.max_speed[joint] * math.exp(c.speed_sigma * rng.standard_normal())
-            return Movement(joint, target + c.aim_sd[joint] * rng.standard_normal(), speed)
+            fresh = math.exp(c.speed_sigma * self.v * rng.standard_normal())
+            speed = c.max_speed[joint] * fresh * (1.0 - c.fatigue_speed_loss * self.fatigue)
+            return Movement(joint, target + c.aim_sd[joint] * self.v * rng.standard_normal(), speed)
 
+        if self.correction_due:
+            # an unplanned small move of a joint other than the one just moved
+            self.correction_due = False
+            options = [j for j in (SHOULDER, ELBOW, WRIST) if j != self.last_joint]
+            j = options[int(rng.integers(len(options)))]
+            step = c.correction_sd_units * rng.standard_normal()
+            step = math.copysign(max(abs(step), 1.5 * c.tolerance[j]), step)  # a real move
+            if j == ELBOW and held is not None:
+                step = abs(step)  # never lower a carried ball into the barrier
+            return Movement(j, float(pos[j]) + step, c.max_speed[j] * 0.6)
         if held is not None:
+            if self.regrasp_due:
+                # the grasp feels poor: open, re-align the wrist, close again
+                self.regrasp_due = False
+                self.fine_wrist.add(held.number)
+                return aim(HAND, task.HAND_CONTACT - 40)
             if s < task.SHOULDER_RIGHT - 25 and e < task.ELBOW_CLEARS_BARRIER + 15:
                 return aim(ELBOW, task.ELBOW_RAISED)
             if abs(s - task.SHOULDER_RIGHT) > 25:
                 return aim(SHOULDER, task.SHOULDER_RIGHT)
             return aim(HAND, task.HAND_OPEN)
-        if h > task.HAND_OPEN + 45:
+        if h > task.HAND_OPEN + 45 and not self.fine_wrist:
             return aim(HAND, task.HAND_OPEN)
         ball = t.next_ball()
         if ball is None:
             return None
-        if abs(s - ball.shoulder) > 22:
+        if ball.number in self.overshot and e <= task.REACH_ELBOW + 10:
+            self.overshot.discard(ball.number)  # near the floor, the miss is seen
+        if abs(s - ball.shoulder) > 22 and ball.number not in self.overshot:
             crossing = (s > task.SHOULDER_BARRIER) != (ball.shoulder > task.SHOULDER_BARRIER)
             if crossing and e < task.ELBOW_CLEARS_BARRIER:
                 return aim(ELBOW, task.ELBOW_RAISED)
+            if self._chance(c.overshoot_chance):
+                self.overshot.add(ball.number)
+                lo, hi = c.overshoot_units
+                past = math.copysign(rng.uniform(lo, hi), ball.shoulder - s)
+                return Movement(SHOULDER, ball.shoulder + past, aim(SHOULDER, 0.0).speed)
             return aim(SHOULDER, ball.shoulder)
         if ball.number not in self.wrist_first:
-            self.wrist_first[ball.number] = bool(rng.random() < c.wrist_first_chance)
-        need_wrist = abs(w - ball.wrist) > 24
+            self.wrist_first[ball.number] = self._chance(c.wrist_first_chance)
+        fine = ball.number in self.fine_wrist
+        need_wrist = abs(w - ball.wrist) > (6 if fine else 24)
         need_elbow = e > task.REACH_ELBOW - 8
-        if need_wrist and (self.wrist_first[ball.number] or not need_elbow):
+        if need_wrist and (self.wrist_first[ball.number] or not need_elbow or fine):
+            self.fine_wrist.discard(ball.number)
             return aim(WRIST, ball.wrist)
         if need_elbow:
             return aim(ELBOW, task.ELBOW_LOWERED)
+        self.fine_wrist.discard(ball.number)
         return aim(HAND, task.HAND_CONTACT + 18)
 
     # -- acting -------------------------------------------------------------------------
@@ -137,6 +226,7 @@ class SimUser:
         ``in_force`` what the display shows.
         """
         c = self.cfg
+        self.t_s = t_s
         act = np.zeros(3)
         if self.finished:
             return act
@@ -148,9 +238,8 @@ class SimUser:
                 self._recount_presses(t_s, in_force)
             if self.press_times and t_s >= self.press_times[0]:
                 self.press_end_s = self.press_times.pop(0) + c.press_s
-                self._press_strength = (
-                    0.15 if self.rng.random() < c.weak_press_chance else c.press_activation
-                )
+                weak = self._chance(c.weak_press_chance)
+                self._press_strength = 0.15 if weak else c.press_activation
             if t_s < self.press_end_s:
                 act[2] = self._press_strength * (1.0 + 0.1 * self.normal.take())
             elif not self.press_times and t_s >= self.start_move_s:
@@ -158,7 +247,7 @@ class SimUser:
                 if selected == self.movement.joint:
                     self.phase = "move"
                     self.move_started_s = t_s
-                else:  # a press was missed: look at the display again and press on
+                else:  # a press missed or one too many: read the display again, press on
                     self._plan_presses(t_s, selected, in_force, again=True)
         if self.phase == "move":
             act[:2] = self._drive(t_s, pos)
@@ -179,16 +268,37 @@ class SimUser:
     def _plan_presses(
         self, t_s: float, selected: int, in_force: tuple[int, ...], again: bool
     ) -> None:
+        """Schedule the presses that walk the list shown to the movement's joint, so that the
+        movement starts ``switch_time_s`` (by presses, jittered, slowed by fatigue and by an
+        unfamiliar list) after the decision."""
         c = self.cfg
         assert self.movement is not None
         n = in_force.index(self.movement.joint)
-        total = c.switch_time_s[min(n, 3) - 1] * math.exp(
-            c.switch_time_jitter * self.rng.standard_normal()
-        )
-        pre = c.pre_press_s * (0.5 if again else 1.0)
-        spacing = max(c.press_s + 0.16, (total - pre - c.post_press_s) / n)
-        self.press_times = [t_s + pre + k * spacing for k in range(n)]
-        self._planned_list = _cyclic(in_force)
+        slow = 1.0 + c.fatigue_reaction_gain * self.fatigue
+        total = c.switch_time_s[min(n, 3) - 1] * slow
+        total *= math.exp(c.switch_time_jitter * self.v * self.rng.standard_normal())
+        pre = c.pre_press_s * slow * (0.5 if again else 1.0)
+        shown = _cyclic(in_force)
+        if not again and self._last_seen_list is not None and shown != self._last_seen_list:
+            unfamiliar = 1.0 - self.familiarity
+            self._changed_switches += 1
+            pre += c.list_reaction_s * unfamiliar
+            total += c.list_reaction_s * unfamiliar
+            if self._chance(c.list_error_chance * unfamiliar) and n < 3:
+                n += 1  # counted one too far: the list must be walked round again
+        if not again:
+            self._last_seen_list = shown
+        if again:
+            total = pre + c.press_s + c.post_press_s + (n - 1) * c.min_press_spacing_s
+        room = total - pre - c.press_s - c.post_press_s
+        if n > 1:
+            spacing = max(c.min_press_spacing_s, room / (n - 1))
+            first = t_s + pre
+        else:
+            spacing = c.min_press_spacing_s
+            first = t_s + max(pre, pre + room)
+        self.press_times = [first + k * spacing for k in range(n)]
+        self._planned_list = shown
         self._spacing_s = spacing
         self.start_move_s = self.press_times[-1] + c.press_s + c.post_press_s
         self.phase = "switch"
@@ -202,6 +312,7 @@ class SimUser:
         c = self.cfg
         n = in_force.index(self.movement.joint)
         self._planned_list = _cyclic(in_force)
+        self._last_seen_list = self._planned_list
         self.press_times = [t_s + k * self._spacing_s for k in range(n)]
         self.start_move_s = (self.press_times[-1] + c.press_s if n else t_s) + c.post_press_s
 
@@ -231,16 +342,23 @@ class SimUser:
         c = self.cfg
         rng = self.rng
         assert self.movement is not None
-        self.last_joint = self.movement.joint
+        joint = self.movement.joint
+        closing = joint == HAND and self.movement.target > task.HAND_CONTACT
+        self.last_joint = joint
         self.movement = None
         self.phase = "pause"
         pause = 0.05
-        if self.task.state.held is None and self.last_joint == HAND and self.task.state.transferred:
-            pause += rng.uniform(0.1, 0.8)  # between balls
-            if rng.random() < c.long_pause_chance:
-                pause += rng.uniform(1.5, 3.5)
-        elif rng.random() < c.hesitation_chance:
-            pause += rng.uniform(0.4, 1.4)
+        state = self.task.state
+        if state.held is None and joint == HAND and state.transferred and not self.fine_wrist:
+            pause += rng.uniform(*c.between_balls_s)  # between balls
+            if self._chance(c.long_pause_chance):
+                pause += rng.uniform(*c.long_pause_s)
+        elif self._chance(c.hesitation_chance):
+            pause += rng.uniform(*c.hesitation_s)
+        if closing and state.held is not None and self._chance(c.regrasp_chance):
+            self.regrasp_due = True
+        elif self._chance(c.correction_chance):
+            self.correction_due = True
         self.until_s = t_s + pause
 
 

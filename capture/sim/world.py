@@ -34,6 +34,7 @@ class SimConfig:
     supply_sag_v: float = 0.9  # voltage drop at full total load
     battery_drift_v_per_s: float = -0.0004
     user: UserConfig = field(default_factory=UserConfig)
+    subject_seed: int = 0  # a population's subjects differ in this (their own randomness)
     emg: EmgSynthConfig = field(default_factory=EmgSynthConfig)
 
 
@@ -57,14 +58,16 @@ class SimWorld:
 
     def __init__(self, config: SimConfig, control: ControlConfig, seed: int, trial: int) -> None:
         self.config = config
-        ss = np.random.SeedSequence([int(seed), int(trial)])
+        ss = np.random.SeedSequence([int(seed), int(trial), int(config.subject_seed)])
         r_task, r_user, r_emg, r_servo, r_start = (np.random.default_rng(s) for s in ss.spawn(5))
         self.task = task.BoxAndBlocks(config.n_balls, r_task)
+        # the arm at rest where the last trial left it: each servo settled on its goal (a
+        # whole position unit) before step 0, so holding it moves nothing
         start = [
-            task.SHOULDER_RIGHT + r_start.uniform(-10, 10),
-            task.ELBOW_RAISED + r_start.uniform(-10, 10),
-            task.WRIST_NEUTRAL + r_start.uniform(-10, 10),
-            task.HAND_OPEN + r_start.uniform(-5, 5),
+            round(task.SHOULDER_RIGHT + r_start.uniform(-10, 10)),
+            round(task.ELBOW_RAISED + r_start.uniform(-10, 10)),
+            round(task.WRIST_NEUTRAL + r_start.uniform(-10, 10)),
+            round(task.HAND_OPEN + r_start.uniform(-5, 5)),
         ]
         self.servos = [
             SimServo(p, start[i], config.ambient_c + r_start.uniform(8, 16), r_servo)
@@ -72,7 +75,7 @@ class SimWorld:
         ]
         self.emg = EmgSynth(config.emg, len(CHANNELS), r_emg)
         full_mav = config.emg.full_activation_rms_v * np.sqrt(2.0 / np.pi)
-        self.user = SimUser(config.user, control, full_mav, self.task, r_user)
+        self.user = SimUser(config.user, control, full_mav, self.task, r_user, trial=trial)
         self.display = DisplayState()
         self.t_s = 0.0
         self.force_v = 0.0
