@@ -97,7 +97,7 @@ class SimWorld:
         cfg = self.config
         pos = self.positions()
         obstacle, self.force_v = self.task.update(
-            pos[0], pos[1], pos[2], pos[3], cfg.user.slip_chance
+            pos[0], pos[1], pos[2], pos[3], cfg.user.slip_chance * max(0.0, cfg.user.variability)
         )
         hand = self.servos[3]
         hand.block_above = obstacle
