@@ -1,6 +1,6 @@
 """Movements, switching cases and the switching metric of Sec. IV-C and V.
 
-Definitions (PAPER-NOTES.md, "Our definitions where the paper is silent"):
+Definitions (docs/paper.md, "Our definitions where the paper is silent"):
 
 - a *movement* of joint j is a maximal run of steps with r_j = 1, gaps shorter than the merge
   window not ending it, that the user made: the controller commanded joint j during it (as

@@ -167,3 +167,13 @@ def test_record_a_population_through_the_cli(tmp_path):
     )
     assert r.exit_code == 1
     assert "no such subject profile file" in r.output
+
+
+def test_every_subject_knob_is_documented_with_its_default():
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "subjects.md").read_text()
+    for f in dataclasses.fields(UserConfig):
+        row = [line for line in doc.splitlines() if line.startswith(f"| `{f.name}` |")]
+        assert row, f.name
+        assert str(f.default) in row[0], (f.name, f.default)
