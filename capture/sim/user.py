@@ -72,7 +72,7 @@ class UserConfig:
     hesitation_s: tuple[float, float] = (0.4, 1.4)  # its length (uniform)
     between_balls_s: tuple[float, float] = (0.1, 0.8)  # pause after a release (uniform)
     long_pause_chance: float = 0.08  # per ball: a longer pause after the release
-    long_pause_s: tuple[float, float] = (1.5, 3.5)
+    long_pause_s: tuple[float, float] = (1.5, 3.5)  # its length (uniform)
     slip_chance: float = 0.05  # per grasp: the ball slips as it is lifted (a fumble)
     # reading a switching list that has changed since the user last switched (adaptive)
     list_reaction_s: float = 0.35  # extra reading time for an unfamiliar user
