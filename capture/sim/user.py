@@ -49,6 +49,7 @@ class UserConfig:
     long_pause_chance: float = 0.08
     slip_chance: float = 0.05
     give_up_s: float = 5.0
+    variability: float = 1.0
 
 
 @dataclass
