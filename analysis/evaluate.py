@@ -4,7 +4,10 @@ For each fold the learner starts fresh, learns incrementally over the training t
 passes, and is tested on the held-out trials: with learning on, as it would run on the rig
 (the default), or frozen. After every pass the test predictions are compared with the true
 returns (Fig. 7); after the last pass the switching cases of the test trials are ranked under
-the learned order and under the fixed orders (Fig. 4).
+the learned order (the test trials replayed once with learning on and once frozen, from the
+same trained weights), under the fixed orders and under the context-only baselines of
+:mod:`.baselines`, fitted on the training trials' cases only (Fig. 4). Every row gets a
+bootstrap 95% interval over test trials (:mod:`.confidence`).
 """
 
 from __future__ import annotations
@@ -20,6 +23,8 @@ from ..learn import Horde, LearnerConfig, switching_orders
 from ..replay.recording import Trial
 from ..schemas.catalogue import EXPERT_ORDER, JOINTS
 from ..schemas.errors import ConfigError
+from . import baselines as bl
+from . import confidence as ci
 from . import switching as sw
 from .returns import mean_abs_normalised_error, true_returns
 
@@ -38,6 +43,8 @@ class EvalConfig:
     switch_cost_s: tuple[float, float, float] = sw.SWITCH_COST_S
     merge_steps: int = sw.DEFAULT_MERGE_STEPS
     reset_trace_between_trials: bool = True
+    bootstrap_resamples: int = ci.DEFAULT_RESAMPLES  # resamples of the test trials
+    bootstrap_seed: int = 0
 
 
 @dataclass
@@ -52,6 +59,7 @@ class TrialData:
     cases: list[sw.SwitchingCase]
     duration_s: float
     measured_transition_s: float  # time from each decision point to the next movement
+    contexts: bl.CaseContexts | None = None  # what the baselines see of each case
 
 
 @dataclass
@@ -63,6 +71,8 @@ class FoldResult:
     learned_ranks: list[int] = field(default_factory=list)
     expert_ranks: list[int] = field(default_factory=list)
     cases: list[tuple[int, int, int, int]] = field(default_factory=list)  # trial, cur, next, t
+    # rank of each case's next joint under every row but best_fixed (chosen after all folds)
+    ranks: dict[str, list[int]] = field(default_factory=dict)
 
 
 def prepare(trials: list[Trial], learner: LearnerConfig, cfg: EvalConfig) -> list[TrialData]:
@@ -89,9 +99,15 @@ def prepare(trials: list[Trial], learner: LearnerConfig, cfg: EvalConfig) -> lis
                 cases=cases,
                 duration_s=t.duration_s,
                 measured_transition_s=transition,
+                contexts=_contexts(t, cases),
             )
         )
     return out
+
+
+def _contexts(t: Trial, cases: list[sw.SwitchingCase]) -> bl.CaseContexts:
+    """What the baselines may see at each case's decision step (see :mod:`.baselines`)."""
+    return bl.contexts(t.raw, t.signals, cases)
 
 
 def fold_split(n_trials: int, folds: int) -> list[list[int]]:
@@ -103,6 +119,30 @@ def fold_split(n_trials: int, folds: int) -> list[list[int]]:
 
 
 _DATA: list[TrialData] = []  # set before forking worker processes
+
+
+def _test_predictions(h: Horde, test: list[int], learn: bool) -> list[np.ndarray]:
+    """Predictions on each test trial from ``h``'s weights, learning on (a copy) or frozen."""
+    data = _DATA
+    tester = h.copy() if learn else h
+    preds = []
+    for i in test:
+        tester.reset(weights=False)
+        preds.append(tester.run_features(data[i].X, data[i].R, learn=learn))
+    return preds
+
+
+def _learned_ranks(P: np.ndarray, d: TrialData) -> list[int]:
+    """Rank of the next joint in the learned order formed at each decision point."""
+    orders = switching_orders(P, d.selected)
+    out = []
+    for c in d.cases:
+        # the learned order formed at the decision point, the joint just moved last
+        row = orders[c.decision]
+        if row[-1] != c.current:
+            row = switching_orders(P[c.decision][None, :], np.array([c.current]))[0]
+        out.append(sw.order_rank(tuple(row), c.next))
+    return out
 
 
 def run_fold(fold: int, test: list[int], learner: LearnerConfig, cfg: EvalConfig) -> FoldResult:
@@ -117,29 +157,32 @@ def run_fold(fold: int, test: list[int], learner: LearnerConfig, cfg: EvalConfig
             if cfg.reset_trace_between_trials:
                 h.reset(weights=False)
             h.run_features(data[i].X, data[i].R, learn=True)
-        tester = h.copy() if cfg.test_learning else h
-        preds = []
-        for i in test:
-            tester.reset(weights=False)
-            preds.append(tester.run_features(data[i].X, data[i].R, learn=cfg.test_learning))
+        preds = _test_predictions(h, test, cfg.test_learning)
         err = [
             mean_abs_normalised_error(p, data[i].G, learner.gamma)
             for p, i in zip(preds, test, strict=True)
         ]
         errors.append(float(np.mean(err)))
         finals = preds
+    # the same trained weights, the test trials frozen (reused when the test was frozen)
+    frozen = _test_predictions(h, test, False) if cfg.test_learning else finals
     res = FoldResult(fold=fold, test=list(test), errors=errors, predictions=finals)
-    for P, i in zip(finals, test, strict=True):
+    train_ctx = bl.concat([data[i].contexts for i in train if data[i].contexts is not None])
+    rows: dict[str, list[int]] = {"learned": [], "learned_frozen": [], "expert": []}
+    rows.update({name: [] for name in bl.BASELINES})
+    for P, F, i in zip(finals, frozen, test, strict=True):
         d = data[i]
-        orders = switching_orders(P, d.selected)
+        rows["learned"] += _learned_ranks(P, d)
+        rows["learned_frozen"] += _learned_ranks(F, d)
+        if d.contexts is not None and len(d.cases):
+            for name, r in bl.ranks(train_ctx, d.contexts).items():
+                rows[name] += [int(v) for v in r]
         for c in d.cases:
-            # the learned order formed at the decision point, the joint just moved last
-            row = orders[c.decision]
-            if row[-1] != c.current:
-                row = switching_orders(P[c.decision][None, :], np.array([c.current]))[0]
-            res.learned_ranks.append(sw.order_rank(tuple(row), c.next))
-            res.expert_ranks.append(sw.fixed_rank(EXPERT, c.current, c.next))
+            rows["expert"].append(sw.fixed_rank(EXPERT, c.current, c.next))
             res.cases.append((i, c.current, c.next, c.decision))
+    res.learned_ranks = list(rows["learned"])
+    res.expert_ranks = list(rows["expert"])
+    res.ranks = rows
     return res
 
 
@@ -182,18 +225,56 @@ def default_jobs() -> int:
     return max(1, min(os.cpu_count() or 1, 8))
 
 
+ROWS: tuple[str, ...] = ("learned", "learned_frozen", "expert", "best_fixed", *bl.BASELINES)
+"""The rows of every report's ``summary``, in the order tables and figures show them."""
+
+
+def best_baseline(summary: dict[str, dict[str, object]]) -> str | None:
+    """The baseline ranking the most cases first (ties: lower E[T], then ``BASELINES`` order).
+
+    Chosen after the fact on the test cases, so the margin of the learned order over it is
+    if anything understated."""
+    candidates = [
+        (-float(summary[k]["first_rank_pct"]), float(summary[k]["expected_transition_s"]), i, k)
+        for i, k in enumerate(bl.BASELINES)
+        if k in summary and summary[k]["switching_cases"]
+    ]
+    return min(candidates)[3] if candidates else None
+
+
 def summarise(data: list[TrialData], folds: list[FoldResult], cfg: EvalConfig) -> dict[str, object]:
-    """The figures of Sec. V over all test cases: learned vs expert vs best fixed order."""
+    """The figures of Sec. V over all test cases, for every row of ``ROWS``, with bootstrap
+    95% intervals over test trials, the margins of the learned order, savings and errors.
+
+    Returns a dict; report writers may add keys beside these."""
     costs = cfg.switch_cost_s
     all_cases = [sw.SwitchingCase(cur, nxt, t) for f in folds for (_i, cur, nxt, t) in f.cases]
-    learned = sw.rank_histogram([r for f in folds for r in f.learned_ranks])
-    expert = sw.rank_histogram([r for f in folds for r in f.expert_ranks])
-    best_order, best = sw.best_fixed_order(all_cases, costs)
+    case_trial = np.array([i for f in folds for (i, *_rest) in f.cases], dtype=np.int64)
+    best_order, _best = sw.best_fixed_order(all_cases, costs)
+    ranks: dict[str, np.ndarray] = {}
+    for key in ROWS:
+        if key == "best_fixed":
+            r = [sw.fixed_rank(best_order, c.current, c.next) for c in all_cases]
+        elif key in ("learned", "expert"):
+            r = [
+                v for f in folds for v in (f.learned_ranks if key == "learned" else f.expert_ranks)
+            ]
+        else:
+            r = [v for f in folds for v in f.ranks.get(key, [])]
+        ranks[key] = np.asarray(r, dtype=np.int64)
+        if len(r) != len(all_cases):
+            raise ValueError(f"row {key}: {len(r)} ranks for {len(all_cases)} cases")
     tested = sorted({i for f in folds for i in f.test})
     total_s = sum(data[i].duration_s for i in tested)
     transition_s = sum(data[i].measured_transition_s for i in tested)
+    # trials renumbered 0..n-1 in test order for the bootstrap
+    where = {t: k for k, t in enumerate(tested)}
+    local = np.array([where[int(t)] for t in case_trial], dtype=np.int64)
+    by_trial = {k: ci.trial_histograms(r, local, len(tested)) for k, r in ranks.items()}
+    boot = ci.bootstrap(by_trial, costs, cfg.bootstrap_resamples, cfg.bootstrap_seed)
 
-    def block(h: np.ndarray, order: tuple[int, ...] | None) -> dict[str, object]:
+    def block(key: str, order: tuple[int, ...] | None) -> dict[str, object]:
+        h = sw.rank_histogram(ranks[key])
         n = int(h.sum())
         out: dict[str, object] = {
             "switching_cases": n,
@@ -201,15 +282,36 @@ def summarise(data: list[TrialData], folds: list[FoldResult], cfg: EvalConfig) -
             "first_rank_pct": round(100.0 * h[0] / n, 6) if n else None,
             "expected_transition_s": round(sw.expected_transition_s(h, costs), 9) if n else None,
             "total_transition_cost_s": round(sw.total_transition_s(h, costs), 9),
+            "first_rank_pct_ci95": ci.interval(boot[key]["first_rank_pct"]),
+            "expected_transition_s_ci95": ci.interval(boot[key]["expected_transition_s"]),
         }
         if order is not None:
             out["order"] = [JOINTS[j] for j in order]
         return out
 
-    summary = {
-        "learned": block(learned, None),
-        "expert": block(expert, EXPERT),
-        "best_fixed": block(best, best_order),
+    orders = {"expert": EXPERT, "best_fixed": best_order}
+    summary = {key: block(key, orders.get(key)) for key in ROWS}
+
+    def margin(other: str | None) -> dict[str, object] | None:
+        if other is None or not summary["learned"]["switching_cases"]:
+            return None
+        out: dict[str, object] = {"against": other}
+        for stat in ("first_rank_pct", "expected_transition_s"):
+            d = float(summary["learned"][stat]) - float(summary[other][stat])
+            out[stat] = round(d, 6)
+            out[f"{stat}_ci95"] = ci.interval(boot["learned"][stat] - boot[other][stat])
+        return out
+
+    margins = {
+        "learned_minus_best_baseline": margin(best_baseline(summary)),
+        "learned_minus_expert": margin("expert"),
+        "learned_minus_best_fixed": margin("best_fixed"),
+        "bootstrap": {
+            "unit": "test trial",
+            "resamples": cfg.bootstrap_resamples,
+            "seed": cfg.bootstrap_seed,
+            "trials": len(tested),
+        },
     }
     savings = {}
     for other in ("expert", "best_fixed"):
@@ -233,6 +335,7 @@ def summarise(data: list[TrialData], folds: list[FoldResult], cfg: EvalConfig) -
     error_by_pass = [round(float(np.mean([f.errors[p] for f in folds])), 12) for p in range(passes)]
     return {
         "summary": summary,
+        "margins": margins,
         "savings": savings,
         "experiment": {
             "test_trials": len(tested),

@@ -22,24 +22,88 @@ def _plt():  # noqa: ANN202 - matplotlib is imported only when a figure is drawn
     return plt
 
 
+ROW_LABELS = {
+    "learned": "learned (learning on)",
+    "learned_frozen": "learned, frozen on test",
+    "expert": "expert fixed",
+    "best_fixed": "best fixed (post hoc)",
+    "baseline_current_joint": "baseline: current joint",
+    "baseline_current_held": "baseline: current + held",
+    "baseline_previous_current": "baseline: previous + current",
+    "baseline_knn": "baseline: 5-NN on signals",
+}
+ROW_COLOURS = {
+    "learned": "tab:blue",
+    "learned_frozen": "tab:cyan",
+    "expert": "tab:red",
+    "best_fixed": "tab:green",
+}
+
+
 def fig4(summary: dict, path: Path) -> None:
-    """Bars: cases whose next joint was ranked 1st, 2nd, 3rd under each order."""
+    """Horizontal bars: share of cases whose next joint each order ranked first, with the
+    bootstrap 95% interval as whiskers and the number of cases in each label."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6, 3.6), dpi=120)
-    names = [
-        ("learned", "learned (dynamic)", "tab:blue"),
-        ("expert", "expert fixed", "tab:red"),
-        ("best_fixed", "best fixed (post hoc)", "tab:green"),
+    keys = [k for k in ROW_LABELS if k in summary]
+    fig, ax = plt.subplots(figsize=(7, 0.42 * len(keys) + 1.3), dpi=120)
+    y = np.arange(len(keys))[::-1]
+    for yi, key in zip(y, keys, strict=True):
+        row = summary[key]
+        v = row["first_rank_pct"] or 0.0
+        colour = ROW_COLOURS.get(key, "tab:gray")
+        ax.barh(yi, v, height=0.65, color=colour)
+        lo_hi = row.get("first_rank_pct_ci95")
+        if lo_hi is not None:
+            ax.errorbar(
+                v, yi, xerr=[[v - lo_hi[0]], [lo_hi[1] - v]], fmt="none", ecolor="black", capsize=3
+            )
+        ax.text(min(v, 100) + 1.0, yi + 0.22, f"{v:.1f}%", fontsize=7, va="center")
+    labels = [f"{ROW_LABELS[k]} (n={summary[k]['switching_cases']})" for k in keys]
+    ax.set_yticks(y, labels, fontsize=8)
+    ax.set_xlim(0, 105)
+    ax.set_xlabel("next joint ranked first, % of switching cases (95% CI over trials)")
+    ax.set_title("Fig. 4: next joint ranked first at the end of each movement", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, metadata={"Software": None})
+    plt.close(fig)
+
+
+def sensitivity(levels: list[dict], path: Path) -> None:
+    """Ranked-first share and E[T] (with 95% CIs) of the learned order, the best baseline and
+    the expert order against the simulated user's variability.
+
+    ``levels``: one dict per level with ``variability`` and ``rows`` (row name -> a summary
+    row, as in report.json) and ``best_baseline`` (the row name of that level's best)."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6), dpi=120)
+    x = np.array([lv["variability"] for lv in levels], dtype=float)
+    series = [
+        ("learned", "learned", "tab:blue", -0.03),
+        ("best_baseline", "best baseline", "tab:orange", 0.0),
+        ("expert", "expert fixed", "tab:red", 0.03),
     ]
-    x = np.arange(3)
-    for k, (key, label, colour) in enumerate(names):
-        counts = summary[key]["rank_counts"]
-        ax.bar(x + (k - 1) * 0.27, counts, width=0.27, label=label, color=colour)
-    ax.set_xticks(x, ["1st", "2nd", "3rd"])
-    ax.set_xlabel("rank of the next joint moved")
-    ax.set_ylabel("switching cases")
-    ax.legend(frameon=False)
-    ax.set_title("Fig. 4: next joint ranked at the end of each movement")
+    for ax, stat, label in (
+        (axes[0], "first_rank_pct", "next joint ranked first (%)"),
+        (axes[1], "expected_transition_s", "expected transition time E[T] (s)"),
+    ):
+        for key, name, colour, dx in series:
+            rows = [
+                lv["rows"][lv["best_baseline"] if key == "best_baseline" else key] for lv in levels
+            ]
+            v = np.array([r[stat] for r in rows], dtype=float)
+            ci = [r.get(f"{stat}_ci95") or [r[stat], r[stat]] for r in rows]
+            err = np.array(
+                [
+                    [vi - c[0] for vi, c in zip(v, ci, strict=True)],
+                    [c[1] - vi for vi, c in zip(v, ci, strict=True)],
+                ]
+            )
+            ax.errorbar(x + dx, v, yerr=err, fmt="o-", color=colour, capsize=3, label=name)
+        ax.set_xticks(x)
+        ax.set_xlabel("user variability (0 regular, 1 default subject)")
+        ax.set_ylabel(label)
+    axes[0].legend(frameon=False, fontsize=8)
+    fig.suptitle("Sensitivity: learned order, best baseline and expert order", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, metadata={"Software": None})
     plt.close(fig)

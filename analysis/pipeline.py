@@ -78,6 +78,9 @@ def evaluate(
                 "error_by_pass": [round(e, 12) for e in f.errors],
                 "learned_rank_counts": [int(f.learned_ranks.count(k)) for k in (1, 2, 3)],
                 "expert_rank_counts": [int(f.expert_ranks.count(k)) for k in (1, 2, 3)],
+                "rank_counts": {
+                    k: [int(r.count(v)) for v in (1, 2, 3)] for k, r in sorted(f.ranks.items())
+                },
             }
             for f in folds
         ],

@@ -61,37 +61,92 @@ def write_atomic(path: Path, data: bytes) -> None:
         raise
 
 
-def headline_table(report: dict[str, Any]) -> str:
-    """The learned vs expert vs best fixed table, beside the paper's figures (plain text)."""
-    s = report["summary"]
+ROW_NAMES = {
+    "learned": "learned",
+    "learned_frozen": "learned, frozen",
+    "expert": "expert",
+    "best_fixed": "best fixed",
+    "baseline_current_joint": "base: current",
+    "baseline_current_held": "base: current+held",
+    "baseline_previous_current": "base: prev+current",
+    "baseline_knn": "base: 5-NN signals",
+}
+"""Short names of the summary rows for plain-text tables, in display order."""
+
+
+def _ci(v: list[float] | None, digits: int) -> str:
+    return f"[{v[0]:.{digits}f}, {v[1]:.{digits}f}]" if v else "-"
+
+
+def rows_table(summary: dict[str, Any], paper: bool = True) -> list[str]:
+    """Every row of a summary with its 95% intervals, one line each (plain text)."""
     paper_t = PAPER["expected_transition_s"]
-    rows = [
-        ("order", "cases", "1st %", "2nd %", "3rd %", "E[t] s", "paper E[t] s"),
-    ]
-    for key, label in (("learned", "learned"), ("expert", "expert"), ("best_fixed", "best fixed")):
-        b = s[key]
+    head = ["order", "cases", "1st %", "95% CI", "2nd %", "3rd %", "E[T] s", "95% CI"]
+    if paper:
+        head.append("paper E[T] s")
+    rows = [tuple(head)]
+    for key, label in ROW_NAMES.items():
+        if key not in summary:
+            continue
+        b = summary[key]
         n = b["switching_cases"] or 1
         c = b["rank_counts"]
-        rows.append(
-            (
-                label
-                + (f" ({','.join(j[0].upper() for j in b['order'])})" if "order" in b else ""),
-                str(b["switching_cases"]),
-                f"{100 * c[0] / n:.1f}",
-                f"{100 * c[1] / n:.1f}",
-                f"{100 * c[2] / n:.1f}",
-                f"{b['expected_transition_s']:.3f}" if b["expected_transition_s"] else "-",
-                f"{paper_t[key]:.2f}",
-            )
-        )
+        row = [
+            label + (f" ({','.join(j[0].upper() for j in b['order'])})" if "order" in b else ""),
+            str(b["switching_cases"]),
+            f"{100 * c[0] / n:.1f}",
+            _ci(b.get("first_rank_pct_ci95"), 1),
+            f"{100 * c[1] / n:.1f}",
+            f"{100 * c[2] / n:.1f}",
+            f"{b['expected_transition_s']:.3f}" if b["expected_transition_s"] else "-",
+            _ci(b.get("expected_transition_s_ci95"), 3),
+        ]
+        if paper:
+            row.append(f"{paper_t[key]:.2f}" if key in paper_t else "")
+        rows.append(tuple(row))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = [
+    return [
         "  ".join(
             v.ljust(w) if i == 0 else v.rjust(w)
             for i, (v, w) in enumerate(zip(r, widths, strict=True))
-        )
+        ).rstrip()
         for r in rows
     ]
+
+
+def margins_lines(margins: dict[str, Any]) -> list[str]:
+    """The paired differences of the learned order against the others, with intervals."""
+    out = []
+    for key, label in (
+        ("learned_minus_best_baseline", "best baseline"),
+        ("learned_minus_best_fixed", "best fixed"),
+        ("learned_minus_expert", "expert"),
+    ):
+        m = margins.get(key)
+        if not m:
+            continue
+        out.append(
+            f"learned minus {label} ({m['against']}): "
+            f"{m['first_rank_pct']:+.1f} points ranked first {_ci(m['first_rank_pct_ci95'], 1)}, "
+            f"E[T] {m['expected_transition_s']:+.3f} s {_ci(m['expected_transition_s_ci95'], 3)}"
+        )
+    return out
+
+
+def headline_table(report: dict[str, Any]) -> str:
+    """Every row (learned, frozen, fixed orders, baselines) with bootstrap 95% intervals,
+    the learned order's margins, beside the paper's figures (plain text)."""
+    s = report["summary"]
+    lines = rows_table(s)
+    if report.get("margins"):
+        lines.append("")
+        lines += margins_lines(report["margins"])
+        boot = report["margins"].get("bootstrap", {})
+        if boot:
+            lines.append(
+                f"(95% intervals: bootstrap over {boot['trials']} test trials, "
+                f"{boot['resamples']} resamples, seed {boot['seed']})"
+            )
     sv = report["savings"]
     lines.append("")
     lines.append(
@@ -110,6 +165,48 @@ def headline_table(report: dict[str, Any]) -> str:
         f"of {s['learned']['switching_cases']} cases (paper: 70% of 386)"
     )
     return "\n".join(lines)
+
+
+def sensitivity_table(block: dict[str, Any]) -> list[str]:
+    """One line per variability level: learned, best baseline, expert (1st % and E[T] with
+    95% intervals) and the learned order's margin over the best baseline (plain text)."""
+    head = ("variability", "order", "cases", "1st %", "95% CI", "E[T] s", "95% CI")
+    rows = [head]
+    for lv in block["levels"]:
+        for key in ("learned", lv["best_baseline"], "expert"):
+            if key is None:
+                continue
+            r = lv["rows"][key]
+            rows.append(
+                (
+                    f"{lv['variability']:g}",
+                    ROW_NAMES.get(key, key),
+                    str(r["switching_cases"]),
+                    f"{r['first_rank_pct']:.1f}",
+                    _ci(r.get("first_rank_pct_ci95"), 1),
+                    f"{r['expected_transition_s']:.3f}",
+                    _ci(r.get("expected_transition_s_ci95"), 3),
+                )
+            )
+    widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
+    lines = [
+        "  ".join(
+            v.ljust(w) if i < 2 else v.rjust(w)
+            for i, (v, w) in enumerate(zip(r, widths, strict=True))
+        ).rstrip()
+        for r in rows
+    ]
+    lines.append("")
+    for lv in block["levels"]:
+        m = lv.get("margins", {}).get("learned_minus_best_baseline")
+        if m:
+            lines.append(
+                f"variability {lv['variability']:g}: learned minus {m['against']}: "
+                f"{m['first_rank_pct']:+.1f} points {_ci(m['first_rank_pct_ci95'], 1)}, "
+                f"E[T] {m['expected_transition_s']:+.3f} s "
+                f"{_ci(m['expected_transition_s_ci95'], 3)}"
+            )
+    return lines
 
 
 def _initials(order: list[str]) -> str:
@@ -140,10 +237,19 @@ def markdown(report: dict[str, Any]) -> str:
         "",
         "![Fig. 4](fig4.png)",
         "",
+        "Baselines are context-only predictors fitted on each fold's training trials: the "
+        "joints that followed the current joint; the same given whether a ball was held "
+        "(hand_force > 0.05 V); given the previous and the current joint; and the votes of the "
+        "5 nearest training cases in the 32 normalised signals at the decision point. "
+        "`learned, frozen` is the learned order from the same trained weights with learning "
+        "off on the test trial. Intervals: bootstrap over test trials (their cases pooled); "
+        "the best fixed order is chosen once on all test cases and held fixed in the resamples.",
+        "",
         "![Fig. 5](fig5.png)",
         "",
         "![Fig. 7](fig7.png)",
         "",
+        *_sensitivity_markdown(report.get("sensitivity")),
         "Mean absolute normalised error by pass: "
         + ", ".join(f"{e:.4f}" for e in report["error_by_pass"]),
         "",
@@ -152,6 +258,25 @@ def markdown(report: dict[str, Any]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _sensitivity_markdown(block: dict[str, Any] | None) -> list[str]:
+    if not block:
+        return []
+    levels = ", ".join(f"{lv['variability']:g}" for lv in block["levels"])
+    return [
+        "## Sensitivity to the user's variability",
+        "",
+        f"{block['knob']} at {levels}; each level recorded with the same seed and "
+        "evaluated with the same folds and passes.",
+        "",
+        "```",
+        *sensitivity_table(block),
+        "```",
+        "",
+        "![sensitivity](sensitivity.png)",
+        "",
+    ]
 
 
 def dumps(report: dict[str, Any]) -> bytes:

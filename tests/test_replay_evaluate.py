@@ -8,6 +8,8 @@ import pytest
 from click.testing import CliRunner
 
 from dynswitch.analysis import switching as sw
+from dynswitch.analysis.baselines import BASELINES
+from dynswitch.analysis.evaluate import ROWS
 from dynswitch.analysis.predict import replay_predictions
 from dynswitch.cli import main
 from dynswitch.learn import Horde, LearnerConfig, TileCoderConfig
@@ -118,6 +120,8 @@ def test_evaluate_cli_report_is_deterministic(full_trials, short_trial, tmp_path
         )
         assert r.exit_code == 0, r.output
         assert "learned" in r.output and "best fixed" in r.output
+        for label in ("learned, frozen", "base: current+held", "base: 5-NN signals", "95% CI"):
+            assert label in r.output
         for name in ("report.json", "report.md", "fig4.png", "fig5.png", "fig7.png"):
             assert (out / name).stat().st_size > 0
         rep = json.loads((out / "report.json").read_text())
@@ -125,9 +129,28 @@ def test_evaluate_cli_report_is_deterministic(full_trials, short_trial, tmp_path
         reports.append(rep)
     assert reports[0] == reports[1]  # serial and parallel folds agree, figure for figure
     s = reports[0]["summary"]
-    for order in ("learned", "expert", "best_fixed"):
-        assert {"first_rank_pct", "expected_transition_s", "switching_cases"} <= set(s[order])
+    keys = {
+        "switching_cases",
+        "first_rank_pct",
+        "expected_transition_s",
+        "first_rank_pct_ci95",
+        "expected_transition_s_ci95",
+        "rank_counts",
+    }
+    assert set(s) == set(ROWS)
+    for order in ROWS:
+        assert keys <= set(s[order])
         assert sum(s[order]["rank_counts"]) == s[order]["switching_cases"]
+        lo, hi = s[order]["first_rank_pct_ci95"]
+        assert lo <= s[order]["first_rank_pct"] <= hi
+        lo, hi = s[order]["expected_transition_s_ci95"]
+        assert lo <= s[order]["expected_transition_s"] <= hi
+    m = reports[0]["margins"]
+    assert m["learned_minus_best_baseline"]["against"] in BASELINES
+    assert m["learned_minus_expert"]["first_rank_pct"] == pytest.approx(
+        s["learned"]["first_rank_pct"] - s["expert"]["first_rank_pct"]
+    )
+    assert m["bootstrap"] == {"unit": "test trial", "resamples": 2000, "seed": 0, "trials": 3}
     assert s["expert"]["order"] == ["elbow", "wrist", "hand", "shoulder"]
     assert len(reports[0]["error_by_pass"]) == 2
     assert reports[0]["config"]["learner"]["trace_decay"] == "gamma_lambda"
