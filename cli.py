@@ -821,70 +821,139 @@ def evaluate(
     "--out",
     type=click.Path(file_okay=False, path_type=Path),
     required=True,
-    help="Directory for the recordings (OUT/data) and the report (OUT/report).",
+    help="Directory for the recordings (OUT/data), the report (OUT/report) and the "
+    "sensitivity levels (OUT/sensitivity/vX); with --seeds K > 1, OUT/seed-NN/ each.",
 )
 @click.option("--seed", type=int, default=7, show_default=True, help="Seed of the simulation.")
+@click.option(
+    "--seeds",
+    "n_seeds",
+    type=click.IntRange(1, 100),
+    default=1,
+    show_default=True,
+    help="Repeat the whole study over seeds SEED, SEED+1, ... and report the spread "
+    "(OUT/seeds.json, OUT/seeds.md).",
+)
 @click.option("--trials", type=click.IntRange(2, 100), default=10, show_default=True)
 @click.option(
     "--folds", type=click.IntRange(2, 100), default=None, help="Folds (default: one per trial)."
 )
 @click.option("--passes", type=click.IntRange(1, 100), default=5, show_default=True)
+@click.option(
+    "--duration",
+    type=click.FloatRange(1.0, None),
+    default=None,
+    help="End each simulated trial after SECONDS of rig time (default: all five balls).",
+)
+@click.option(
+    "--sensitivity/--no-sensitivity",
+    default=True,
+    show_default=True,
+    help="Also record and evaluate the user at variability 0 and 2 (first seed only).",
+)
 @_decay_opt
 @click.option("--force", is_flag=True, help="Overwrite an earlier reproduction in OUT.")
 def reproduce(
     out: Path,
     seed: int,
+    n_seeds: int,
     trials: int,
     folds: int | None,
     passes: int,
+    duration: float | None,
+    sensitivity: bool,
     trace_decay: str | None,
     force: bool,
 ) -> None:
     """The paper's experiment end to end: record simulated trials, cross-validate, report.
 
     Records TRIALS simulated trials, evaluates them with leave-one-trial-out
-    cross-validation and PASSES passes, writes the report and prints our figures beside the
-    paper's (70% ranked first; 1.32 / 1.57 / 1.55 s).
+    cross-validation and PASSES passes, and prints every order (learned, learned frozen,
+    expert, best fixed, four context-only baselines) with bootstrap 95% intervals beside the
+    paper's figures (70% ranked first; 1.32 / 1.57 / 1.55 s). With --sensitivity (the
+    default) the same study is repeated with the simulated user's variability at 0 and 2
+    (sensitivity.png and a table in the report). With --seeds K it is all repeated over K
+    seeds and the spread across seeds is reported.
     """
     import time
 
-    from .analysis import pipeline
+    from .analysis import study
     from .analysis.evaluate import EvalConfig, default_jobs
-    from .analysis.report import check_outputs, headline_table
-    from .capture.config import RecordConfig
-    from .capture.session import record_sim_trials
+    from .analysis.report import (
+        check_outputs,
+        dumps,
+        headline_table,
+        sensitivity_table,
+        write_atomic,
+    )
 
     t0 = time.perf_counter()
-    data_dir, report_dir = out / "data", out / "report"
-    check_outputs(report_dir, force)
-    configs = [RecordConfig(seed=seed, trial=i + 1) for i in range(trials)]
+    seeds = [seed + k for k in range(n_seeds)]
+    dirs = {s: out if n_seeds == 1 else out / study.seed_dir(s) for s in seeds}
+    for d in dirs.values():
+        check_outputs(d / "report", force)
+    if n_seeds > 1:
+        check_outputs(out, force, ("seeds.json", "seeds.md"))
     jobs = default_jobs()
-    with click.progressbar(length=trials, label="recording", file=sys.stderr) as bar:
-        record_sim_trials(
-            configs,
-            data_dir,
-            force=force,
-            jobs=min(jobs, trials),
-            on_trial=lambda p, r: bar.update(1),
-        )
-    t1 = time.perf_counter()
+    learner = _learner_config(None, trace_decay)
     cfg = EvalConfig(folds=folds or trials, passes=passes)
-    with click.progressbar(length=cfg.folds, label="cross-validating", file=sys.stderr) as bar:
-        rep = pipeline.evaluate(
-            [data_dir],
-            report_dir,
-            _learner_config(None, trace_decay),
-            cfg,
-            jobs=jobs,
-            force=force,
-            on_fold=lambda f: bar.update(1),
+    reports = {}
+    for k, s in enumerate(seeds):
+        levels = study.DEFAULT_LEVELS if sensitivity and k == 0 else ()
+        runs = 1 + len([v for v in levels if v != study.MAIN_LEVEL])
+        with click.progressbar(
+            length=runs * (trials + cfg.folds),
+            label=f"seed {s}" if n_seeds > 1 else "recording and cross-validating",
+            file=sys.stderr,
+        ) as bar:
+            rep = study.run(
+                dirs[s],
+                study.StudyConfig(
+                    seed=s, trials=trials, duration_s=duration, evaluation=cfg, levels=levels
+                ),
+                learner,
+                jobs=jobs,
+                force=force,
+                on_trial=lambda: bar.update(1),
+                on_fold=lambda f: bar.update(1),
+            )
+        reports[s] = rep
+        if n_seeds == 1:
+            click.echo(headline_table(rep))
+            if "sensitivity" in rep:
+                click.echo("")
+                click.echo("sensitivity to the user's variability (UserConfig.variability):")
+                click.echo("\n".join(sensitivity_table(rep["sensitivity"])))
+        else:
+            m = rep["margins"]["learned_minus_best_baseline"]
+            click.echo(
+                f"seed {s}: learned {rep['summary']['learned']['first_rank_pct']:.1f}% ranked "
+                f"first, E[T] {rep['summary']['learned']['expected_transition_s']:.3f} s; "
+                + (
+                    f"minus {m['against']}: {m['first_rank_pct']:+.1f} points"
+                    if m
+                    else "no baseline"
+                )
+            )
+        tm = rep["timing"]
+        click.echo(
+            f"seed {s}: recorded {trials} trials in {tm['recording_s']:.1f} s, evaluated in "
+            f"{tm['evaluation_s']:.1f} s"
+            + (
+                f", sensitivity levels in {tm['sensitivity_s']:.1f} s"
+                if "sensitivity_s" in tm
+                else ""
+            )
+            + f"; report: {dirs[s] / 'report' / 'report.md'}"
         )
-    t2 = time.perf_counter()
-    click.echo(headline_table(rep))
-    click.echo(
-        f"recorded {trials} trials in {t1 - t0:.1f} s, evaluated in {t2 - t1:.1f} s; "
-        f"report: {report_dir / 'report.md'}"
-    )
+    if n_seeds > 1:
+        block = study.spread(reports)
+        write_atomic(out / "seeds.json", dumps(block))
+        md = study.spread_markdown(block)
+        write_atomic(out / "seeds.md", md.encode())
+        click.echo(md)
+        click.echo(f"spread: {out / 'seeds.md'}")
+    click.echo(f"reproduce took {time.perf_counter() - t0:.1f} s")
 
 
 @main.command()

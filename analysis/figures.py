@@ -79,7 +79,7 @@ def sensitivity(levels: list[dict], path: Path) -> None:
     x = np.array([lv["variability"] for lv in levels], dtype=float)
     series = [
         ("learned", "learned", "tab:blue", -0.03),
-        ("best_baseline", "best baseline", "tab:orange", 0.0),
+        ("best_baseline", "best baseline (of each level)", "tab:orange", 0.0),
         ("expert", "expert fixed", "tab:red", 0.03),
     ]
     for ax, stat, label in (
