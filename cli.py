@@ -763,7 +763,8 @@ def _wait_forever() -> None:
 @click.option(
     "--frozen-test",
     is_flag=True,
-    help="Freeze the learner on the test trial (default: it keeps learning, as on the rig).",
+    help="Freeze the learner on the test trial for the `learned` row and Fig. 5/7 (default: "
+    "it keeps learning, as on the rig); `learned_frozen` is reported either way.",
 )
 @click.option(
     "--jobs",
@@ -785,10 +786,15 @@ def evaluate(
     as_json: bool,
     force: bool,
 ) -> None:
-    """Cross-validate the learned switching order against the expert and best fixed orders.
+    """Cross-validate the learned switching order against fixed orders and baselines.
 
-    INPUTS are recordings or directories of them. Prints the headline table of the paper's
-    Sec. V and writes report.json, report.md and the figures into OUT.
+    INPUTS are recordings or directories of them. Every switching case of the test trials is
+    ranked under the learned order (learning on and frozen from the same weights), the expert
+    and best fixed orders and four context-only baselines fitted on the training trials
+    (current joint; current joint and ball held; previous and current joint; 5 nearest
+    neighbours on the 32 signals). Prints the headline table of the paper's Sec. V with
+    bootstrap 95% intervals over test trials and writes report.json, report.md and the
+    figures into OUT.
     """
     from .analysis import pipeline
     from .analysis.evaluate import EvalConfig, default_jobs
@@ -808,7 +814,9 @@ def evaluate(
     if as_json:
         click.echo(
             json.dumps(
-                {"summary": rep["summary"], "savings": rep["savings"]}, indent=2, sort_keys=True
+                {"summary": rep["summary"], "margins": rep["margins"], "savings": rep["savings"]},
+                indent=2,
+                sort_keys=True,
             )
         )
     else:
