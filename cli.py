@@ -900,6 +900,10 @@ def reproduce(
     dirs = {s: out if n_seeds == 1 else out / study.seed_dir(s) for s in seeds}
     for d in dirs.values():
         check_outputs(d / "report", force)
+    if sensitivity:  # the levels run for the first seed; refuse before recording anything
+        for v in study.DEFAULT_LEVELS:
+            if v != study.MAIN_LEVEL:
+                check_outputs(dirs[seeds[0]] / "sensitivity" / study.level_dir(v) / "report", force)
     if n_seeds > 1:
         check_outputs(out, force, ("seeds.json", "seeds.md"))
     jobs = default_jobs()

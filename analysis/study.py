@@ -49,7 +49,9 @@ class StudyConfig:
     levels: tuple[float, ...] = DEFAULT_LEVELS  # () for no sensitivity
 
 
-def record_configs(seed: int, trials: int, variability: float, duration_s: float | None):
+def record_configs(
+    seed: int, trials: int, variability: float, duration_s: float | None
+) -> list[RecordConfig]:
     """The trials of one variability level (1.0: the default subject, unchanged)."""
     sim = SimConfig()
     if variability != MAIN_LEVEL:
