@@ -57,6 +57,14 @@ def test_null_targets_shifted_in_time_bring_the_learned_order_to_the_fixed_order
         assert null["summary"][row] == real["summary"][row]
 
 
+def test_frozen_row_is_the_frozen_evaluation_from_the_same_weights(four_short_trials):
+    data, cfg = four_short_trials
+    on = _evaluate(data, cfg)["summary"]
+    off = _evaluate(data, dataclasses.replace(cfg, test_learning=False))["summary"]
+    assert on["learned_frozen"] == off["learned"] == off["learned_frozen"]
+    assert on["learned"]["switching_cases"] == off["learned"]["switching_cases"]
+
+
 def test_reproduce_over_seeds_with_sensitivity_levels(tmp_path):
     out = tmp_path / "repro"
     args = ["reproduce", "--out", str(out), "--trials", "2", "--duration", "30", "--passes", "1"]
