@@ -23,8 +23,8 @@ from ..learn import Horde, LearnerConfig, switching_orders
 from ..replay.recording import Trial
 from ..schemas.catalogue import EXPERT_ORDER, JOINTS
 from ..schemas.errors import ConfigError
-from . import calibration
 from . import baselines as bl
+from . import calibration
 from . import confidence as ci
 from . import switching as sw
 from .returns import mean_abs_normalised_error, true_returns
