@@ -250,6 +250,7 @@ def markdown(report: dict[str, Any]) -> str:
         "![Fig. 7](fig7.png)",
         "",
         *_sensitivity_markdown(report.get("sensitivity")),
+        *_calibration_markdown(report.get("calibration"), report.get("excluded_activity_runs")),
         "Mean absolute normalised error by pass: "
         + ", ".join(f"{e:.4f}" for e in report["error_by_pass"]),
         "",
@@ -258,6 +259,56 @@ def markdown(report: dict[str, Any]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def calibration_lines(block: dict[str, Any] | None, excluded: dict[str, int] | None) -> list[str]:
+    """The recordings' statistics beside the paper's (docs/calibration.md), and the activity
+    runs the cases left out, as plain text lines."""
+    if not block or not block.get("statistics"):
+        return []
+    rows = [("statistic", "measured", "paper", "tolerance", "")]
+    for key, st in block["statistics"].items():
+        pct = st["unit"].startswith("of ")
+        fmt = (lambda v: f"{100 * v:.1f}%") if pct else (lambda v: f"{v:.2f}")
+        tol = f"{100 * st['tolerance']:.0f} pts" if pct else f"{st['tolerance']:g}"
+        rows.append(
+            (key, fmt(st["measured"]), fmt(st["target"]), tol, "" if st["holds"] else "outside")
+        )
+    widths = [max(len(r[i]) for r in rows) for i in range(5)]
+    lines = [
+        "  ".join(
+            v.ljust(w) if i == 0 else v.rjust(w)
+            for i, (v, w) in enumerate(zip(r, widths, strict=True))
+        ).rstrip()
+        for r in rows
+    ]
+    if excluded is not None:
+        lines.append("")
+        lines.append(
+            "activity runs left out of the cases (no command from the user): "
+            + ", ".join(f"{v} {k}" for k, v in sorted(excluded.items()))
+        )
+    return lines
+
+
+def _calibration_markdown(
+    block: dict[str, Any] | None, excluded: dict[str, int] | None
+) -> list[str]:
+    lines = calibration_lines(block, excluded)
+    if not lines:
+        return []
+    return [
+        "## The recorded user against the paper",
+        "",
+        "Measured on the test trials by the cases' own code; the targets are the paper's "
+        "figures for its subjects under the expert order (docs/calibration.md). They describe "
+        "the recordings' user, whatever order was in force.",
+        "",
+        "```",
+        *lines,
+        "```",
+        "",
+    ]
 
 
 def _sensitivity_markdown(block: dict[str, Any] | None) -> list[str]:
