@@ -31,6 +31,7 @@ from . import task
 from .noise import NormalStream
 
 SHOULDER, ELBOW, WRIST, HAND = range(4)
+TYPICAL_GRASP_QUALITY = 0.8  # the task's grasp quality (0-1) of an ordinary approach
 
 
 @dataclass(frozen=True)
@@ -65,7 +66,7 @@ class UserConfig:
     wrist_first_chance: float = 0.08  # per ball: wrist before elbow on the approach
     overshoot_chance: float = 0.10  # per ball: the shoulder passes the ball, noticed late
     overshoot_units: tuple[float, float] = (32.0, 60.0)  # how far past the ball (uniform)
-    regrasp_chance: float = 0.12  # per grasp: judged poor, opened, wrist adjusted, closed
+    regrasp_chance: float = 0.12  # per grasp of typical quality (poorer: more): re-taken
     correction_chance: float = 0.06  # per movement: an unplanned small move of another joint
     correction_sd_units: float = 28.0  # size of a corrective move (normal sd)
     hesitation_chance: float = 0.06  # per movement: a pause before going on
@@ -355,7 +356,9 @@ class SimUser:
                 pause += rng.uniform(*c.long_pause_s)
         elif self._chance(c.hesitation_chance):
             pause += rng.uniform(*c.hesitation_s)
-        if closing and state.held is not None and self._chance(c.regrasp_chance):
+        # a poor grasp is felt (less grip force, the ball off centre) and more often re-taken
+        poor = (1.0 - self.task.grasp_quality) / (1.0 - TYPICAL_GRASP_QUALITY)
+        if closing and state.held is not None and self._chance(c.regrasp_chance * poor):
             self.regrasp_due = True
         elif self._chance(c.correction_chance):
             self.correction_due = True
