@@ -10,4 +10,8 @@ CHANNELS: tuple[str, ...] = ("emg1_extensor", "emg2_flexor", "emg_switch")
 
 def mav(block: np.ndarray) -> np.ndarray:
     """Mean absolute value per channel of a (channels, samples) block -> (channels,) volts."""
-    return np.abs(block).mean(axis=1)
+    # what ndarray.mean does (a pairwise sum, then one division), without its Python wrapper
+    return _sum(np.abs(block), axis=1) / block.shape[1]
+
+
+_sum = np.add.reduce

@@ -6,7 +6,6 @@ import numpy as np
 
 from ..schemas import catalogue
 from ..schemas.catalogue import ACTIVITY_TRACE_TAU, N_SIGNALS
-from . import ax12
 from .devices import ServoReading
 
 # Column positions, resolved once.
@@ -28,8 +27,13 @@ class FrameBuilder:
 
     def __init__(self, tau: float = ACTIVITY_TRACE_TAU) -> None:
         self.tau = tau
-        self.traces = np.zeros(4)
+        self._traces = [0.0, 0.0, 0.0, 0.0]
         self.last_good: list[ServoReading] | None = None
+
+    @property
+    def traces(self) -> np.ndarray:
+        """The four joints' activity traces, (4,)."""
+        return np.array(self._traces)
 
     def build(
         self,
@@ -42,28 +46,38 @@ class FrameBuilder:
 
         A servo whose read failed this step contributes its last good reading and no activity.
         """
-        raw = np.empty(N_SIGNALS)
-        activity = np.zeros(4)
+        # filled as a list and converted once: 32 numpy item assignments cost more
+        raw = [0.0] * N_SIGNALS
+        activity = [0.0, 0.0, 0.0, 0.0]
+        last = self.last_good
+        all_ok = True
         for j, r in enumerate(servos):
-            if not r.ok and self.last_good is not None:
-                r = self.last_good[j]
-                moving = False
+            if not r.ok:
+                all_ok = False
+                if last is not None:
+                    r = last[j]
+                    moving = False
+                else:
+                    moving = r.moving
             else:
                 moving = r.moving
             raw[_POS[j]] = r.present_position
-            raw[_VEL[j]] = ax12.decode_signed(r.present_speed)
-            raw[_LOAD[j]] = ax12.decode_signed(r.present_load)
+            speed, load = r.present_speed, r.present_load  # ax12.decode_signed, inline
+            raw[_VEL[j]] = -(speed & 0x3FF) if speed & 1024 else speed & 0x3FF
+            raw[_LOAD[j]] = -(load & 0x3FF) if load & 1024 else load & 0x3FF
             raw[_VOLT[j]] = r.present_voltage / 10.0
             raw[_TEMP[j]] = r.present_temperature
             activity[j] = 1.0 if moving else 0.0
             raw[_CONTROL[j]] = 1.0 if j == selected else 0.0
-        if all(r.ok for r in servos):
+        if all_ok:
             self.last_good = list(servos)
         raw[_FORCE] = force_v
-        raw[_MAV1] = mav_v[0]
-        raw[_MAV2] = mav_v[1]
-        raw[_MAV_SWITCH] = mav_v[2]
-        self.traces = (1.0 - self.tau) * self.traces + self.tau * activity
+        m = mav_v.tolist() if isinstance(mav_v, np.ndarray) else list(mav_v)
+        raw[_MAV1] = m[0]
+        raw[_MAV2] = m[1]
+        raw[_MAV_SWITCH] = m[2]
+        keep, tau = 1.0 - self.tau, self.tau
+        traces = self._traces
         for j in range(4):
-            raw[_TRACE[j]] = self.traces[j]
-        return raw, activity
+            raw[_TRACE[j]] = traces[j] = keep * traces[j] + tau * activity[j]
+        return np.array(raw, dtype=np.float64), np.array(activity)

@@ -239,7 +239,7 @@ class RigLoop:
                     status |= STATUS_SERVO_FAULT
                 if block.gap:
                     status |= STATUS_EMG_GAP
-                if np.any((raw < _LOW) | (raw > _HIGH)):
+                if ((raw < _LOW) | (raw > _HIGH)).any():
                     status |= STATUS_CLIPPED
                 valid = status & (STATUS_SERVO_FAULT | STATUS_EMG_GAP) == 0
                 if (

@@ -27,7 +27,6 @@ from mcap.records import (
     DataEnd,
     Footer,
     Header,
-    MessageIndex,
     Metadata,
     MetadataIndex,
     Schema,
@@ -38,6 +37,16 @@ from mcap.records import (
 MAGIC = b"\x89MCAP0\r\n"
 _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log time, publish time
 _MESSAGE_FIXED = 2 + 4 + 8 + 8
+_OP_MESSAGE = int(Opcode.MESSAGE)
+_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, length, channel, byte length of the entries
+
+
+def _message_index(channel_id: int, flat: list[int]) -> bytes:
+    """A MessageIndex record, laid out as ``mcap.records.MessageIndex.write`` lays it out,
+    from the flat (log time, offset, ...) list in one pack (``tests/test_recorder.py``)."""
+    n = len(flat) * 8
+    head = _INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 2 + 4 + n, channel_id, n)
+    return head + struct.pack(f"<{len(flat)}Q", *flat)
 
 
 class ChunkWriter:
@@ -54,7 +63,7 @@ class ChunkWriter:
         self._chunk_indexes: list[ChunkIndex] = []
         self._parts: list[bytes] = []
         self._chunk_size = 0
-        self._index: dict[int, list[tuple[int, int]]] = {}
+        self._index: dict[int, list[int]] = {}  # channel -> log time, offset, ...
         self._counts: dict[int, int] = {}
         self._n_messages = 0
         self._t_start = 0
@@ -116,18 +125,17 @@ class ChunkWriter:
         idx = self._index.get(channel_id)
         if idx is None:
             idx = self._index[channel_id] = []
-        idx.append((log_time, self._chunk_size))
-        head = _MESSAGE.pack(
-            Opcode.MESSAGE,
-            _MESSAGE_FIXED + len(data),
-            channel_id,
-            sequence,
-            log_time,
-            publish_time,
+        n = len(data)
+        idx.append(log_time)
+        idx.append(self._chunk_size)
+        parts = self._parts
+        parts.append(
+            _MESSAGE.pack(
+                _OP_MESSAGE, _MESSAGE_FIXED + n, channel_id, sequence, log_time, publish_time
+            )
         )
-        self._parts.append(head)
-        self._parts.append(data)
-        self._chunk_size += len(head) + len(data)
+        parts.append(data)
+        self._chunk_size += _MESSAGE.size + n
         if self._n_messages == 0 or log_time < self._t_start:
             self._t_start = log_time
         if log_time > self._t_end:
@@ -140,8 +148,9 @@ class ChunkWriter:
         if not self._parts:
             return
         raw = b"".join(self._parts)
-        t0 = min(min(t for t, _ in idx) for idx in self._index.values())
-        t1 = max(max(t for t, _ in idx) for idx in self._index.values())
+        # each channel's index is a flat list: log time, offset, log time, offset, ...
+        t0 = min(min(idx[0::2]) for idx in self._index.values())
+        t1 = max(max(idx[0::2]) for idx in self._index.values())
         compressed = self._zstd.compress(raw)
         chunk = Chunk(
             message_start_time=t0,
@@ -158,7 +167,7 @@ class ChunkWriter:
         index_at = self._pos
         for cid in sorted(self._index):
             offsets[cid] = self._pos
-            self._record(MessageIndex(channel_id=cid, records=self._index[cid]))
+            self._write(_message_index(cid, self._index[cid]))
         self._chunk_indexes.append(
             ChunkIndex(
                 message_start_time=t0,

@@ -69,16 +69,21 @@ def signals_bytes(
     return wire.encode_signals(step, raw, norm, activity, valid, status)
 
 
+_CENTRE = ax12.CENTRE
+_RAD_PER_UNIT = ax12.RAD_PER_UNIT
+_RAD_S_PER_SPEED_UNIT = ax12.RAD_S_PER_SPEED_UNIT
+
+
 def _servo_values(j: int, r: ServoReading) -> tuple:
-    """The 18 ``ServoState`` fields of one reading, in field-number order."""
-    speed = ax12.decode_signed(r.present_speed)
+    """The 18 ``ServoState`` fields of one reading, in field-number order (the ax12
+    conversions written out: the same arithmetic, without four calls per servo)."""
+    (sid, pos, speed_raw, load_raw, volt, temp, moving, goal, mspeed, err, retries, ok) = r
+    speed = -(speed_raw & 0x3FF) if speed_raw & 1024 else speed_raw & 0x3FF
+    load = -(load_raw & 0x3FF) if load_raw & 1024 else load_raw & 0x3FF
     return (
-        JOINT_ENUM[j], r.servo_id, r.goal_position, r.moving_speed, r.present_position,
-        r.present_speed, r.present_load, r.present_voltage, r.present_temperature,
-        1 if r.moving else 0, ax12.position_to_rad(r.present_position),
-        ax12.speed_to_rad_s(speed), ax12.decode_signed(r.present_load) / 1023.0,
-        r.present_voltage / 10.0, float(r.present_temperature), r.error_bits, r.retries,
-        1 if r.ok else 0,
+        JOINT_ENUM[j], sid, goal, mspeed, pos, speed_raw, load_raw, volt, temp,
+        1 if moving else 0, (pos - _CENTRE) * _RAD_PER_UNIT, speed * _RAD_S_PER_SPEED_UNIT,
+        load / 1023.0, volt / 10.0, float(temp), err, retries, 1 if ok else 0,
     )  # fmt: skip
 
 

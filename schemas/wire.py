@@ -30,6 +30,8 @@ def varint(value: int) -> bytes:
     """Unsigned LEB128 varint of a non-negative int."""
     if value < 0x80:
         return bytes((value,))
+    if value < 0x4000:  # step numbers of a trial: two bytes, written out
+        return bytes(((value & 0x7F) | 0x80, value >> 7))
     out = bytearray()
     while value >= 0x80:
         out.append((value & 0x7F) | 0x80)
@@ -239,6 +241,7 @@ _CTL = {n: _key(_C[n].number, w) for n, w in (
 _TIMING = [_key(_T[n].number, _WIRE_VARINT) for n in
            ("period_ns", "lateness_ns", "compute_ns", "overruns")]  # fmt: skip
 _VELOCITY_HEAD = _CTL["commanded_velocity_rad_s"] + varint(_JOINT_VALUES_SIZE)
+_TIMING_SEEN: dict[tuple[int, int, int, int], bytes] = {}
 
 
 def encode_control(
@@ -253,10 +256,15 @@ def encode_control(
 ) -> bytes:
     """Serialized ``dynswitch.v1.Control``. Joints and mode are enum values (below 128);
     ``timing`` is (period_ns, lateness_ns (may be negative), compute_ns, overruns)."""
-    t = b"".join(
-        k + varint(v if v >= 0 else v + (1 << 64))  # int64 in two's complement, 10 bytes
-        for k, v in zip(_TIMING, timing, strict=True)
-    )
+    t = _TIMING_SEEN.get(timing)
+    if t is None:
+        t = b"".join(
+            k + varint(v if v >= 0 else v + (1 << 64))  # int64 in two's complement, 10 bytes
+            for k, v in zip(_TIMING, timing, strict=True)
+        )
+        if len(_TIMING_SEEN) > 64:  # paced loops rarely repeat; unpaced ones always do
+            _TIMING_SEEN.clear()
+        _TIMING_SEEN[timing] = t
     return b"".join((
         _CTL["step"], varint(step),
         _CTL["selected_joint"], bytes((selected_joint,)),

@@ -74,3 +74,16 @@ def test_recorder_refuses_to_overwrite_without_force(tmp_path):
     r = Recorder(p, {}, force=True)
     r.finish()
     assert p.read_bytes()[:8] == b"\x89MCAP0\r\n"
+
+
+def test_message_index_records_are_laid_out_as_the_mcap_library_writes_them():
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import MessageIndex
+
+    from dynswitch.capture.mcap_writer import _message_index
+
+    entries = [(1_341_100_800_000_000_000 + 20_000_000 * k, 97 * k) for k in range(50)]
+    b = RecordBuilder()
+    MessageIndex(channel_id=3, records=entries).write(b)
+    flat = [v for pair in entries for v in pair]
+    assert _message_index(3, flat) == b.end()

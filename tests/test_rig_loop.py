@@ -277,3 +277,54 @@ def test_loop_walks_the_list_and_drives_the_selected_joint(tmp_path):
     assert np.count_nonzero(v) == 20
     # the display callback saw the start and each switch, with the list from the selected
     assert shown == [(1, (1, 2, 3, 0), False), (2, (2, 3, 0, 1), True), (3, (3, 0, 1, 2), True)]
+
+
+def test_frame_is_the_readings_decoded_column_by_column():
+    """The frame builder's inline conversions give what the ax12 helpers and a numpy trace
+    recurrence give, failed reads included."""
+    from dynswitch.capture.devices import ServoReading
+    from dynswitch.capture.frame import FrameBuilder
+    from dynswitch.schemas import catalogue
+
+    rng = np.random.default_rng(3)
+    fb = FrameBuilder()
+    traces = np.zeros(4)
+    last = None
+    for step in range(200):
+        readings = [
+            ServoReading(
+                j + 1,
+                int(rng.integers(0, 1024)),
+                int(rng.integers(0, 2048)),
+                int(rng.integers(0, 2048)),
+                int(rng.integers(90, 130)),
+                int(rng.integers(20, 70)),
+                bool(rng.random() < 0.5),
+                512,
+                60,
+                ok=bool(step < 5 or rng.random() < 0.9),
+            )  # fmt: skip
+            for j in range(4)
+        ]
+        m = rng.random(3)
+        raw, activity = fb.build(readings, 0.3, m, step % 4)
+        used = [r if r.ok or last is None else last[j] for j, r in enumerate(readings)]
+        want_act = np.array([1.0 if r.moving and (r.ok or last is None) else 0.0 for r in readings])
+        traces = (1.0 - catalogue.ACTIVITY_TRACE_TAU) * traces + (
+            catalogue.ACTIVITY_TRACE_TAU * want_act
+        )
+        for j, (name, r) in enumerate(zip(catalogue.JOINTS, used, strict=True)):
+            col = {n: raw[catalogue.signal_index(f"{name}_{n}")] for n in
+                   ("position", "velocity", "load", "voltage", "temperature", "control_state",
+                    "activity_trace")}  # fmt: skip
+            assert col["position"] == r.present_position
+            assert col["velocity"] == ax12.decode_signed(r.present_speed)
+            assert col["load"] == ax12.decode_signed(r.present_load)
+            assert col["voltage"] == r.present_voltage / 10.0
+            assert col["temperature"] == r.present_temperature
+            assert col["control_state"] == (1.0 if j == step % 4 else 0.0)
+            assert col["activity_trace"] == traces[j]
+        np.testing.assert_array_equal(activity, want_act)
+        assert raw[catalogue.signal_index("emg1_mav")] == m[0]
+        if all(r.ok for r in readings):
+            last = readings

@@ -20,6 +20,11 @@ from .. import ax12
 from .noise import NormalStream
 
 POS_UNITS_PER_SPEED_UNIT = ax12.RPM_PER_SPEED_UNIT * 6.0 / ax12.DEG_PER_UNIT  # (units/s) / unit
+_MAX_SPEED = ax12.MAX_SPEED_UNITS
+_RAD_PER_UNIT = ax12.RAD_PER_UNIT
+_DIRECTION_BIT = ax12.DIRECTION_BIT
+_cos = math.cos
+_copysign = math.copysign
 
 
 @dataclass(frozen=True)
@@ -72,39 +77,39 @@ class SimServo:
 
     def step(self, dt_s: float, ambient_c: float) -> None:
         """Advance the physics by ``dt_s`` seconds."""
+        # locals rather than attribute lookups: four servos step every 20 ms of rig time
         p = self.params
-        goal = min(max(self.goal_position, self.cw_limit), self.ccw_limit)
-        err = goal - self.position
+        position = self.position
+        err = min(max(self.goal_position, self.cw_limit), self.ccw_limit) - position
         if self.torque_enabled:
-            speed = self.moving_speed if self.moving_speed > 0 else ax12.MAX_SPEED_UNITS
+            speed = self.moving_speed if self.moving_speed > 0 else _MAX_SPEED
             v_max = speed * POS_UNITS_PER_SPEED_UNIT
             # the AX-12's own position loop slows the approach over its last few units
-            v_cmd = math.copysign(min(v_max, abs(err) * 12.0), err) if abs(err) > 0.5 else 0.0
+            v_cmd = _copysign(min(v_max, abs(err) * 12.0), err) if abs(err) > 0.5 else 0.0
         else:
             v_cmd = 0.0
         a = min(dt_s / p.lag_s, 1.0)
-        v_prev = self.velocity
-        self.velocity += (v_cmd - self.velocity) * a
-        new = self.position + self.velocity * dt_s
+        v_prev = velocity = self.velocity
+        velocity += (v_cmd - velocity) * a
+        new = position + velocity * dt_s
         lo, hi = float(self.cw_limit), float(self.ccw_limit)
         if self.block_above is not None:
             hi = min(hi, self.block_above)
         if self.block_below is not None:
             lo = max(lo, self.block_below)
         if new > hi:
-            new, self.velocity = max(hi, min(self.position, hi)), 0.0
+            new, velocity = max(hi, min(position, hi)), 0.0
         elif new < lo:
-            new, self.velocity = min(lo, max(self.position, lo)), 0.0
+            new, velocity = min(lo, max(position, lo)), 0.0
         self.position = new
-        accel = (self.velocity - v_prev) / dt_s
-        angle = (self.position - p.gravity_zero) * ax12.RAD_PER_UNIT
-        gravity = (p.gravity_load + (p.payload_load if self.holding_payload else 0.0)) * math.cos(
-            angle
-        )
-        speed_units = self.velocity / POS_UNITS_PER_SPEED_UNIT
+        self.velocity = velocity
+        accel = (velocity - v_prev) / dt_s
+        angle = (new - p.gravity_zero) * _RAD_PER_UNIT
+        gravity = (p.gravity_load + (p.payload_load if self.holding_payload else 0.0)) * _cos(angle)
+        speed_units = velocity / POS_UNITS_PER_SPEED_UNIT
         load = gravity + p.friction_load * speed_units / 100.0 + 0.01 * accel + self.extra_load
-        self.load = max(-1023.0, min(1023.0, load)) if self.torque_enabled else 0.0
-        frac = abs(self.load) / 1023.0
+        load = self.load = max(-1023.0, min(1023.0, load)) if self.torque_enabled else 0.0
+        frac = abs(load) / 1023.0
         heat = p.heat_c_per_s * frac * frac + 0.002 * abs(speed_units) / 100.0
         self.temperature_c += dt_s * (heat - p.cool_per_s * (self.temperature_c - ambient_c))
 
@@ -121,11 +126,12 @@ class SimServo:
         p = self.params
         take = self.noise.take
         pos = round(self.position + p.position_noise * take())
-        pos = min(max(pos, 0), 1023)
-        speed = ax12.encode_signed(
-            round(self.velocity / POS_UNITS_PER_SPEED_UNIT + p.speed_noise * take())
-        )
-        load = ax12.encode_signed(round(self.load + p.load_noise * take()))
-        volt = int(round(self.voltage_v * 10.0))
-        temp = int(round(self.temperature_c))
-        return pos, speed, load, volt, temp, int(self.moving)
+        pos = 0 if pos < 0 else (1023 if pos > 1023 else pos)
+        # ax12.encode_signed, inline: magnitude capped at 1023, bit 10 set when negative
+        speed = round(self.velocity / POS_UNITS_PER_SPEED_UNIT + p.speed_noise * take())
+        speed = min(speed, 1023) if speed >= 0 else min(-speed, 1023) | _DIRECTION_BIT
+        load = round(self.load + p.load_noise * take())
+        load = min(load, 1023) if load >= 0 else min(-load, 1023) | _DIRECTION_BIT
+        volt = round(self.voltage_v * 10.0)
+        temp = round(self.temperature_c)
+        return pos, speed, load, volt, temp, 1 if abs(self.velocity) > 6.0 else 0

@@ -118,6 +118,9 @@ class SimWorld:
         return self.user.finished
 
 
+_new_tuple = tuple.__new__  # builds a ServoReading without the named tuple's keyword path
+
+
 class SimServoBus:
     """The servo bus of the simulated rig, reading and writing the simulated registers."""
 
@@ -135,17 +138,23 @@ class SimServoBus:
         for sid, s in zip(self.ids, self.world.servos, strict=True):
             pos, speed, load, volt, temp, moving = s.read_state()
             out.append(
-                ServoReading(
-                    sid,
-                    pos,
-                    speed,
-                    load,
-                    volt,
-                    temp,
-                    bool(moving),
-                    s.goal_position,
-                    s.moving_speed,
-                )
+                _new_tuple(
+                    ServoReading,
+                    (
+                        sid,
+                        pos,
+                        speed,
+                        load,
+                        volt,
+                        temp,
+                        moving == 1,
+                        s.goal_position,
+                        s.moving_speed,
+                        0,
+                        0,
+                        True,
+                    ),
+                )  # fmt: skip
             )
         return out
 
