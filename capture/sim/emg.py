@@ -1,116 +1,272 @@
-"""Synthetic surface EMG for the simulated rig.
+"""Synthetic surface EMG for the simulated rig, shaped like a forearm's.
 
-Surface EMG is modelled as band-limited noise (20-450 Hz) whose amplitude follows the muscle's
-activation, on top of a baseline of amplifier and electrode noise, at 2 kHz, in volts at the
-DAQ input (after the Bagnoli's hardware gain of 1000).
+Each muscle under an electrode is a source of Gaussian noise with the surface-EMG spectrum of
+Shwedyk, Balasubramanian and Scott (1977), "A nonstationary model for the electromyogram",
+IEEE Trans. Biomed. Eng. 24(5), the shape Farina and Merletti (2000, J. Electromyogr.
+Kinesiol. 10(5)) use to test EMG estimators:
+
+    P(f) = f_h^4 f^2 / ((f^2 + f_l^2) (f^2 + f_h^2)^2)
+
+seen through the amplifier's band (the Bagnoli's 20 Hz high-pass and 450 Hz low-pass, here
+second- and fourth-order Butterworth magnitudes). With f_l = 60 Hz and f_h = 100 Hz the
+spectrum peaks near 60 Hz, its median frequency is about 86 Hz and about 63% of its power lies
+in 50-150 Hz, as in forearm recordings (median frequencies of 60-120 Hz; Merletti and Parker
+(2004), "Electromyography: Physiology, Engineering, and Noninvasive Applications", ch. 9).
+
+A source's amplitude follows its muscle's activation. Every electrode also picks up a fraction
+of its neighbours' sources (crosstalk, a mixing matrix), the antagonist of a driven control
+muscle co-contracts a little, and the amplifier adds its own noise; optionally mains hum and
+motion artefacts (low-frequency transients when the arm moves fast and at a press). Fatigue
+(0 fresh to 1 exhausted) compresses the spectrum toward low frequencies (the median frequency
+falls as conduction velocity does; Merletti, Knaflitz and De Luca (1990), J. Appl. Physiol.
+69(5)) and raises the amplitude for the same activation. Samples are 2 kHz volts at the DAQ
+input (after the Bagnoli's hardware gain of 1000).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from ...schemas.topics import EMG_BLOCK
+
 
 @dataclass(frozen=True)
 class EmgSynthConfig:
-    """Synthetic EMG: rates in Hz, amplitudes in volts RMS at the DAQ."""
+    """Synthetic EMG. Every knob with its unit; the defaults are a fresh forearm."""
 
-    sample_rate_hz: float = 2000.0
-    band_hz: tuple[float, float] = (20.0, 450.0)
-    baseline_rms_v: float = 0.004
-    full_activation_rms_v: float = 0.45
-    segment_s: float = 60.0
+    sample_rate_hz: float = 2000.0  # Hz
+    band_hz: tuple[float, float] = (20.0, 450.0)  # amplifier high-pass and low-pass, Hz
+    spectrum_hz: tuple[float, float] = (60.0, 100.0)  # Shwedyk f_l, f_h at no fatigue, Hz
+    baseline_rms_v: float = 0.004  # amplifier and electrode noise, V RMS per channel
+    full_activation_rms_v: float = 0.45  # an electrode's own muscle at activation 1, V RMS
+    # crosstalk[c][j]: the fraction of source j's amplitude that electrode c picks up
+    # (extensor, flexor, switch); the diagonal is ignored (each electrode sees its own muscle
+    # whole). Forearm muscles lie close together, so neighbours are seen (Mogk and Keir
+    # (2003), J. Electromyogr. Kinesiol. 13(1)); the switch site is further from both.
+    crosstalk: tuple[tuple[float, float, float], ...] = (
+        (1.0, 0.12, 0.04),
+        (0.12, 1.0, 0.04),
+        (0.05, 0.05, 1.0),
+    )
+    cocontraction: float = 0.08  # antagonist activation per unit of the driven control one
+    mains_hz: float = 50.0  # mains frequency, Hz (50 or 60)
+    mains_rms_v: float = 0.0  # mains hum on every channel, V RMS (0: none)
+    motion_artefact_v_per_rad_s: float = 0.01  # artefact V RMS per rad/s of summed joint speed
+    press_artefact_v: float = 0.012  # artefact V RMS at the onset of a full switch contraction
+    artefact_decay_s: float = 0.15  # time constant of an artefact's decay, s
+    artefact_hz: float = 12.0  # artefacts' low-pass corner (before the amplifier's high-pass)
+    fatigue: float = 0.0  # 0 (fresh) to 1 (exhausted), dimensionless
+    fatigue_frequency_drop: float = 0.3  # relative fall of the spectrum's frequencies at 1
+    fatigue_amplitude_rise: float = 0.5  # relative rise of the amplitude at fatigue 1
+    segment_samples: int = 40960  # noise is shaped by FFT in segments this long (samples)
 
 
-class BandLimitedNoise:
-    """Unit-RMS noise band-limited to ``band_hz``, produced in segments from one generator.
+def shape(config: EmgSynthConfig, f_hz: np.ndarray, fatigue: float = 0.0) -> np.ndarray:
+    """Amplitude response (sqrt of the power spectrum, unnormalised) of one muscle's EMG at
+    frequencies ``f_hz``: the Shwedyk shape, frequencies scaled down by fatigue, times the
+    amplifier's band."""
+    scale = 1.0 - config.fatigue_frequency_drop * min(max(fatigue, 0.0), 1.0)
+    fl, fh = config.spectrum_hz[0] * scale, config.spectrum_hz[1] * scale
+    f2 = f_hz * f_hz
+    p = fh**4 * f2 / ((f2 + fl * fl) * (f2 + fh * fh) ** 2)
+    return np.sqrt(p) * amplifier_band(config, f_hz)
 
-    Each segment is white Gaussian noise shaped in the frequency domain by a raised-cosine
-    band-pass, so its spectrum lies within the band; segments are drawn in order from ``rng``,
-    so the stream is a deterministic function of the seed.
+
+def amplifier_band(config: EmgSynthConfig, f_hz: np.ndarray) -> np.ndarray:
+    """Magnitude response of the amplifier: 2nd-order high-pass, 4th-order low-pass."""
+    lo, hi = config.band_hz
+    x = f_hz / lo
+    hp = x * x / np.sqrt(1.0 + x**4)
+    return hp / np.sqrt(1.0 + (f_hz / hi) ** 8)
+
+
+class ShapedNoise:
+    """Unit-RMS noise sources for the synth, in FFT-shaped segments from one generator.
+
+    A segment holds a muscle source per channel with the EMG spectrum of :func:`shape`, the
+    amplifier's own noise per channel (white) and one low-frequency artefact source (cable
+    and skin movement, seen by every electrode), drawn in order from ``rng``, so the stream
+    is a deterministic function of the seed. :meth:`take` returns ten rows: the three
+    sources, the sources times the rising ramp (1..n)/n of each block of ``ramp_block``
+    samples (a block's envelope is then one product), three amplifier noises, the artefact.
     """
 
-    def __init__(self, config: EmgSynthConfig, n_channels: int, rng: np.random.Generator) -> None:
+    ROWS = 10
+
+    def __init__(
+        self,
+        config: EmgSynthConfig,
+        n_channels: int,
+        rng: np.random.Generator,
+        ramp_block: int = EMG_BLOCK,
+    ) -> None:
         self.config = config
         self.n_channels = n_channels
         self.rng = rng
-        self._segment = np.zeros((n_channels, 0))
-        self._white = np.zeros((n_channels, 0))
-        self._pos = 0
-        n = int(config.segment_s * config.sample_rate_hz)
+        self.fatigue = config.fatigue
+        n = self._n = int(config.segment_samples)
         f = np.fft.rfftfreq(n, 1.0 / config.sample_rate_hz)
-        lo, hi = config.band_hz
-        edge = 10.0  # Hz of raised-cosine roll-off at each edge
-        mask = np.clip((f - lo) / edge + 0.5, 0.0, 1.0) * np.clip((hi - f) / edge + 0.5, 0.0, 1.0)
-        self._mask = np.sin(0.5 * np.pi * mask) ** 2
-        self._n = n
-        self._ahead: list[tuple[np.ndarray, np.ndarray]] = []
+        self._f = f
+        lp = 1.0 / np.sqrt(1.0 + (f / config.artefact_hz) ** 4)
+        self._artefact_filter = amplifier_band(config, f) * lp
+        self._emg_filters: dict[float, np.ndarray] = {}
+        # spectral bins drawn: up to where a response (the EMG's at no fatigue, its widest)
+        # falls below 1% of its peak (power 1e-4) for good; the rest are zero
+        self._emg_bins = _support(shape(config, f, 0.0))
+        self._artefact_bins = _support(self._artefact_filter)
+        self.ramp_block = ramp_block
+        ramp = np.arange(1, ramp_block + 1) / ramp_block
+        self._ramp_rows = np.tile(ramp, -(-n // ramp_block))[:n]
+        self._segment = np.zeros((self.ROWS, 0))
+        self._pos = 0
+        self._ahead: list[tuple[tuple[np.ndarray, np.ndarray], float, np.ndarray]] = []
 
-    def _make_segment(self) -> tuple[np.ndarray, np.ndarray]:
-        white = self.rng.standard_normal((self.n_channels, self._n))
-        shaped = np.fft.irfft(np.fft.rfft(white, axis=1) * self._mask, n=self._n, axis=1)
-        shaped /= shaped.std(axis=1, keepdims=True)
-        # the amplifier's own (white) noise, drawn in bulk alongside
-        return shaped, self.rng.standard_normal((self.n_channels, self._n))
+    def _filters(self, fatigue: float) -> np.ndarray:
+        """(4, bins) amplitude responses: the muscle sources (at ``fatigue``), the artefact."""
+        filt = self._emg_filters.get(fatigue)
+        if filt is None:
+            emg = shape(self.config, self._f, fatigue)
+            filt = np.stack([emg] * self.n_channels + [self._artefact_filter])
+            self._emg_filters = {fatigue: filt}
+        return filt
+
+    def _draw(self) -> tuple[np.ndarray, np.ndarray]:
+        """The random numbers of one segment: (4, bins, 2) normals, the real and imaginary
+        parts of the spectrum of each source and the artefact; (3, n) amplifier noise."""
+        c = self.n_channels
+        z = np.zeros((c + 1, self._f.size, 2))
+        z[:c, : self._emg_bins] = self.rng.standard_normal((c, self._emg_bins, 2))
+        z[c, : self._artefact_bins] = self.rng.standard_normal((self._artefact_bins, 2))
+        return z, self.rng.standard_normal((c, self._n))
+
+    def _shaped(self, draws: tuple[np.ndarray, np.ndarray], fatigue: float) -> np.ndarray:
+        """White Gaussian noise has independent Gaussian Fourier coefficients: coloured
+        noise is their product with the response, transformed back once (a circular
+        segment), each row scaled to unit RMS."""
+        z, white = draws
+        c = self.n_channels
+        spectrum = z.view(np.complex128)[..., 0] * self._filters(fatigue)  # (re, im) pairs
+        coloured = np.fft.irfft(spectrum, n=self._n, axis=1)
+        coloured /= np.sqrt(np.einsum("ij,ij->i", coloured, coloured) / self._n)[:, None]
+        seg = np.empty((self.ROWS, self._n))
+        seg[:c] = coloured[:c]
+        np.multiply(coloured[:c], self._ramp_rows, out=seg[c : 2 * c])
+        seg[2 * c : 3 * c] = white
+        seg[3 * c] = coloured[c]
+        return seg
 
     def prefill(self, duration_s: float) -> None:
-        """Draw the segments for the next ``duration_s`` seconds now (the same numbers as
-        drawing them when needed), so a real-time loop never waits for one."""
+        """Draw and shape the segments for the next ``duration_s`` seconds now (the same
+        numbers as when needed), so a real-time loop never waits for one."""
         have = len(self._ahead) * self._n + self._segment.shape[1] - self._pos
         while have < duration_s * self.config.sample_rate_hz:
-            self._ahead.append(self._make_segment())
+            draws = self._draw()
+            self._ahead.append((draws, self.fatigue, self._shaped(draws, self.fatigue)))
             have += self._n
 
     def _refill(self) -> None:
         if self._ahead:
-            self._segment, self._white = self._ahead.pop(0)
+            draws, fatigue, shaped = self._ahead.pop(0)
+            # fatigue changed since it was shaped: the same draws, the spectrum of now
+            self._segment = shaped if fatigue == self.fatigue else self._shaped(draws, self.fatigue)
         else:
-            self._segment, self._white = self._make_segment()
+            self._segment = self._shaped(self._draw(), self.fatigue)
         self._pos = 0
 
-    def take(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """The next ``n`` samples per channel of band-limited and of white unit noise,
-        each (channels, n)."""
-        if self._pos + n <= self._segment.shape[1]:  # the common case: one slice
-            a = self._pos
-            self._pos += n
-            return self._segment[:, a : a + n], self._white[:, a : a + n]
-        band = np.empty((self.n_channels, n))
-        white = np.empty((self.n_channels, n))
+    def take(self, n: int) -> np.ndarray:
+        """The next ``n`` samples of every row, (10, n) for three channels (see the class)."""
+        a = self._pos
+        if a + n <= self._segment.shape[1] and n == self.ramp_block and a % n == 0:
+            self._pos += n  # the common case: one slice, the ramp rows already made
+            return self._segment[:, a : a + n]
+        out = np.empty((self.ROWS, n))
         filled = 0
         while filled < n:
             if self._pos >= self._segment.shape[1]:
                 self._refill()
             k = min(n - filled, self._segment.shape[1] - self._pos)
-            band[:, filled : filled + k] = self._segment[:, self._pos : self._pos + k]
-            white[:, filled : filled + k] = self._white[:, self._pos : self._pos + k]
+            out[:, filled : filled + k] = self._segment[:, self._pos : self._pos + k]
             self._pos += k
             filled += k
-        return band, white
+        c = self.n_channels
+        out[c : 2 * c] = out[:c] * (np.arange(1, n + 1) / n)
+        return out
+
+
+def _support(response: np.ndarray) -> int:
+    """Bins up to the last where ``response`` is at least 1% of its peak."""
+    return int(np.flatnonzero(response >= 0.01 * response.max())[-1]) + 1
 
 
 class EmgSynth:
-    """Turns per-step muscle activations into raw 2 kHz EMG blocks."""
+    """Turns per-step muscle activations into raw 2 kHz EMG blocks.
+
+    ``fatigue`` (0-1, dimensionless; default ``config.fatigue``) may be changed between
+    blocks: the amplitude follows at once, the spectrum from the next noise segment on (at
+    most ``segment_samples`` later, about 20 s at the defaults).
+    """
 
     def __init__(self, config: EmgSynthConfig, n_channels: int, rng: np.random.Generator) -> None:
+        if n_channels != 3:  # the mixing matrix and the rows of block() are the rig's
+            raise ValueError("the EMG synth models the rig's three electrodes")
         self.config = config
-        self.noise = BandLimitedNoise(config, n_channels, rng)
+        self.noise = ShapedNoise(config, n_channels, rng)
         self.rng = rng
-        self._prev = np.zeros(n_channels)
-        self._ramp: np.ndarray | None = None
+        mix = np.array(config.crosstalk, dtype=np.float64)
+        np.fill_diagonal(mix, 1.0)
+        self.mixing = mix  # (electrode, source)
+        self._prev = [0.0, 0.0, 0.0]
+        self._artefact = 0.0  # V RMS of the artefact now
+        self._sample = 0  # index of the next sample (for the mains phase)
+        # block: coefficients = weights * (gains per row of ShapedNoise.take)
+        eye = np.eye(n_channels)
+        self._weights = np.concatenate((mix, mix, eye, np.ones((n_channels, 1))), axis=1)
+        self._coef = np.empty_like(self._weights)
 
-    def block(self, activation: np.ndarray, n_samples: int) -> np.ndarray:
-        """Activations (channels,) in [0, 1] at the end of this block -> volts (channels, n).
+    @property
+    def fatigue(self) -> float:
+        return self.noise.fatigue
 
-        The envelope ramps linearly from the previous block's activation, so a contraction has
-        no step edge inside the signal.
+    @fatigue.setter
+    def fatigue(self, value: float) -> None:
+        self.noise.fatigue = min(max(float(value), 0.0), 1.0)
+
+    def block(
+        self, activation: np.ndarray, n_samples: int, arm_speed_rad_s: float = 0.0
+    ) -> np.ndarray:
+        """Activations (3,) in [0, 1] at the end of this block -> volts (3, n).
+
+        Each muscle's envelope ramps linearly from the previous block's activation, so a
+        contraction has no step edge inside the signal. ``arm_speed_rad_s`` (the summed
+        speed of the joints) drives the motion artefact.
         """
         cfg = self.config
-        if self._ramp is None or self._ramp.shape[0] != n_samples:
-            self._ramp = np.arange(1, n_samples + 1) / n_samples
-        act = np.clip(np.asarray(activation, dtype=np.float64), 0.0, 1.0)
-        env = self._prev[:, None] + (act - self._prev)[:, None] * self._ramp[None, :]
-        self._prev = act
-        band, white = self.noise.take(n_samples)
-        return band * (env * cfg.full_activation_rms_v) + white * cfg.baseline_rms_v
+        act = activation.tolist() if isinstance(activation, np.ndarray) else list(activation)
+        a0, a1, a2 = (0.0 if a < 0.0 else (1.0 if a > 1.0 else float(a)) for a in act)
+        # co-contraction: the antagonist of the driven control muscle tightens a little
+        k = cfg.cocontraction
+        a0, a1 = max(a0, k * a1), max(a1, k * a0)
+        p0, p1, p2 = self._prev
+        self._prev = [a0, a1, a2]
+        g = cfg.full_activation_rms_v * (1.0 + cfg.fatigue_amplitude_rise * self.fatigue)
+        # artefacts: a press (a rising switch contraction) and fast arm movement jolt the
+        # electrodes; each jolt decays with artefact_decay_s
+        drive = cfg.motion_artefact_v_per_rad_s * arm_speed_rad_s
+        if a2 > p2:
+            drive += cfg.press_artefact_v * (a2 - p2)
+        art = self._artefact * math.exp(-n_samples / cfg.sample_rate_hz / cfg.artefact_decay_s)
+        art = self._artefact = drive if drive > art else art
+        # volts = mixing @ (envelope * source) + baseline * amplifier noise + artefact, with
+        # the envelope prev + (act - prev) * ramp: one (3, 10) @ (10, n) product
+        b = cfg.baseline_rms_v
+        scale = [g * p0, g * p1, g * p2, g * (a0 - p0), g * (a1 - p1), g * (a2 - p2)]
+        coef = np.multiply(self._weights, scale + [b, b, b, art], out=self._coef)
+        out = coef @ self.noise.take(n_samples)
+        if cfg.mains_rms_v:
+            t = (self._sample + np.arange(n_samples)) / cfg.sample_rate_hz
+            out += (cfg.mains_rms_v * math.sqrt(2.0)) * np.sin(2.0 * math.pi * cfg.mains_hz * t)
+        self._sample += n_samples
+        return out

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ...schemas.catalogue import JOINT_LIMITS, JOINTS
+from .. import ax12
 from ..control import ControlConfig
 from ..devices import DisplayState, EmgBlock, ServoReading
 from ..emg import CHANNELS
@@ -71,6 +72,7 @@ class SimWorld:
             for i, p in enumerate(servo_params())
         ]
         self.emg = EmgSynth(config.emg, len(CHANNELS), r_emg)
+        self._motion_artefact = config.emg.motion_artefact_v_per_rad_s > 0.0
         full_mav = config.emg.full_activation_rms_v * np.sqrt(2.0 / np.pi)
         self.user = SimUser(config.user, control, full_mav, self.task, r_user)
         self.display = DisplayState()
@@ -87,7 +89,10 @@ class SimWorld:
         act = self.user.act(
             self.t_s, self.positions(), self.display.selected, self.display.in_force
         )
-        return self.emg.block(act, n_samples)
+        speed = 0.0
+        if self._motion_artefact:
+            speed = sum(abs(s.velocity) for s in self.servos) * ax12.RAD_PER_UNIT
+        return self.emg.block(act, n_samples, speed)
 
     def advance(self, dt_s: float) -> None:
         """Move the world on by one step after the servos have been commanded."""
