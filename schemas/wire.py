@@ -45,30 +45,38 @@ def _length_delimited(number: int, payload: bytes) -> bytes:
 
 
 class _DoubleRun:
-    """A run of consecutive double fields written from one float64 vector."""
+    """A run of consecutive double fields written from one float64 vector.
+
+    The bytes live in one prepared buffer (each field's key, then room for its value); a call
+    copies the values into strided float64 views of that buffer and returns its bytes, two
+    numpy calls per key width instead of building records.
+    """
 
     def __init__(self, numbers: list[int]) -> None:
         keys = [_key(n, _WIRE_FIXED64) for n in numbers]
-        # group by key width so each group is one packed numpy record array
-        self._groups: list[tuple[slice, np.ndarray]] = []
+        self._buf = np.frombuffer(bytearray(sum(len(k) + 8 for k in keys)), dtype=np.uint8)
+        # one view per run of keys of the same width: (values slice, float64 view)
+        self._views: list[tuple[slice, np.ndarray]] = []
+        at = 0
         start = 0
         while start < len(keys):
             width = len(keys[start])
             stop = start
             while stop < len(keys) and len(keys[stop]) == width:
+                self._buf[at : at + width] = list(keys[stop])
+                at += width + 8
                 stop += 1
-            dtype = np.dtype([("k", "u1", (width,)), ("v", "<f8")])
-            rec = np.zeros(stop - start, dtype=dtype)
-            rec["k"] = np.array([list(k) for k in keys[start:stop]], dtype=np.uint8)
-            self._groups.append((slice(start, stop), rec))
+            first = at - (stop - start) * (width + 8)
+            view = np.ndarray(
+                (stop - start,), "<f8", self._buf, first + width, (width + 8,)
+            )  # unaligned views: numpy copies into them byte-wise where it must
+            self._views.append((slice(start, stop), view))
             start = stop
 
     def encode(self, values: np.ndarray) -> bytes:
-        parts = []
-        for sl, rec in self._groups:
-            rec["v"] = values[sl]
-            parts.append(rec.tobytes())
-        return b"".join(parts)
+        for sl, view in self._views:
+            view[:] = values[sl]
+        return self._buf.tobytes()
 
 
 _SIGNAL_SET = _DoubleRun([f.number for f in signals_pb2.SignalSet.DESCRIPTOR.fields])
