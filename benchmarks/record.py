@@ -1,10 +1,11 @@
 """Benchmark of simulated recording (a script, not a test).
 
-Records 10 simulated trials (seed 7) the way ``dynswitch record --trials 10`` does, one
-worker per core, and reports the wall time, the rig time recorded and their ratio (x real
-time). As a baseline measured in the same run it writes the same data volume as raw numpy
-arrays (``np.save`` of the signals, servo registers, EMG and control values of every step),
-which is what recording costs with no simulation, no typed messages and no MCAP.
+Records 10 simulated trials (seed 7) the way ``dynswitch record --trials 10`` does, once
+with one worker (the figure per core) and once with one worker per core, in turn in each
+repeat, and reports the wall times, the rig time recorded and their ratio (x real time). As a
+baseline measured in the same run it writes the same data volume as raw numpy arrays
+(``np.save`` of the signals, servo registers, EMG and control values of every step), which is
+what recording costs with no simulation, no typed messages and no MCAP.
 
     python benchmarks/record.py            # a table for people
     python benchmarks/record.py --json     # one JSON object for scripts
@@ -45,14 +46,17 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    walls, bases = [], []
+    walls, walls_one, bases = [], [], []
     steps: list[int] = []
+    configs = [RecordConfig(seed=args.seed, trial=i + 1) for i in range(args.trials)]
     for _ in range(args.repeats):
         d = Path(tempfile.mkdtemp())
         try:
-            configs = [RecordConfig(seed=args.seed, trial=i + 1) for i in range(args.trials)]
             t0 = time.perf_counter()
-            results = record_sim_trials(configs, d / "rec", jobs=args.jobs)
+            results = record_sim_trials(configs, d / "one", jobs=1)
+            walls_one.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            record_sim_trials(configs, d / "rec", jobs=args.jobs)
             walls.append(time.perf_counter() - t0)
             steps = [r.steps for _, r in results]
             (d / "raw").mkdir()
@@ -61,6 +65,7 @@ def main() -> int:
             shutil.rmtree(d)
     rig_s = sum(steps) / 50.0
     wall = float(np.median(walls))
+    wall_one = float(np.median(walls_one))
     base = float(np.median(bases))
     out = {
         "trials": args.trials,
@@ -69,15 +74,29 @@ def main() -> int:
         "median_wall_s": round(wall, 3),
         "min_wall_s": round(min(walls), 3),
         "x_real_time": round(rig_s / wall, 1),
+        "one_worker_median_wall_s": round(wall_one, 3),
+        "x_real_time_per_core": round(rig_s / wall_one, 1),
+        "x_real_time_per_core_runs": [round(rig_s / w, 1) for w in walls_one],
+        "us_per_step_one_worker": round(wall_one / sum(steps) * 1e6, 1),
         "raw_numpy_baseline_s": round(base, 3),
         "ratio_to_raw_numpy": round(wall / base, 1),
+        "ratio_to_raw_numpy_one_worker": round(wall_one / base, 1),
     }
     if args.json:
         print(json.dumps(out, sort_keys=True))
     else:
-        print(f"recorded {args.trials} trials ({rig_s:.0f} s of rig time) with {args.jobs} jobs")
-        print(f"  wall, median of {args.repeats}: {wall:.2f} s  ({rig_s / wall:.0f}x real time)")
-        print(f"  raw numpy writes of the same data: {base:.3f} s  (ratio {wall / base:.1f}x)")
+        print(
+            f"recorded {args.trials} trials ({rig_s:.0f} s of rig time), median of {args.repeats}"
+        )
+        print(
+            f"  one worker: {wall_one:.2f} s  ({rig_s / wall_one:.0f}x real time per core, "
+            f"{wall_one / sum(steps) * 1e6:.0f} us a step)"
+        )
+        print(f"  {args.jobs} workers: {wall:.2f} s  ({rig_s / wall:.0f}x real time)")
+        print(
+            f"  raw numpy writes of the same data: {base:.3f} s  "
+            f"(ratios {wall_one / base:.0f}x one worker, {wall / base:.0f}x {args.jobs} workers)"
+        )
     return 0
 
 

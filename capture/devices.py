@@ -28,9 +28,11 @@ class ServoReading(NamedTuple):
     ok: bool = True
 
 
-@dataclass(frozen=True)
-class EmgBlock:
-    """``samples`` (channels, n) volts; ``first_index`` of samples[:, 0]; ``gap`` lost before."""
+class EmgBlock(NamedTuple):
+    """``samples`` (channels, n) volts; ``first_index`` of samples[:, 0]; ``gap`` lost before.
+
+    A named tuple, like :class:`ServoReading`: one is made every 20 ms.
+    """
 
     samples: np.ndarray
     first_index: int

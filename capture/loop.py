@@ -141,7 +141,7 @@ class RigLoop:
         res = LoopResult()
         limits = self.bus.limits
         driven = [False] * 4
-        velocity = np.zeros(4)
+        velocity = [0.0, 0.0, 0.0, 0.0]  # commanded joint velocities, rad/s
         prev_activity = np.zeros(4)
         max_steps = int(round((cfg.duration_s or cfg.max_duration_s) / dt_s))
         tail_steps = int(round(cfg.tail_s / dt_s))
@@ -201,7 +201,8 @@ class RigLoop:
 
                 block = self.emg.read(n_block)
                 m = mav(block.samples)
-                presses = self.detector.update(float(m[2]), t_s)
+                m_ext, m_flex, m_switch = m.tolist()
+                presses = self.detector.update(m_switch, t_s)
                 before = self.switching.selected
                 if presses and mode == "adaptive" and p_last is not None:
                     if prev_activity[before] == 1.0:
@@ -212,8 +213,8 @@ class RigLoop:
                 switched = self.switching.selected != before
                 sel = self.switching.selected
 
-                v = proportional_velocity(float(m[0]), float(m[1]), sel, ctl)
-                velocity[:] = 0.0
+                v = proportional_velocity(m_ext, m_flex, sel, ctl)
+                velocity = [0.0, 0.0, 0.0, 0.0]
                 velocity[sel] = v
                 for j in range(4):
                     if driven[j] and (j != sel or v == 0.0):
@@ -235,7 +236,7 @@ class RigLoop:
                 raw, activity = self.frames.build(readings, force_v, m, sel)
                 norm = catalogue.normalise(raw)
                 status = 0
-                if not all(r.ok for r in readings):
+                if not all([r.ok for r in readings]):
                     status |= STATUS_SERVO_FAULT
                 if block.gap:
                     status |= STATUS_EMG_GAP
@@ -245,7 +246,7 @@ class RigLoop:
                 if (
                     status & (STATUS_SERVO_FAULT | STATUS_EMG_GAP)
                     or any(prev_err)
-                    or any(r.error_bits for r in readings)
+                    or any([r.error_bits for r in readings])
                 ):
                     res.faults += self._record_faults(
                         step, log_ns, readings, prev_ok, prev_err, block.gap, block.first_index
@@ -306,7 +307,7 @@ class RigLoop:
                     messages.control_bytes(
                         step,
                         sel,
-                        self.switching.in_force(),
+                        self.display.in_force,  # the list in force, as just shown
                         presses,
                         switched,
                         velocity,
