@@ -72,35 +72,51 @@ class SimServo:
 
     def command(self, goal_position: int, moving_speed: int) -> None:
         """Write goal position (units) and moving speed (units, 1-1023) as the bus would."""
-        self.goal_position = int(min(max(goal_position, 0), 1023))
-        self.moving_speed = int(min(max(moving_speed, 0), 1023))
+        # min/max written as comparisons (the same results): four servos, every 20 ms
+        g, v = goal_position, moving_speed
+        self.goal_position = int(1023 if g > 1023 else (0 if g < 0 else g))
+        self.moving_speed = int(1023 if v > 1023 else (0 if v < 0 else v))
 
     def step(self, dt_s: float, ambient_c: float) -> None:
         """Advance the physics by ``dt_s`` seconds."""
-        # locals rather than attribute lookups: four servos step every 20 ms of rig time
+        # locals rather than attribute lookups, and min(a, b) written out as the comparison
+        # it makes (b if b < a else a): four servos step every 20 ms of rig time
         p = self.params
         position = self.position
-        err = min(max(self.goal_position, self.cw_limit), self.ccw_limit) - position
+        cw, ccw = self.cw_limit, self.ccw_limit
+        goal = self.goal_position
+        goal = cw if cw > goal else goal
+        goal = ccw if ccw < goal else goal
+        err = goal - position
         if self.torque_enabled:
             speed = self.moving_speed if self.moving_speed > 0 else _MAX_SPEED
             v_max = speed * POS_UNITS_PER_SPEED_UNIT
             # the AX-12's own position loop slows the approach over its last few units
-            v_cmd = _copysign(min(v_max, abs(err) * 12.0), err) if abs(err) > 0.5 else 0.0
+            mag = abs(err)
+            if mag > 0.5:
+                mag *= 12.0
+                v_cmd = _copysign(mag if mag < v_max else v_max, err)
+            else:
+                v_cmd = 0.0
         else:
             v_cmd = 0.0
-        a = min(dt_s / p.lag_s, 1.0)
+        a = dt_s / p.lag_s
+        a = 1.0 if 1.0 < a else a
         v_prev = velocity = self.velocity
         velocity += (v_cmd - velocity) * a
         new = position + velocity * dt_s
-        lo, hi = float(self.cw_limit), float(self.ccw_limit)
-        if self.block_above is not None:
-            hi = min(hi, self.block_above)
-        if self.block_below is not None:
-            lo = max(lo, self.block_below)
+        lo, hi = float(cw), float(ccw)
+        above, below = self.block_above, self.block_below
+        if above is not None and above < hi:
+            hi = above
+        if below is not None and below > lo:
+            lo = below
         if new > hi:
-            new, velocity = max(hi, min(position, hi)), 0.0
+            m = hi if hi < position else position
+            new, velocity = (m if m > hi else hi), 0.0
         elif new < lo:
-            new, velocity = min(lo, max(position, lo)), 0.0
+            m = lo if lo > position else position
+            new, velocity = (m if m < lo else lo), 0.0
         self.position = new
         self.velocity = velocity
         accel = (velocity - v_prev) / dt_s
@@ -108,7 +124,12 @@ class SimServo:
         gravity = (p.gravity_load + (p.payload_load if self.holding_payload else 0.0)) * _cos(angle)
         speed_units = velocity / POS_UNITS_PER_SPEED_UNIT
         load = gravity + p.friction_load * speed_units / 100.0 + 0.01 * accel + self.extra_load
-        load = self.load = max(-1023.0, min(1023.0, load)) if self.torque_enabled else 0.0
+        if self.torque_enabled:
+            load = load if load < 1023.0 else 1023.0
+            load = load if load > -1023.0 else -1023.0
+        else:
+            load = 0.0
+        self.load = load
         frac = abs(load) / 1023.0
         heat = p.heat_c_per_s * frac * frac + 0.002 * abs(speed_units) / 100.0
         self.temperature_c += dt_s * (heat - p.cool_per_s * (self.temperature_c - ambient_c))
