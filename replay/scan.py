@@ -263,6 +263,9 @@ def _next_chunk(buf: bytes, pos: int) -> int | None:
         if off + 8 + rlen != length:
             continue
         probe = ScanResult(path=Path(), size=n)
-        _read_chunk(body, probe)
+        try:
+            _read_chunk(body, probe)
+        except (ValueError, struct.error, UnicodeDecodeError):
+            continue  # bytes that only look like a chunk's head (a bad compression name)
         if probe.bad_chunks == 0:
             return q
