@@ -142,25 +142,8 @@ class SimServoBus:
         out = []
         for sid, s in zip(self.ids, self.world.servos, strict=True):
             pos, speed, load, volt, temp, moving = s.read_state()
-            out.append(
-                _new_tuple(
-                    ServoReading,
-                    (
-                        sid,
-                        pos,
-                        speed,
-                        load,
-                        volt,
-                        temp,
-                        moving == 1,
-                        s.goal_position,
-                        s.moving_speed,
-                        0,
-                        0,
-                        True,
-                    ),
-                )  # fmt: skip
-            )
+            reading = (sid, pos, speed, load, volt, temp, moving == 1, s.goal_position)
+            out.append(_new_tuple(ServoReading, (*reading, s.moving_speed, 0, 0, True)))
         return out
 
     def command(self, goals: list[int], speeds: list[int]) -> None:
