@@ -181,6 +181,11 @@ class RigLoop:
             start_ns,
             start_ns,
         )
+        # the devices' and recorder's methods, looked up once: the loop runs 50 times a second
+        read_emg, detect_press = self.emg.read, self.detector.update
+        command, read_servos, read_force = self.bus.command, self.bus.read, self.force.read
+        build_frame, normalise = self.frames.build, catalogue.normalise
+        write_bytes = rec.write_bytes
         try:
             while step < max_steps and not self.stop_requested:
                 log_ns = start_ns + step * topics.STEP_NS
@@ -199,10 +204,10 @@ class RigLoop:
                     lateness = 0
                     period = topics.STEP_NS
 
-                block = self.emg.read(n_block)
+                block = read_emg(n_block)
                 m = mav(block.samples)
                 m_ext, m_flex, m_switch = m.tolist()
-                presses = self.detector.update(m_switch, t_s)
+                presses = detect_press(m_switch, t_s)
                 before = self.switching.selected
                 if presses and mode == "adaptive" and p_last is not None:
                     if prev_activity[before] == 1.0:
@@ -228,13 +233,13 @@ class RigLoop:
                         v, readings[sel].present_position, *limits[sel], ctl.hold_speed
                     )
                     driven[sel] = True
-                self.bus.command(goals, speeds)
+                command(goals, speeds)
                 if self.world is not None:
                     self.world.advance(dt_s)
-                readings = self.bus.read()
-                force_v = self.force.read()
-                raw, activity = self.frames.build(readings, force_v, m, sel)
-                norm = catalogue.normalise(raw)
+                readings = read_servos()
+                force_v = read_force()
+                raw, activity = build_frame(readings, force_v, m, sel)
+                norm = normalise(raw)
                 status = 0
                 if not all([r.ok for r in readings]):
                     status |= STATUS_SERVO_FAULT
@@ -274,19 +279,19 @@ class RigLoop:
                         shown = now_shown
                         self.on_display(shown[0], shown[1], switched)
 
-                rec.write_bytes(
+                write_bytes(
                     topics.SIGNALS,
                     messages.signals_bytes(step, raw, norm, activity, valid, status),
                     log_ns,
                     log_ns,
                 )
-                rec.write_bytes(
+                write_bytes(
                     topics.SERVOS,
                     messages.servos_bytes(step, readings, self.bus.status()),
                     log_ns,
                     log_ns,
                 )
-                rec.write_bytes(
+                write_bytes(
                     topics.EMG,
                     messages.emg_block_bytes(
                         step,
@@ -302,7 +307,7 @@ class RigLoop:
                 compute = (time.monotonic_ns() - started) if cfg.realtime else 0
                 if cfg.realtime and lateness + compute > topics.STEP_NS:
                     res.overruns += 1
-                rec.write_bytes(
+                write_bytes(
                     topics.CONTROL,
                     messages.control_bytes(
                         step,
