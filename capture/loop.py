@@ -141,7 +141,7 @@ class RigLoop:
         res = LoopResult()
         limits = self.bus.limits
         driven = [False] * 4
-        velocity = np.zeros(4)
+        velocity = [0.0, 0.0, 0.0, 0.0]  # commanded joint velocities, rad/s
         prev_activity = np.zeros(4)
         max_steps = int(round((cfg.duration_s or cfg.max_duration_s) / dt_s))
         tail_steps = int(round(cfg.tail_s / dt_s))
@@ -181,6 +181,11 @@ class RigLoop:
             start_ns,
             start_ns,
         )
+        # the devices' and recorder's methods, looked up once: the loop runs 50 times a second
+        read_emg, detect_press = self.emg.read, self.detector.update
+        command, read_servos, read_force = self.bus.command, self.bus.read, self.force.read
+        build_frame, normalise = self.frames.build, catalogue.normalise
+        write_bytes = rec.write_bytes
         try:
             while step < max_steps and not self.stop_requested:
                 log_ns = start_ns + step * topics.STEP_NS
@@ -199,9 +204,10 @@ class RigLoop:
                     lateness = 0
                     period = topics.STEP_NS
 
-                block = self.emg.read(n_block)
+                block = read_emg(n_block)
                 m = mav(block.samples)
-                presses = self.detector.update(float(m[2]), t_s)
+                m_ext, m_flex, m_switch = m.tolist()
+                presses = detect_press(m_switch, t_s)
                 before = self.switching.selected
                 if presses and mode == "adaptive" and p_last is not None:
                     if prev_activity[before] == 1.0:
@@ -212,8 +218,8 @@ class RigLoop:
                 switched = self.switching.selected != before
                 sel = self.switching.selected
 
-                v = proportional_velocity(float(m[0]), float(m[1]), sel, ctl)
-                velocity[:] = 0.0
+                v = proportional_velocity(m_ext, m_flex, sel, ctl)
+                velocity = [0.0, 0.0, 0.0, 0.0]
                 velocity[sel] = v
                 for j in range(4):
                     if driven[j] and (j != sel or v == 0.0):
@@ -227,25 +233,25 @@ class RigLoop:
                         v, readings[sel].present_position, *limits[sel], ctl.hold_speed
                     )
                     driven[sel] = True
-                self.bus.command(goals, speeds)
+                command(goals, speeds)
                 if self.world is not None:
                     self.world.advance(dt_s)
-                readings = self.bus.read()
-                force_v = self.force.read()
-                raw, activity = self.frames.build(readings, force_v, m, sel)
-                norm = catalogue.normalise(raw)
+                readings = read_servos()
+                force_v = read_force()
+                raw, activity = build_frame(readings, force_v, m, sel)
+                norm = normalise(raw)
                 status = 0
-                if not all(r.ok for r in readings):
+                if not all([r.ok for r in readings]):
                     status |= STATUS_SERVO_FAULT
                 if block.gap:
                     status |= STATUS_EMG_GAP
-                if np.any((raw < _LOW) | (raw > _HIGH)):
+                if ((raw < _LOW) | (raw > _HIGH)).any():
                     status |= STATUS_CLIPPED
                 valid = status & (STATUS_SERVO_FAULT | STATUS_EMG_GAP) == 0
                 if (
                     status & (STATUS_SERVO_FAULT | STATUS_EMG_GAP)
                     or any(prev_err)
-                    or any(r.error_bits for r in readings)
+                    or any([r.error_bits for r in readings])
                 ):
                     res.faults += self._record_faults(
                         step, log_ns, readings, prev_ok, prev_err, block.gap, block.first_index
@@ -273,19 +279,19 @@ class RigLoop:
                         shown = now_shown
                         self.on_display(shown[0], shown[1], switched)
 
-                rec.write_bytes(
+                write_bytes(
                     topics.SIGNALS,
                     messages.signals_bytes(step, raw, norm, activity, valid, status),
                     log_ns,
                     log_ns,
                 )
-                rec.write_bytes(
+                write_bytes(
                     topics.SERVOS,
                     messages.servos_bytes(step, readings, self.bus.status()),
                     log_ns,
                     log_ns,
                 )
-                rec.write_bytes(
+                write_bytes(
                     topics.EMG,
                     messages.emg_block_bytes(
                         step,
@@ -301,12 +307,12 @@ class RigLoop:
                 compute = (time.monotonic_ns() - started) if cfg.realtime else 0
                 if cfg.realtime and lateness + compute > topics.STEP_NS:
                     res.overruns += 1
-                rec.write_bytes(
+                write_bytes(
                     topics.CONTROL,
                     messages.control_bytes(
                         step,
                         sel,
-                        self.switching.in_force(),
+                        self.display.in_force,  # the list in force, as just shown
                         presses,
                         switched,
                         velocity,

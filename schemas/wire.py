@@ -30,6 +30,8 @@ def varint(value: int) -> bytes:
     """Unsigned LEB128 varint of a non-negative int."""
     if value < 0x80:
         return bytes((value,))
+    if value < 0x4000:  # step numbers of a trial: two bytes, written out
+        return bytes(((value & 0x7F) | 0x80, value >> 7))
     out = bytearray()
     while value >= 0x80:
         out.append((value & 0x7F) | 0x80)
@@ -43,30 +45,38 @@ def _length_delimited(number: int, payload: bytes) -> bytes:
 
 
 class _DoubleRun:
-    """A run of consecutive double fields written from one float64 vector."""
+    """A run of consecutive double fields written from one float64 vector.
+
+    The bytes live in one prepared buffer (each field's key, then room for its value); a call
+    copies the values into strided float64 views of that buffer and returns its bytes, two
+    numpy calls per key width instead of building records.
+    """
 
     def __init__(self, numbers: list[int]) -> None:
         keys = [_key(n, _WIRE_FIXED64) for n in numbers]
-        # group by key width so each group is one packed numpy record array
-        self._groups: list[tuple[slice, np.ndarray]] = []
+        self._buf = np.frombuffer(bytearray(sum(len(k) + 8 for k in keys)), dtype=np.uint8)
+        # one view per run of keys of the same width: (values slice, float64 view)
+        self._views: list[tuple[slice, np.ndarray]] = []
+        at = 0
         start = 0
         while start < len(keys):
             width = len(keys[start])
             stop = start
             while stop < len(keys) and len(keys[stop]) == width:
+                self._buf[at : at + width] = list(keys[stop])
+                at += width + 8
                 stop += 1
-            dtype = np.dtype([("k", "u1", (width,)), ("v", "<f8")])
-            rec = np.zeros(stop - start, dtype=dtype)
-            rec["k"] = np.array([list(k) for k in keys[start:stop]], dtype=np.uint8)
-            self._groups.append((slice(start, stop), rec))
+            first = at - (stop - start) * (width + 8)
+            view = np.ndarray(
+                (stop - start,), "<f8", self._buf, first + width, (width + 8,)
+            )  # unaligned views: numpy copies into them byte-wise where it must
+            self._views.append((slice(start, stop), view))
             start = stop
 
     def encode(self, values: np.ndarray) -> bytes:
-        parts = []
-        for sl, rec in self._groups:
-            rec["v"] = values[sl]
-            parts.append(rec.tobytes())
-        return b"".join(parts)
+        for sl, view in self._views:
+            view[:] = values[sl]
+        return self._buf.tobytes()
 
 
 _SIGNAL_SET = _DoubleRun([f.number for f in signals_pb2.SignalSet.DESCRIPTOR.fields])
@@ -239,6 +249,7 @@ _CTL = {n: _key(_C[n].number, w) for n, w in (
 _TIMING = [_key(_T[n].number, _WIRE_VARINT) for n in
            ("period_ns", "lateness_ns", "compute_ns", "overruns")]  # fmt: skip
 _VELOCITY_HEAD = _CTL["commanded_velocity_rad_s"] + varint(_JOINT_VALUES_SIZE)
+_TIMING_SEEN: dict[tuple[int, int, int, int], bytes] = {}
 
 
 def encode_control(
@@ -253,10 +264,15 @@ def encode_control(
 ) -> bytes:
     """Serialized ``dynswitch.v1.Control``. Joints and mode are enum values (below 128);
     ``timing`` is (period_ns, lateness_ns (may be negative), compute_ns, overruns)."""
-    t = b"".join(
-        k + varint(v if v >= 0 else v + (1 << 64))  # int64 in two's complement, 10 bytes
-        for k, v in zip(_TIMING, timing, strict=True)
-    )
+    t = _TIMING_SEEN.get(timing)
+    if t is None:
+        t = b"".join(
+            k + varint(v if v >= 0 else v + (1 << 64))  # int64 in two's complement, 10 bytes
+            for k, v in zip(_TIMING, timing, strict=True)
+        )
+        if len(_TIMING_SEEN) > 64:  # paced loops rarely repeat; unpaced ones always do
+            _TIMING_SEEN.clear()
+        _TIMING_SEEN[timing] = t
     return b"".join((
         _CTL["step"], varint(step),
         _CTL["selected_joint"], bytes((selected_joint,)),

@@ -20,6 +20,11 @@ from .. import ax12
 from .noise import NormalStream
 
 POS_UNITS_PER_SPEED_UNIT = ax12.RPM_PER_SPEED_UNIT * 6.0 / ax12.DEG_PER_UNIT  # (units/s) / unit
+_MAX_SPEED = ax12.MAX_SPEED_UNITS
+_RAD_PER_UNIT = ax12.RAD_PER_UNIT
+_DIRECTION_BIT = ax12.DIRECTION_BIT
+_cos = math.cos
+_copysign = math.copysign
 
 
 @dataclass(frozen=True)
@@ -68,46 +73,66 @@ class SimServo:
 
     def command(self, goal_position: int, moving_speed: int) -> None:
         """Write goal position (units) and moving speed (units, 1-1023) as the bus would."""
-        self.goal_position = int(min(max(goal_position, 0), 1023))
-        self.moving_speed = int(min(max(moving_speed, 0), 1023))
+        # min/max written as comparisons (the same results): four servos, every 20 ms
+        g, v = goal_position, moving_speed
+        self.goal_position = int(1023 if g > 1023 else (0 if g < 0 else g))
+        self.moving_speed = int(1023 if v > 1023 else (0 if v < 0 else v))
 
     def step(self, dt_s: float, ambient_c: float) -> None:
         """Advance the physics by ``dt_s`` seconds."""
+        # locals rather than attribute lookups, and min(a, b) written out as the comparison
+        # it makes (b if b < a else a): four servos step every 20 ms of rig time
         p = self.params
-        goal = min(max(self.goal_position, self.cw_limit), self.ccw_limit)
-        err = goal - self.position
+        position = self.position
+        cw, ccw = self.cw_limit, self.ccw_limit
+        goal = self.goal_position
+        goal = cw if cw > goal else goal
+        goal = ccw if ccw < goal else goal
+        err = goal - position
         if self.torque_enabled:
-            speed = self.moving_speed if self.moving_speed > 0 else ax12.MAX_SPEED_UNITS
+            speed = self.moving_speed if self.moving_speed > 0 else _MAX_SPEED
             v_max = speed * POS_UNITS_PER_SPEED_UNIT
             # the AX-12's own position loop slows the approach over its last few units
             # and does not act inside its compliance margin
-            margin = p.compliance_margin + 0.5
-            v_cmd = math.copysign(min(v_max, abs(err) * 12.0), err) if abs(err) > margin else 0.0
+            mag = abs(err)
+            if mag > p.compliance_margin + 0.5:
+                mag *= 12.0
+                v_cmd = _copysign(mag if mag < v_max else v_max, err)
+            else:
+                v_cmd = 0.0
         else:
             v_cmd = 0.0
-        a = min(dt_s / p.lag_s, 1.0)
-        v_prev = self.velocity
-        self.velocity += (v_cmd - self.velocity) * a
-        new = self.position + self.velocity * dt_s
-        lo, hi = float(self.cw_limit), float(self.ccw_limit)
-        if self.block_above is not None:
-            hi = min(hi, self.block_above)
-        if self.block_below is not None:
-            lo = max(lo, self.block_below)
+        a = dt_s / p.lag_s
+        a = 1.0 if 1.0 < a else a
+        v_prev = velocity = self.velocity
+        velocity += (v_cmd - velocity) * a
+        new = position + velocity * dt_s
+        lo, hi = float(cw), float(ccw)
+        above, below = self.block_above, self.block_below
+        if above is not None and above < hi:
+            hi = above
+        if below is not None and below > lo:
+            lo = below
         if new > hi:
-            new, self.velocity = max(hi, min(self.position, hi)), 0.0
+            m = hi if hi < position else position
+            new, velocity = (m if m > hi else hi), 0.0
         elif new < lo:
-            new, self.velocity = min(lo, max(self.position, lo)), 0.0
+            m = lo if lo > position else position
+            new, velocity = (m if m < lo else lo), 0.0
         self.position = new
-        accel = (self.velocity - v_prev) / dt_s
-        angle = (self.position - p.gravity_zero) * ax12.RAD_PER_UNIT
-        gravity = (p.gravity_load + (p.payload_load if self.holding_payload else 0.0)) * math.cos(
-            angle
-        )
-        speed_units = self.velocity / POS_UNITS_PER_SPEED_UNIT
+        self.velocity = velocity
+        accel = (velocity - v_prev) / dt_s
+        angle = (new - p.gravity_zero) * _RAD_PER_UNIT
+        gravity = (p.gravity_load + (p.payload_load if self.holding_payload else 0.0)) * _cos(angle)
+        speed_units = velocity / POS_UNITS_PER_SPEED_UNIT
         load = gravity + p.friction_load * speed_units / 100.0 + 0.01 * accel + self.extra_load
-        self.load = max(-1023.0, min(1023.0, load)) if self.torque_enabled else 0.0
-        frac = abs(self.load) / 1023.0
+        if self.torque_enabled:
+            load = load if load < 1023.0 else 1023.0
+            load = load if load > -1023.0 else -1023.0
+        else:
+            load = 0.0
+        self.load = load
+        frac = abs(load) / 1023.0
         heat = p.heat_c_per_s * frac * frac + 0.002 * abs(speed_units) / 100.0
         self.temperature_c += dt_s * (heat - p.cool_per_s * (self.temperature_c - ambient_c))
 
@@ -124,11 +149,12 @@ class SimServo:
         p = self.params
         take = self.noise.take
         pos = round(self.position + p.position_noise * take())
-        pos = min(max(pos, 0), 1023)
-        speed = ax12.encode_signed(
-            round(self.velocity / POS_UNITS_PER_SPEED_UNIT + p.speed_noise * take())
-        )
-        load = ax12.encode_signed(round(self.load + p.load_noise * take()))
-        volt = int(round(self.voltage_v * 10.0))
-        temp = int(round(self.temperature_c))
-        return pos, speed, load, volt, temp, int(self.moving)
+        pos = 0 if pos < 0 else (1023 if pos > 1023 else pos)
+        # ax12.encode_signed, inline: magnitude capped at 1023, bit 10 set when negative
+        speed = round(self.velocity / POS_UNITS_PER_SPEED_UNIT + p.speed_noise * take())
+        speed = min(speed, 1023) if speed >= 0 else min(-speed, 1023) | _DIRECTION_BIT
+        load = round(self.load + p.load_noise * take())
+        load = min(load, 1023) if load >= 0 else min(-load, 1023) | _DIRECTION_BIT
+        volt = round(self.voltage_v * 10.0)
+        temp = round(self.temperature_c)
+        return pos, speed, load, volt, temp, 1 if abs(self.velocity) > 6.0 else 0

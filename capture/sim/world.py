@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ...schemas.catalogue import JOINT_LIMITS, JOINTS
+from .. import ax12
 from ..control import ControlConfig
 from ..devices import DisplayState, EmgBlock, ServoReading
 from ..emg import CHANNELS
@@ -74,6 +75,7 @@ class SimWorld:
             for i, p in enumerate(servo_params())
         ]
         self.emg = EmgSynth(config.emg, len(CHANNELS), r_emg)
+        self._motion_artefact = config.emg.motion_artefact_v_per_rad_s > 0.0
         full_mav = config.emg.full_activation_rms_v * np.sqrt(2.0 / np.pi)
         self.user = SimUser(config.user, control, full_mav, self.task, r_user, trial=trial)
         self.display = DisplayState()
@@ -90,7 +92,10 @@ class SimWorld:
         act = self.user.act(
             self.t_s, self.positions(), self.display.selected, self.display.in_force
         )
-        return self.emg.block(act, n_samples)
+        speed = 0.0
+        if self._motion_artefact:
+            speed = sum(abs(s.velocity) for s in self.servos) * ax12.RAD_PER_UNIT
+        return self.emg.block(act, n_samples, speed)
 
     def advance(self, dt_s: float) -> None:
         """Move the world on by one step after the servos have been commanded."""
@@ -121,6 +126,9 @@ class SimWorld:
         return self.user.finished
 
 
+_new_tuple = tuple.__new__  # builds a ServoReading without the named tuple's keyword path
+
+
 class SimServoBus:
     """The servo bus of the simulated rig, reading and writing the simulated registers."""
 
@@ -137,19 +145,8 @@ class SimServoBus:
         out = []
         for sid, s in zip(self.ids, self.world.servos, strict=True):
             pos, speed, load, volt, temp, moving = s.read_state()
-            out.append(
-                ServoReading(
-                    sid,
-                    pos,
-                    speed,
-                    load,
-                    volt,
-                    temp,
-                    bool(moving),
-                    s.goal_position,
-                    s.moving_speed,
-                )
-            )
+            reading = (sid, pos, speed, load, volt, temp, moving == 1, s.goal_position)
+            out.append(_new_tuple(ServoReading, (*reading, s.moving_speed, 0, 0, True)))
         return out
 
     def command(self, goals: list[int], speeds: list[int]) -> None:
