@@ -1,9 +1,11 @@
 """`dynswitch recover`: rebuild a valid, indexed MCAP from a truncated or damaged one.
 
-Everything the scanner can still read is kept: schemas, channels, metadata and every message
-of every whole chunk with a good CRC. Damaged chunks and the unreadable tail are left out and
-reported. The output is written to a temporary file and renamed, so a failed recovery leaves
-nothing half-written.
+Everything the scanner can still read and validate is kept: schemas, channels, metadata and
+every message of every whole chunk with a good CRC. Damaged chunks, the unreadable tail, and
+records that cannot be validated (a message outside any chunk in a file of ours, a message
+stamped after 2^63 ns) are left out and reported with the log times they cover; "the source
+was whole" is said only of a file the scanner proved whole. The output is written to a
+temporary file and renamed, so a failed recovery leaves nothing half-written.
 """
 
 from __future__ import annotations
@@ -19,6 +21,16 @@ from ..schemas import topics
 from ..schemas.errors import ReadError, RecordingError
 from .scan import scan
 
+FLUSH_NS = 1_000_000_000
+"""The recovered file closes a chunk every second of log time, as the recorder does."""
+
+
+def next_chunk_boundary(boundary_ns: int, log_time_ns: int, interval_ns: int = FLUSH_NS) -> int:
+    """The first ``boundary_ns + k * interval_ns`` (k >= 1) after ``log_time_ns``, in one step:
+    a jump of log time (a message at 0 ns before the rig's epoch, say) costs no loop."""
+    k = (log_time_ns - boundary_ns) // interval_ns + 1
+    return boundary_ns + max(k, 1) * interval_ns
+
 
 @dataclass
 class RecoverReport:
@@ -33,8 +45,9 @@ class RecoverReport:
     bytes_unread: int = 0  # after the point where reading stopped
     first_ns: int | None = None
     last_ns: int | None = None
-    was_complete: bool = False
+    was_complete: bool = False  # proven whole by every check of the scanner
     problems: list[str] = field(default_factory=list)
+    lost_ns: list[tuple[int | None, int | None]] = field(default_factory=list)  # log times
 
     @property
     def kept_s(self) -> float:
@@ -59,6 +72,7 @@ def recover(src: str | Path, dst: str | Path, force: bool = False) -> RecoverRep
     rep.bytes_skipped = res.skipped_bytes
     rep.bytes_unread = res.size - res.truncated_at if res.truncated_at is not None else 0
     rep.problems = list(res.problems)
+    rep.lost_ns = list(res.lost_ns)
     msgs = sorted(res.messages, key=lambda m: (m.log_time, m.channel_id, m.sequence))
     dst.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=dst.parent, prefix=f".{dst.name}.", suffix=".tmp")
@@ -86,11 +100,10 @@ def recover(src: str | Path, dst: str | Path, force: bool = False) -> RecoverRep
                 if cid is None:
                     continue
                 if next_flush is None:
-                    next_flush = m.log_time + 1_000_000_000
+                    next_flush = m.log_time + FLUSH_NS
                 elif m.log_time >= next_flush:
                     w.flush()
-                    while next_flush <= m.log_time:
-                        next_flush += 1_000_000_000
+                    next_flush = next_chunk_boundary(next_flush, m.log_time)
                 w.add_message(cid, m.log_time, m.data, m.publish_time, m.sequence)
                 topic = res.channels[m.channel_id].topic
                 rep.messages[topic] = rep.messages.get(topic, 0) + 1
