@@ -7,8 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from ..schemas import emg_pb2, topics
-from .recording import validate
+from ..schemas import topics
+from .recording import parse_messages, validate
 from .scan import scan
 
 
@@ -53,9 +53,8 @@ def describe(path: str | Path) -> dict[str, Any]:
     cid = by_topic.get(topics.EMG)
     if cid is not None:
         expected = None
-        block = emg_pb2.EmgBlock()
-        for m in sorted((m for m in res.messages if m.channel_id == cid), key=lambda m: m.log_time):
-            block.ParseFromString(m.data)
+        msgs = sorted((m for m in res.messages if m.channel_id == cid), key=lambda m: m.log_time)
+        for block in parse_messages(res.path, topics.EMG, msgs):
             if emg_rate is None:
                 emg_rate = block.sample_rate_hz
                 emg_channels = list(block.channel_names)

@@ -23,8 +23,34 @@ _JOINT_FROM_ENUM = np.array([-1, 0, 1, 2, 3])
 
 
 def joint_index(value: int) -> int:
-    """A ``dynswitch.v1.Joint`` enum value -> joint index (0-3), -1 for none or unknown."""
-    return int(_JOINT_FROM_ENUM[min(max(value, 0), 4)])
+    """A ``dynswitch.v1.Joint`` enum value -> joint index (0-3), -1 for none or unknown
+    (protobuf keeps enum values it does not know: a value outside 0-4 is no joint)."""
+    return int(_JOINT_FROM_ENUM[value]) if 0 <= value <= 4 else -1
+
+
+def known_joint(value: int) -> bool:
+    """True when ``value`` is a ``dynswitch.v1.Joint`` this version knows (0-4)."""
+    return 0 <= value <= 4
+
+
+def event_kind(value: int) -> str:
+    """A ``TaskEventKind`` enum value -> its short name (``"trial_start"``), or
+    ``"unknown_<value>"`` for a value this version does not know."""
+    from ..schemas import events_pb2
+
+    try:
+        name = events_pb2.TaskEventKind.Name(value)
+    except ValueError:
+        return f"unknown_{value}"
+    return name.removeprefix("TASK_EVENT_KIND_").lower()
+
+
+def _unknown_enums(topic: str, field_name: str, n: int, values: set[int]) -> str:
+    shown = ", ".join(str(v) for v in sorted(values)[:5])
+    return (
+        f"{n} {topic} messages hold a {field_name} this dynswitch does not know ({shown}); "
+        "they are read as none"
+    )
 
 
 def joint_order(values: Any) -> list[int]:
@@ -225,10 +251,16 @@ def load(path: str | Path, required: tuple[str, ...] = REQUIRED_TOPICS) -> Trial
     vel = np.zeros((T, 4))
     late = np.zeros(T, dtype=np.int64)
     over = np.zeros(T, dtype=np.int64)
+    bad_joint: set[int] = set()
+    n_bad_joint = 0
     for i, k in enumerate(idx):
         if k < 0:
             continue
         c = ctl[k]
+        if not known_joint(c.selected_joint) or not all(map(known_joint, c.switching_order)):
+            named = (c.selected_joint, *c.switching_order)
+            bad_joint.update(j for j in named if not known_joint(j))
+            n_bad_joint += 1
         selected[i] = joint_index(c.selected_joint)
         order[i] = joint_order(c.switching_order)
         presses[i] = c.switch_presses
@@ -238,6 +270,10 @@ def load(path: str | Path, required: tuple[str, ...] = REQUIRED_TOPICS) -> Trial
         over[i] = c.timing.overruns
     if np.any(idx < 0):
         warnings.append(f"{int(np.sum(idx < 0))} steps have no {topics.CONTROL} message")
+    if n_bad_joint:
+        warnings.append(_unknown_enums(topics.CONTROL, "joint", n_bad_joint, bad_joint))
+    if np.any(selected < 0):
+        # a step without a known selected joint keeps the one in force before it
         _fill_forward(selected)
 
     trial = Trial(
@@ -291,11 +327,16 @@ def load(path: str | Path, required: tuple[str, ...] = REQUIRED_TOPICS) -> Trial
             )
 
     t_ev, evs = decoded(topics.EVENTS)
-    from ..schemas import events_pb2
-
+    bad_kinds = {e.kind for e in evs if event_kind(e.kind).startswith("unknown_")}
     for t, e in zip(t_ev, evs, strict=True):
-        kind = events_pb2.TaskEventKind.Name(e.kind).removeprefix("TASK_EVENT_KIND_").lower()
-        trial.events.append((int(t), int(e.step), kind, int(e.ball), e.text))
+        trial.events.append((int(t), int(e.step), event_kind(e.kind), int(e.ball), e.text))
+    if bad_kinds:
+        n = sum(1 for e in evs if e.kind in bad_kinds)
+        shown = ", ".join(str(v) for v in sorted(bad_kinds)[:5])
+        warnings.append(
+            f"{n} {topics.EVENTS} messages hold an event kind this dynswitch does not know "
+            f"({shown}); they are kept as unknown_<value>"
+        )
 
     t_pr, prs = decoded(topics.PREDICTIONS)
     if prs:
@@ -357,6 +398,16 @@ def load_predictions(path: str | Path) -> PredictionTrack:
         return (v.shoulder, v.elbow, v.wrist, v.hand)
 
     order = np.array([joint_order(r.switching_order) for r in rows], dtype=np.int64).reshape(n, 4)
+    warnings = list(res.problems)
+    if res.damaged:
+        warnings.append("the file is damaged; `dynswitch recover` rebuilds a clean copy")
+    bad = [r for r in rows if not all(map(known_joint, (r.selected_joint, *r.switching_order)))]
+    if bad:
+        values = {j for r in bad for j in (r.selected_joint, *r.switching_order)}
+        unknown = {j for j in values if not known_joint(j)}
+        warnings.append(_unknown_enums(topics.PREDICTIONS, "joint", len(bad), unknown))
+    for w in warnings:
+        log.warning("%s: %s", res.path.name, w)
     return PredictionTrack(
         path=res.path,
         metadata=res.metadata,
@@ -367,5 +418,5 @@ def load_predictions(path: str | Path) -> PredictionTrack:
         order=order,
         selected=np.array([joint_index(r.selected_joint) for r in rows], dtype=np.int64),
         pass_number=np.array([getattr(r, "pass") for r in rows], dtype=np.int64),
-        warnings=list(res.problems),
+        warnings=warnings,
     )
