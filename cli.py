@@ -464,19 +464,30 @@ def record(
         )
 
 
+EXIT_DAMAGED = 2
+"""`dynswitch info`'s exit status for files read but damaged (1 stays for refused input)."""
+
+
 @main.command()
 @click.argument("files", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON list for scripts.")
 def info(files: tuple[Path, ...], as_json: bool) -> None:
-    """Describe recordings: duration, steps, topics, EMG samples and gaps, metadata."""
+    """Describe recordings: duration, steps, topics, EMG samples and gaps, metadata.
+
+    Exit status: 0 when every file was read and proven whole, 2 when every file was read
+    but at least one is damaged (marked DAMAGED, its problems listed; `dynswitch recover`
+    rebuilds it), 1 when a file is refused (not a recording, unreadable).
+    """
     from .replay.info import describe
 
     out = [describe(f) for f in files]
     if as_json:
         click.echo(json.dumps(out, indent=2, sort_keys=True))
-        return
-    for d in out:
-        click.echo(_format_info(d))
+    else:
+        for d in out:
+            click.echo(_format_info(d))
+    if any(d["damaged"] for d in out):
+        sys.exit(EXIT_DAMAGED)
 
 
 def _learner_config(path: Path | None, trace_decay: str | None = None) -> Any:
