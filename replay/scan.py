@@ -49,14 +49,18 @@ second of rig time)."""
 
 TOTAL_RATIO = 6
 TOTAL_SLACK = 32 << 20
+MAX_CONTENT_BYTES = 256 << 20
+"""Our recordings expand about 2.4x as a whole; no reader takes more than this in all (a
+recording of about 100 MB, 45 minutes of rig time, which the loader could not hold anyway)."""
 MESSAGE_BYTES = 64
-"""A recording's file holds about 190 bytes per message; fewer than this is implausible."""
-MESSAGE_SLACK = 1 << 16
+"""A recording's file holds about 190 bytes per message, a predictions file about 90; fewer
+than this is implausible."""
+MESSAGE_SLACK = 4096
 
 
 def max_content_bytes(size: int) -> int:
     """Most uncompressed chunk bytes a plausible recording of ``size`` bytes holds."""
-    return TOTAL_RATIO * size + TOTAL_SLACK
+    return min(TOTAL_RATIO * size + TOTAL_SLACK, MAX_CONTENT_BYTES)
 
 
 def max_messages(size: int) -> int:
@@ -384,7 +388,8 @@ class _Walker:
             raise ReadError(
                 f"{res.path}: refused: its chunks expand beyond "
                 f"{max_content_bytes(res.size):,} bytes, more than a recording of "
-                f"{res.size:,} bytes could hold"
+                f"{res.size:,} bytes could hold (at most {TOTAL_RATIO}x its size + 32 MiB, "
+                f"{MAX_CONTENT_BYTES >> 20} MiB in all)"
             ) from None
         self.content += len(raw)
         probe = ScanResult(path=res.path, size=res.size)

@@ -460,6 +460,15 @@ def test_devices_fifos_and_sockets_are_refused_without_blocking(tmp_path):
 BOMB_SCRIPT = """
 import json, resource, sys, time
 resource.setrlimit(resource.RLIMIT_AS, (4 << 30, 4 << 30))
+def peak_mb():
+    # VmHWM is this process's own peak (ru_maxrss would count the parent's at fork)
+    try:
+        for line in open("/proc/self/status"):
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 from dynswitch.replay.info import describe
 from dynswitch.replay.recording import load, load_predictions
 from dynswitch.replay.recover import recover
@@ -480,7 +489,7 @@ for path in sys.argv[2:]:
         except BaseException as e:
             kind = "traceback " + type(e).__name__
         out[path + " " + name] = [kind, time.monotonic() - t]
-out["maxrss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+out["maxrss_mb"] = peak_mb()
 print(json.dumps(out))
 """
 
@@ -556,6 +565,15 @@ import numpy as np
 import zstandard
 T0 = 1_600_000_000_000_000_000
 resource.setrlimit(resource.RLIMIT_AS, (4 << 30, 4 << 30))
+def peak_mb():
+    # VmHWM is this process's own peak (ru_maxrss would count the parent's at fork)
+    try:
+        for line in open("/proc/self/status"):
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 from dynswitch.replay.info import describe
 from dynswitch.replay.recording import load, load_predictions
 from dynswitch.replay.recover import recover
@@ -620,7 +638,7 @@ while time.monotonic() < deadline:
             tracebacks.append([n, name, type(e).__name__ + ": " + str(e)[:200]])
         slowest = max(slowest, time.monotonic() - t)
     n += 1
-rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+rss = peak_mb()
 print(json.dumps({"inputs": n, "tracebacks": tracebacks, "slowest_s": slowest, "maxrss_mb": rss}))
 """
 
