@@ -261,9 +261,13 @@ class _Walker:
         self._close_chunk()
         if self.data_end_at is not None and self.data_crc:
             if zlib.crc32(self.view[: self.data_end_at]) != self.data_crc:
+                # schemas and channels are checked again by the summary's copies; metadata
+                # has no copy, so what it says cannot be trusted
+                names = ", ".join(sorted(res.metadata)) or "none"
                 res.problems.append(
-                    "the data section fails the CRC in its DataEnd record (damage outside the "
-                    "chunks, which passed their own CRCs, or a damaged DataEnd)"
+                    "the data section fails the CRC in its DataEnd record; the metadata "
+                    f"records ({names}) cannot be verified"
+                    + (", and the chunks passed their own CRCs" if not res.bad_chunks else "")
                 )
         if footer is None:
             if res.truncated_at is None:

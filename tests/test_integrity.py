@@ -256,6 +256,21 @@ def test_a_chunk_with_a_record_that_is_not_a_message_is_damage(tmp_path):
     assert any("opcode 0x00 inside a chunk" in q for q in res.problems)
 
 
+def test_changed_metadata_is_damage_and_said_to_be_unverified(small, tmp_path):
+    """Metadata has no copy in the summary: a changed value is damage, and the readers say
+    that the metadata they return cannot be trusted."""
+    buf = bytearray(small.read_bytes())
+    pos, _, end = next(r for r in byteflip.scan_layout(bytes(buf)) if r[1] == 0x0C)
+    buf[end - 1] ^= 0x01  # the last character of the last value
+    p = tmp_path / "meta.mcap"
+    p.write_bytes(bytes(buf))
+    d = describe(p)
+    assert d["damaged"] and d["metadata"] != describe(small)["metadata"]
+    assert any("metadata records (dynswitch) cannot be verified" in q for q in d["problems"])
+    rep = recover(p, tmp_path / "fixed.mcap")
+    assert not rep.was_complete and any("cannot be verified" in q for q in rep.problems)
+
+
 def test_a_whole_file_is_proven_whole(small):
     res = scan(small)
     assert not res.damaged and res.problems == [] and res.complete
