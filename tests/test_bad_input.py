@@ -305,4 +305,4 @@ def test_resync_skips_bytes_that_only_look_like_a_chunk():
         body = struct.pack("<QQQI", 0, 1, 16, 0) + struct.pack("<I", len(name)) + name
         body += struct.pack("<Q", len(data)) + data
         buf = b"\x89MCAP0\r\n" + b"\x06" + struct.pack("<Q", len(body)) + body + b"\0" * 32
-        assert _next_chunk(buf, 0) is None
+        assert _next_chunk(buf, 0, len(buf)) is None
