@@ -61,7 +61,7 @@ class BoxAndBlocks:
         balls = []
         for i in range(n_balls):
             # where a ball lies sets the wrist angle the gripper needs to take it
-            wrist = rng.uniform(WRIST_FLEXED - 60, WRIST_NEUTRAL + 80)
+            wrist = rng.uniform(WRIST_FLEXED - 80, WRIST_NEUTRAL + 100)
             balls.append(Ball(i + 1, SHOULDER_LEFT + rng.uniform(-18, 18), wrist))
         self.state = TaskState(balls=balls)
         self.grasp_quality = 1.0

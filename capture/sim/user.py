@@ -47,7 +47,7 @@ class UserConfig:
     """
 
     # switching: the time from the end of a movement to the start of the next, by presses
-    switch_time_s: tuple[float, float, float] = (0.85, 1.50, 2.00)  # for 1, 2, 3 presses
+    switch_time_s: tuple[float, float, float] = (0.85, 1.54, 2.05)  # for 1, 2, 3 presses
     switch_time_jitter: float = 0.12  # lognormal sigma of each switching period (x variability)
     pre_press_s: float = 0.40  # least time from the end of a movement to the first press
     post_press_s: float = 0.30  # from the end of the last press to the start of the movement
@@ -56,14 +56,14 @@ class UserConfig:
     press_activation: float = 0.55  # switch channel activation of a press, of full
     weak_press_chance: float = 0.03  # per press: too weak for the detector (x variability)
     # moving a joint
-    max_speed: tuple[float, float, float, float] = (160.0, 135.0, 110.0, 150.0)  # S, E, W, H
+    max_speed: tuple[float, float, float, float] = (176.0, 148.0, 121.0, 165.0)  # S, E, W, H
     speed_sigma: float = 0.2  # lognormal sigma of each movement's speed (x variability)
     approach_gain_per_s: float = 3.5  # slows the arm near the target (1/s)
     tolerance: tuple[float, float, float, float] = (10.0, 10.0, 10.0, 8.0)  # units, S, E, W, H
     aim_sd: tuple[float, float, float, float] = (11.0, 8.0, 6.0, 3.0)  # units (x variability)
     give_up_s: float = 5.0  # a movement that has not arrived by then ends anyway
     # the plan of a ball, and its variety (each chance x variability)
-    wrist_first_chance: float = 0.08  # per ball: wrist before elbow on the approach
+    wrist_first_chance: float = 0.04  # per ball: wrist before elbow on the approach
     overshoot_chance: float = 0.10  # per ball: the shoulder passes the ball, noticed late
     overshoot_units: tuple[float, float] = (32.0, 60.0)  # how far past the ball (uniform)
     regrasp_chance: float = 0.12  # per grasp of typical quality (poorer: more): re-taken

@@ -77,6 +77,7 @@ class SimWorld:
         self.emg = EmgSynth(config.emg, len(CHANNELS), r_emg)
         self._motion_artefact = config.emg.motion_artefact_v_per_rad_s > 0.0
         full_mav = config.emg.full_activation_rms_v * np.sqrt(2.0 / np.pi)
+        self._full_mav = full_mav
         self.user = SimUser(config.user, control, full_mav, self.task, r_user, trial=trial)
         self.display = DisplayState()
         self.t_s = 0.0
@@ -92,6 +93,15 @@ class SimWorld:
         act = self.user.act(
             self.t_s, self.positions(), self.display.selected, self.display.in_force
         )
+        # the user's fatigue reaches the muscles: the spectrum falls (from the next noise
+        # segment) and the amplitude per unit of drive rises, which the user, watching the
+        # arm, makes up for with less drive (so the controller sees the MAV it always did)
+        fatigue = round(self.user.fatigue, 2)
+        if fatigue != self.emg.fatigue:
+            self.emg.fatigue = fatigue
+            self.user.full_mav = self._full_mav * (
+                1.0 + self.config.emg.fatigue_amplitude_rise * self.emg.fatigue
+            )
         speed = 0.0
         if self._motion_artefact:
             speed = sum(abs(s.velocity) for s in self.servos) * ax12.RAD_PER_UNIT
