@@ -7,26 +7,41 @@ channels are registered up front in a fixed order.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
+import math
 import os
+import secrets
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+from ..outputs import os_error
 from ..schemas import topics
 from ..schemas.errors import RecordingError
 from ..schemas.registry import file_descriptor_set
 from .mcap_writer import ChunkWriter
+
+LOG_TIME_MAX_NS = 2**63
+"""Log times are unsigned 64-bit in MCAP; ours are nanoseconds in [0, 2^63)."""
 
 
 class Recorder:
     """Writes dynswitch topics to one MCAP file.
 
     ``metadata`` maps record names to string dictionaries (MCAP metadata records). The file is
-    refused when it exists, unless ``force``. Chunks close every ``flush_interval_s`` of log
+    refused when it exists, unless ``force``, and always while another recorder is writing
+    it: the file is made under a temporary name, locked (``flock``) and then linked into
+    place, so it appears already locked and two recorders cannot both believe they own it.
+    The lock is held until :meth:`finish`. Chunks close every ``flush_interval_s`` of log
     time and go to the OS at once; an fsync follows whenever ``fsync_interval_s`` of wall time
     has passed since the last (0: at every flush), so a crash or a power cut loses at most
-    about a second.
+    about a second. ``fsyncs`` counts them.
+
+    An ``OSError`` while writing (a full disk) closes the file as far as it was written and
+    raises :class:`RecordingError` (kept in ``failed``; later messages are dropped); what
+    reached the disk can be rebuilt with ``recover``.
     """
 
     def __init__(
@@ -39,42 +54,53 @@ class Recorder:
         fsync_interval_s: float = 1.0,
         observer: Callable[[str, bytes, int], None] | None = None,
     ) -> None:
+        for name, v in (("flush", flush_interval_s), ("fsync", fsync_interval_s)):
+            if not (math.isfinite(v) and v >= 0):
+                raise RecordingError(f"the {name} interval must be a finite number of seconds >= 0")
         self.path = Path(path)
-        if self.path.exists() and not force:
-            raise RecordingError(f"{self.path} exists; use --force to overwrite it")
-        if self.path.is_dir():
-            raise RecordingError(f"{self.path} is a directory")
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
-        except OSError as e:
-            raise RecordingError(f"cannot write {self.path}: {e.strerror}") from None
+        self.finished = False
+        self.messages = 0
+        self.fsyncs = 0
+        self.failed: RecordingError | None = None
+        self._file = os.fdopen(_create_locked(self.path, force), "wb")
         self._writer = ChunkWriter(self._file)
-        self._writer.start(profile=topics.PROFILE, library=_library())
         self._channels: dict[str, int] = {}
         self._seq: dict[str, int] = {}
-        for topic in topic_names:
-            cls = topics.MESSAGE_TYPES[topic]
-            schema_id = self._writer.register_schema(
-                name=cls.DESCRIPTOR.full_name,
-                encoding="protobuf",
-                data=file_descriptor_set(cls),
-            )
-            self._channels[topic] = self._writer.register_channel(
-                topic=topic, message_encoding="protobuf", schema_id=schema_id
-            )
-            self._seq[topic] = 0
-        for name in sorted(metadata):
-            self._writer.add_metadata(name, {k: str(v) for k, v in metadata[name].items()})
+        with self._writing():
+            self._writer.start(profile=topics.PROFILE, library=_library())
+            for topic in topic_names:
+                cls = topics.MESSAGE_TYPES[topic]
+                schema_id = self._writer.register_schema(
+                    name=cls.DESCRIPTOR.full_name,
+                    encoding="protobuf",
+                    data=file_descriptor_set(cls),
+                )
+                self._channels[topic] = self._writer.register_channel(
+                    topic=topic, message_encoding="protobuf", schema_id=schema_id
+                )
+                self._seq[topic] = 0
+            for name in sorted(metadata):
+                self._writer.add_metadata(name, {k: str(v) for k, v in metadata[name].items()})
         self._flush_ns = int(flush_interval_s * 1e9)
         self._next_flush_ns: int | None = None
         # chunks are flushed on the rig's clock; fsync on the wall clock, at least this often
         self._fsync_ns = int(fsync_interval_s * 1e9)
         self._last_fsync = time.monotonic_ns()
-        self.messages = 0
-        self.finished = False
         # sees every message written, (topic, data, log_time_ns): a live rerun view
         self.observer = observer
+
+    @contextlib.contextmanager
+    def _writing(self) -> Iterator[None]:
+        """Turn an OSError of the file into one line; the file is closed where it stands."""
+        try:
+            yield
+        except OSError as e:
+            self._close_quietly()
+            self.failed = RecordingError(
+                f"cannot write {self.path}: {e.strerror or e}; what was written can be "
+                f"rebuilt with `dynswitch recover {self.path} FIXED.mcap`"
+            )
+            raise self.failed from None
 
     def write(self, topic: str, message: Any, log_time_ns: int, publish_time_ns: int) -> None:
         """Append one protobuf message (see :meth:`write_bytes`)."""
@@ -82,13 +108,24 @@ class Recorder:
 
     def write_bytes(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
         """Append one serialized message; closes the chunk when ``flush_interval_s`` of log
-        time has passed since the chunk began."""
+        time has passed since the chunk began. Times are ns in [0, 2^63)."""
+        if self.failed is not None:
+            return  # the file is closed and its error on the way up (the loop's last words)
+        if self.finished:
+            raise RecordingError(f"{self.path} is closed; nothing more can be written to it")
+        for t in (log_time_ns, publish_time_ns):
+            if not 0 <= t < LOG_TIME_MAX_NS:
+                raise RecordingError(f"{self.path}: log time {t} ns is outside [0, 2^63)")
         if self._next_flush_ns is None:
             self._next_flush_ns = log_time_ns + self._flush_ns
         elif log_time_ns >= self._next_flush_ns:
             self.flush()
-            while self._next_flush_ns <= log_time_ns:
-                self._next_flush_ns += self._flush_ns
+            # the next boundary on the grid of flush intervals, past this message
+            if self._flush_ns > 0:
+                behind = (log_time_ns - self._next_flush_ns) // self._flush_ns + 1
+                self._next_flush_ns += behind * self._flush_ns
+            else:
+                self._next_flush_ns = log_time_ns
         seq = self._seq[topic]
         self._seq[topic] = seq + 1
         self._writer.add_message(
@@ -104,37 +141,113 @@ class Recorder:
 
     def flush(self) -> None:
         """Finish the chunk in progress and hand it to the OS (and the disk, with fsync)."""
-        self._writer.flush()
-        self._file.flush()
-        now = time.monotonic_ns()
-        if now - self._last_fsync >= self._fsync_ns:
-            os.fsync(self._file.fileno())
-            self._last_fsync = now
+        with self._writing():
+            self._writer.flush()
+            self._file.flush()
+            now = time.monotonic_ns()
+            if now - self._last_fsync >= self._fsync_ns:
+                os.fsync(self._file.fileno())
+                self.fsyncs += 1
+                self._last_fsync = now
 
     def finish(self) -> None:
-        """Write the summary and indexes and close the file."""
+        """Write the summary and indexes and close the file (and its lock)."""
         if self.finished:
             return
-        self._writer.finish()
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._file.close()
+        with self._writing():
+            self._writer.finish()
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            self.fsyncs += 1
+            self._file.close()
         self.finished = True
 
     def abort(self) -> None:
-        """Close without a summary (the file stays readable up to its last chunk)."""
+        """Close without a summary (the file stays readable up to its last chunk). Never
+        raises: it runs while another error is on its way to the user."""
         if not self.finished:
             try:
                 self._writer.flush()
-            finally:
-                self._file.close()
-                self.finished = True
+                self._file.flush()
+            except OSError:
+                pass
+            self._close_quietly()
+
+    def _close_quietly(self) -> None:
+        self.finished = True
+        # the buffered writer closes its descriptor even when its last write fails
+        with contextlib.suppress(OSError):
+            self._file.close()
 
     def __enter__(self) -> Recorder:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.finish()
+
+
+def _lock(fd: int) -> bool:
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return False
+    return True
+
+
+def _in_progress(path: Path) -> RecordingError:
+    return RecordingError(
+        f"{path} is being recorded by another process; it is not overwritten, --force or not"
+    )
+
+
+def _create_locked(path: Path, force: bool) -> int:
+    """A new file at ``path``, open for writing and locked (mode 0o666 less the umask).
+
+    Made under a temporary name and linked into place, so it appears at ``path`` already
+    locked; with ``force`` an existing file is replaced only if no recorder holds its lock.
+    """
+    if path.is_dir():
+        raise RecordingError(f"{path} is a directory")
+    if path.exists() and not force:
+        raise RecordingError(f"{path} exists; use --force to overwrite it")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise os_error(path, e) from None
+    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.partial")
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666)
+    except OSError as e:
+        raise os_error(path, e) from None
+    try:
+        _lock(fd)  # a file nobody else has seen: the lock is free
+        while True:
+            try:
+                os.link(tmp, path)
+                os.unlink(tmp)
+                return fd
+            except FileExistsError:
+                if not force:
+                    raise RecordingError(f"{path} exists; use --force to overwrite it") from None
+            try:
+                old = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+            except FileNotFoundError:
+                continue  # removed meanwhile: link again
+            try:
+                if not _lock(old):
+                    raise _in_progress(path)
+                os.replace(tmp, path)
+                return fd
+            finally:
+                os.close(old)
+    except OSError as e:
+        os.close(fd)
+        Path(tmp).unlink(missing_ok=True)
+        raise os_error(path, e) from None
+    except BaseException:
+        os.close(fd)
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def _library() -> str:

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from ..outputs import output_dir
 from ..schemas.catalogue import JOINT_LIMITS, JOINTS
 from ..schemas.errors import ConfigError, RecordingError
 from .ax12_bus import Ax12Bus, BusConfig
@@ -317,6 +318,7 @@ def record_trials(
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise RecordingError(f"{out} exists and is not a directory")
+    output_dir(out)
     paths = [trial_path(out, c.trial) for c in configs]
     if not force:
         existing = [p for p in paths if p.exists()]
@@ -324,7 +326,7 @@ def record_trials(
             raise RecordingError(f"{existing[0]} exists; use --force to overwrite")
     for c in configs:
         check_rig(c, rig)
-    out.mkdir(parents=True, exist_ok=True)
+    output_dir(out)
     results: list[tuple[str, LoopResult]] = []
     for c, p in zip(configs, paths, strict=True):
         if STOP.is_set():

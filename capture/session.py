@@ -10,6 +10,7 @@ from concurrent.futures import CancelledError, TimeoutError
 from pathlib import Path
 
 from .. import __version__
+from ..outputs import output_dir
 from ..schemas import topics
 from ..schemas.errors import RecordingError
 from .config import RecordConfig
@@ -68,7 +69,8 @@ def open_recorder(
     observer: Callable[[str, bytes, int], None] | None,
 ) -> Recorder:
     """The recorder of one trial: the rig topics (and the learner's, if one runs), flushed
-    and fsynced as ``config`` says."""
+    as ``config`` says and fsynced at every chunk at real time (a session with a person
+    cannot be repeated), else as ``config`` says. Every rig path opens its recorder here."""
     names = topics.RIG_TOPICS + ((topics.PREDICTIONS,) if with_predictions else ())
     return Recorder(
         path,
@@ -76,7 +78,7 @@ def open_recorder(
         topic_names=names,
         force=force,
         flush_interval_s=config.flush_interval_s,
-        fsync_interval_s=config.fsync_interval_s,
+        fsync_interval_s=0.0 if config.realtime else config.fsync_interval_s,
         observer=observer,
     )
 
@@ -150,6 +152,7 @@ def record_sim_trials(
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise RecordingError(f"{out} exists and is not a directory")
+    output_dir(out)
     paths = [trial_path(out, c.trial) for c in configs]
     if not force:
         existing = [p for p in paths if p.exists()]
@@ -158,7 +161,6 @@ def record_sim_trials(
                 f"{existing[0]} exists ({len(existing)} of {len(paths)} outputs do); "
                 "use --force to overwrite"
             )
-    out.mkdir(parents=True, exist_ok=True)
     work = [(c, str(p), force) for c, p in zip(configs, paths, strict=True)]
     results: list[tuple[str, LoopResult]] = []
     if jobs <= 1 or len(work) == 1 or observer is not None:
