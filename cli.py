@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import signal
 import sys
@@ -13,6 +14,7 @@ from typing import Any
 import click
 
 from . import __version__
+from .outputs import check_not_inputs, os_error, output_dir, replacing
 from .schemas.errors import DynswitchError
 
 
@@ -27,9 +29,30 @@ class _Group(click.Group):
             return super().invoke(ctx)
         except DynswitchError as e:
             raise click.ClickException(str(e)) from None
+        except OSError as e:
+            # a file the library did not expect to fail (the writers name their own)
+            where = f"{e.filename}: " if e.filename else ""
+            raise click.ClickException(f"{where}{e.strerror or e}") from None
         except KeyboardInterrupt:
             click.echo("interrupted", err=True)
             sys.exit(130)
+
+
+class _Finite(click.FloatRange):
+    """A float in a range that is also finite: NaN passes every comparison of a plain
+    FloatRange, and infinity is never a duration, a rate or a time into a recording."""
+
+    name = "finite float"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        rv = super().convert(value, param, ctx)
+        if not math.isfinite(rv):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        return rv
+
+
+_SEED = click.IntRange(0, 2**32 - 1)
+"""Seeds of the simulation: what numpy's SeedSequence takes, and what a file records."""
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
@@ -263,12 +286,14 @@ def _record_on_rig(
             order=order_t,
             realtime=realtime,
             switching=o["switching"],
+            fsync_interval_s=0.0 if realtime else 1.0,
         )
         for i in range(trials)
     ]
     learner = None
     save = o["state_out"] or out_dir / "learner.npz"
     if learn:
+        check_not_inputs([save], [o["state_in"]])
         if save.exists() and not force:
             raise click.ClickException(f"{save} exists; use --force to overwrite it")
         try:
@@ -292,11 +317,8 @@ def _record_on_rig(
     finally:
         status.close()
         if learner is not None and learner.n_steps:
-            try:
-                save.parent.mkdir(parents=True, exist_ok=True)
-                learner.save(save)
-            except OSError as e:
-                raise click.ClickException(f"cannot save the learner to {save}: {e}") from None
+            with replacing(save) as tmp:
+                learner.save(tmp)
     for path, res in done:
         line = (
             f"{path}: {res.steps} steps ({res.steps / 50:.1f} s), {res.balls} balls, "
@@ -343,7 +365,7 @@ def _record_on_rig(
 )
 @click.option(
     "--seed",
-    type=int,
+    type=_SEED,
     default=0,
     show_default=True,
     help="Seed of the simulated rig; the same seed gives byte-identical files.",
@@ -365,7 +387,7 @@ def _record_on_rig(
 @click.option(
     "--duration",
     "duration_s",
-    type=click.FloatRange(0.02, 86400.0),
+    type=_Finite(0.02, 86400.0),
     default=None,
     help="End each trial after this many seconds of rig time, even if balls remain.",
 )
@@ -408,6 +430,11 @@ def record(
     from .capture.session import STOP, record_sim_trials
 
     order_t = _order_option(order)
+    if first_trial + trials - 1 > 999:
+        raise click.BadParameter(
+            f"trials {first_trial} to {first_trial + trials - 1}: the last trial is at most 999",
+            param_hint="--first-trial/--trials",
+        )
     if _on_rig(rig, rig_opts):
         _record_on_rig(
             rig,
@@ -531,21 +558,21 @@ _decay_opt = click.option(
 )
 @click.option(
     "--rate",
-    type=click.FloatRange(min=0.001),
+    type=_Finite(min=0.001),
     default=None,
     help="Pace the replay at RATE x real time (default: as fast as possible).",
 )
 @click.option(
     "--start",
     "start_s",
-    type=click.FloatRange(min=0.0),
+    type=_Finite(min=0.0),
     default=None,
     help="Start this many seconds into each recording.",
 )
 @click.option(
     "--end",
     "end_s",
-    type=click.FloatRange(min=0.0),
+    type=_Finite(min=0.0),
     default=None,
     help="End this many seconds into each recording.",
 )
@@ -595,6 +622,7 @@ def replay(
 
     sources = recordings_in(list(files))
     cfg = _learner_config(learner_path, trace_decay)
+    check_not_inputs([out, state_out], [*sources, state_in, learner_path])
     if state_out is not None and state_out.exists() and not force:
         raise click.ClickException(f"{state_out} exists; use --force to overwrite it")
     try:
@@ -619,7 +647,8 @@ def replay(
                 on_step=None if live is None else live.on_step,
             )
         if state_out is not None:
-            horde.save(state_out)
+            with replacing(state_out) as tmp:
+                horde.save(tmp)
     except LearnError as e:
         raise click.ClickException(str(e)) from None
     click.echo(f"{out}: predictions for {len(sources)} recordings, pass {passes} of {passes}")
@@ -823,7 +852,7 @@ def evaluate(
     required=True,
     help="Directory for the recordings (OUT/data) and the report (OUT/report).",
 )
-@click.option("--seed", type=int, default=7, show_default=True, help="Seed of the simulation.")
+@click.option("--seed", type=_SEED, default=7, show_default=True, help="Seed of the simulation.")
 @click.option("--trials", type=click.IntRange(2, 100), default=10, show_default=True)
 @click.option(
     "--folds", type=click.IntRange(2, 100), default=None, help="Folds (default: one per trial)."
@@ -854,6 +883,10 @@ def reproduce(
     from .capture.config import RecordConfig
     from .capture.session import record_sim_trials
 
+    if folds is not None and folds > trials:
+        raise click.BadParameter(
+            f"{folds} folds of {trials} trials: at most one fold per trial", param_hint="--folds"
+        )
     t0 = time.perf_counter()
     data_dir, report_dir = out / "data", out / "report"
     check_outputs(report_dir, force)
@@ -902,7 +935,12 @@ def recover(src: Path, dst: Path, as_json: bool, force: bool) -> None:
 
     from .replay.recover import recover as do_recover
 
-    rep = do_recover(src, dst, force=force)
+    check_not_inputs([dst], [src])
+    output_dir(dst.parent)
+    try:
+        rep = do_recover(src, dst, force=force)
+    except OSError as e:
+        raise os_error(dst, e) from None
     if as_json:
         d = dataclasses.asdict(rep)
         d["kept_s"] = rep.kept_s
@@ -1016,7 +1054,7 @@ def rig() -> None:
 )
 @click.option(
     "--seconds",
-    type=click.FloatRange(0.1, 60.0),
+    type=_Finite(0.1, 60.0),
     default=3.0,
     show_default=True,
     help="How long to read the EMG.",

@@ -9,37 +9,39 @@ predictions file is given, ``predictions``. Each Parquet file's key-value metada
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import polars as pl
 
 from ..capture import ax12
-from ..replay.recording import Trial, load, load_predictions
+from ..outputs import check_not_inputs, output_dir, replacing
+from ..replay.recording import PredictionTrack, Trial, load, load_predictions
 from ..schemas import catalogue, topics
 from ..schemas.errors import RecordingError
+from .provenance import check_predictions_for
 
 TABLES = ("signals", "servos", "emg", "control", "events", "predictions")
 
 
 def _write(df: pl.DataFrame, path: Path, units: dict[str, str], source: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        df.write_parquet(
-            tmp, metadata={"units": json.dumps(units, sort_keys=True), "source": source}
-        )
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with replacing(path) as tmp:
+        try:
+            df.write_parquet(
+                tmp, metadata={"units": json.dumps(units, sort_keys=True), "source": source}
+            )
+        except pl.exceptions.PolarsError as e:
+            # polars reports a failed write (a full disk) as its own error, not an OSError
+            reason = str(e).splitlines()[0].rsplit("IO error: ", 1)[-1]
+            raise RecordingError(f"cannot write {path}: {reason}") from None
 
 
-def export_trial(trial: Trial, out_dir: Path, predictions: Path | None = None) -> list[Path]:
-    """Write the tables of one decoded recording into ``out_dir``; returns the paths."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+def export_trial(
+    trial: Trial, out_dir: Path, predictions: Path | PredictionTrack | None = None
+) -> list[Path]:
+    """Write the tables of one decoded recording into ``out_dir``; returns the paths.
+    ``predictions`` (a file or its decoded track) must have been made from this recording."""
+    output_dir(out_dir)
     src = trial.name
     written = []
     base = {"log_time_ns": trial.log_time_ns, "step": trial.step}
@@ -177,7 +179,12 @@ def export_trial(trial: Trial, out_dir: Path, predictions: Path | None = None) -
     written.append(p)
 
     if predictions is not None:
-        pr = load_predictions(predictions)
+        pr = (
+            predictions
+            if isinstance(predictions, PredictionTrack)
+            else load_predictions(predictions)
+        )
+        check_predictions_for(trial.path, pr)
         keep = np.isin(pr.log_time_ns, trial.log_time_ns)
         cols = {"log_time_ns": pr.log_time_ns[keep], "step": pr.step[keep]}
         for j, n in enumerate(catalogue.JOINTS):
@@ -203,15 +210,24 @@ def export_trial(trial: Trial, out_dir: Path, predictions: Path | None = None) -
 def export(
     files: list[Path], out_dir: Path, predictions: Path | None = None, force: bool = False
 ) -> dict[str, list[Path]]:
-    """Export every recording to ``out_dir/<name>/``; refuses to overwrite without force."""
+    """Export every recording to ``out_dir/<name>/``; refuses to overwrite without force,
+    to write over an input, and predictions made from another recording."""
     if out_dir.exists() and not out_dir.is_dir():
         raise RecordingError(f"{out_dir} exists and is not a directory")
+    tables = [out_dir / f.stem / f"{t}.parquet" for f in files for t in TABLES]
+    check_not_inputs(tables, [*files, predictions])
     for f in files:
         d = out_dir / f.stem
         if not force and any((d / f"{t}.parquet").exists() for t in TABLES):
             raise RecordingError(f"{d} holds exported tables; use --force to overwrite them")
+    track = None
+    if predictions is not None:
+        track = load_predictions(predictions)
+        for f in files:
+            check_predictions_for(f, track)
+    output_dir(out_dir)
     out: dict[str, list[Path]] = {}
     for f in files:
         trial = load(f, required=(topics.SIGNALS, topics.CONTROL))
-        out[f.name] = export_trial(trial, out_dir / f.stem, predictions)
+        out[f.name] = export_trial(trial, out_dir / f.stem, track)
     return out

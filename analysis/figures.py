@@ -41,7 +41,7 @@ def fig4(summary: dict, path: Path) -> None:
     ax.legend(frameon=False)
     ax.set_title("Fig. 4: next joint ranked at the end of each movement")
     fig.tight_layout()
-    fig.savefig(path, metadata={"Software": None})
+    fig.savefig(path, format="png", metadata={"Software": None})
     plt.close(fig)
 
 
@@ -83,7 +83,7 @@ def fig5(
     axes[-1].set_xlabel("time step (20 ms)")
     axes[0].set_title(title or "Fig. 5: predictions (lines) against joint activity (filled)")
     fig.tight_layout()
-    fig.savefig(path, metadata={"Software": None})
+    fig.savefig(path, format="png", metadata={"Software": None})
     plt.close(fig)
 
 
@@ -99,5 +99,5 @@ def fig7(error_by_pass: list[float], path: Path) -> None:
     ax.set_title("Fig. 7: prediction error by pass")
     ax.set_ylim(bottom=0)
     fig.tight_layout()
-    fig.savefig(path, metadata={"Software": None})
+    fig.savefig(path, format="png", metadata={"Software": None})
     plt.close(fig)

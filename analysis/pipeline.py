@@ -3,17 +3,21 @@
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from ..learn import LearnerConfig, switching_orders
+from ..outputs import check_not_inputs, output_dir, replacing, same_file
 from ..replay.recording import load
 from ..replay.scan import check_path
 from ..schemas.errors import ReadError
 from . import figures, report, views
 from .evaluate import EvalConfig, FoldResult, cross_validate, prepare, summarise
+
+log = logging.getLogger(__name__)
 
 
 def recordings_in(paths: list[Path]) -> list[Path]:
@@ -30,6 +34,25 @@ def recordings_in(paths: list[Path]) -> list[Path]:
     return out
 
 
+def _warn_twice(files: list[Path]) -> None:
+    """Warn about each recording given twice, as the same file or as a copy of its bytes."""
+    from .provenance import sha256
+
+    seen: dict[str, Path] = {}
+    for f in files:
+        key = sha256(f)
+        if key in seen:
+            same = "the same file" if same_file(f, seen[key]) else "the same bytes"
+            log.warning(
+                "%s and %s are %s: that trial is in the training folds of its own test",
+                seen[key],
+                f,
+                same,
+            )
+        else:
+            seen[key] = f
+
+
 def evaluate(
     paths: list[Path],
     out_dir: Path,
@@ -40,11 +63,17 @@ def evaluate(
     on_fold: Callable[[FoldResult], None] | None = None,
     on_stage: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    """Evaluate the recordings and write the report files into ``out_dir``."""
-    report.check_outputs(out_dir, force)
+    """Evaluate the recordings and write the report files into ``out_dir``.
+
+    A recording given twice (the same file, or the same bytes) is evaluated twice, with a
+    warning: it is then in the training folds of its own test."""
     files = recordings_in(paths)
+    check_not_inputs([out_dir / n for n in report.REPORT_FILES], files)
+    report.check_outputs(out_dir, force)
     if len(files) < 2:
         raise ReadError("cross-validation needs at least two recordings")
+    _warn_twice(files)
+    output_dir(out_dir)
     t0 = time.perf_counter()
     trials = [load(p) for p in files]
     warnings = [f"{t.name}: {w}" for t in trials for w in t.warnings]
@@ -86,8 +115,8 @@ def evaluate(
     }
     if on_stage:
         on_stage("figures")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    figures.fig4(rep["summary"], out_dir / "fig4.png")
+    with replacing(out_dir / "fig4.png") as tmp:
+        figures.fig4(rep["summary"], tmp)
     f0 = folds[0]
     i0 = f0.test[0]
     P = f0.predictions[0]
@@ -96,15 +125,17 @@ def evaluate(
     decisions = [(c.decision, int(orders[c.decision][0])) for c in d0.cases]
     # the window of Fig. 5: 30 s around the middle of the held-out trial
     start = max(0, P.shape[0] // 2 - 750)
-    figures.fig5(
-        d0.R,
-        P * (1.0 - learner.gamma),
-        decisions,
-        out_dir / "fig5.png",
-        start=start,
-        title=f"Fig. 5: held-out {files[i0].name} after {cfg.passes} passes",
-    )
-    figures.fig7(rep["error_by_pass"], out_dir / "fig7.png")
+    with replacing(out_dir / "fig5.png") as tmp:
+        figures.fig5(
+            d0.R,
+            P * (1.0 - learner.gamma),
+            decisions,
+            tmp,
+            start=start,
+            title=f"Fig. 5: held-out {files[i0].name} after {cfg.passes} passes",
+        )
+    with replacing(out_dir / "fig7.png") as tmp:
+        figures.fig7(rep["error_by_pass"], tmp)
     # the same held-out trial and predictions as a rerun recording, every signal beside them
     views.write_evaluation_view(
         trials[i0], P, learner.gamma, out_dir / "fig5.rrd", merge_steps=cfg.merge_steps

@@ -7,8 +7,9 @@ source step's log time; its metadata names the sources, their SHA-256 and the le
 
 from __future__ import annotations
 
-import hashlib
 import json
+import logging
+import os
 from collections.abc import Callable
 from pathlib import Path
 
@@ -18,18 +19,14 @@ from .. import __version__
 from ..capture import messages
 from ..capture.recorder import Recorder
 from ..learn import Horde, LearnerConfig, switching_orders
+from ..outputs import check_not_inputs, os_error, output_dir
 from ..replay.frames import Pacer, time_slice
 from ..replay.recording import Trial, load
 from ..schemas import topics
-from ..schemas.errors import RecordingError
+from ..schemas.errors import ConfigError, RecordingError
+from .provenance import sha256
 
-
-def sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+log = logging.getLogger(__name__)
 
 
 def replay_predictions(
@@ -51,14 +48,16 @@ def replay_predictions(
     learner is stepped frame by frame at that multiple of real time. Both give the same
     numbers. Returns the learner, for saving its state.
     """
-    resolved = {p.resolve() for p in sources}
-    if out.resolve() in resolved:
-        raise RecordingError(f"{out} is one of the recordings; it is never modified")
+    check_not_inputs([out], sources)
     if out.exists() and not force:
         raise RecordingError(f"{out} exists; use --force to overwrite it")
+    if out.is_dir():
+        raise RecordingError(f"{out} is a directory")
     if passes < 1:
         raise RecordingError("--passes must be at least 1")
+    output_dir(out.parent)
     trials = [load(p) for p in sources]
+    _check_window(trials, start_s, end_s)
     horde = initial if initial is not None else Horde(learner)
     gamma = horde.config.gamma
     meta = {
@@ -71,7 +70,12 @@ def replay_predictions(
         "sources": {
             "json": json.dumps(
                 [
-                    {"path": str(p), "name": p.name, "sha256": sha256(p), "steps": t.steps}
+                    {
+                        "path": os.path.abspath(p),
+                        "name": p.name,
+                        "sha256": sha256(p),
+                        "steps": t.steps,
+                    }
                     for p, t in zip(sources, trials, strict=True)
                 ],
                 sort_keys=True,
@@ -105,12 +109,34 @@ def replay_predictions(
                 if on_trial is not None:
                     on_trial(trial.name, p)
         rec.finish()
-        tmp.replace(out)
+        try:
+            os.replace(tmp, out)
+        except OSError as e:
+            raise os_error(out, e) from None
     except BaseException:
         rec.abort()
         tmp.unlink(missing_ok=True)
         raise
     return horde
+
+
+def _check_window(trials: list[Trial], start_s: float | None, end_s: float | None) -> None:
+    """Refuse a ``--start`` (s from each trial's first step) at or past a trial's end, and
+    warn about a trial of which ``start_s``..``end_s`` holds no step."""
+    for t in trials:
+        if start_s is not None and start_s >= t.duration_s:
+            raise ConfigError(
+                f"--start {start_s:g} s is at or beyond the end of {t.path} "
+                f"({t.duration_s:.2f} s long)"
+            )
+        rows = time_slice(t, start_s, end_s)
+        if rows.stop <= rows.start:
+            log.warning(
+                "%s: no steps between --start %s s and --end %s s; no predictions for it",
+                t.path,
+                "0" if start_s is None else f"{start_s:g}",
+                "its end" if end_s is None else f"{end_s:g}",
+            )
 
 
 def _write(rec: Recorder, trial: Trial, rows: slice, P: np.ndarray, gamma: float, p: int) -> None:

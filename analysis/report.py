@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import json
-import os
 import platform
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .. import __version__
+from .. import __version__, outputs
 from ..schemas.errors import RecordingError
 
 PAPER = {
@@ -49,16 +47,9 @@ def check_outputs(out_dir: Path, force: bool, names: tuple[str, ...] = REPORT_FI
 
 
 def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write ``data`` to ``path`` through a temporary file and a rename (readable as the
+    umask allows; see :mod:`dynswitch.outputs`)."""
+    outputs.write_atomic(path, data)
 
 
 def headline_table(report: dict[str, Any]) -> str:

@@ -36,7 +36,6 @@ built, so importing dynswitch stays light.
 from __future__ import annotations
 
 import logging
-import os
 import time
 import uuid
 from collections.abc import Callable
@@ -47,6 +46,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..capture.ax12 import DIRECTION_BIT
+from ..outputs import check_not_inputs, write_atomic
 from ..replay.recording import PredictionTrack, Trial, load, load_predictions
 from ..schemas import catalogue, topics
 from ..schemas.catalogue import JOINTS
@@ -618,10 +618,10 @@ def open_stream(sink: Sink, bp: rrb.Blueprint, hosted: bool) -> rr.RecordingStre
 
 
 def check_output(path: Path, force: bool) -> None:
-    if path.exists() and not force:
-        raise RecordingError(f"{path} exists; use --force to overwrite it")
     if path.is_dir():
         raise RecordingError(f"{path} is a directory")
+    if path.exists() and not force:
+        raise RecordingError(f"{path} exists; use --force to overwrite it")
 
 
 # --------------------------------------------------------------------------------------------
@@ -655,20 +655,12 @@ def align_predictions(trial: Trial, track: PredictionTrack) -> tuple[np.ndarray,
     """The rows of a predictions track that belong to ``trial``'s steps (by log time):
     normalised (T, 4) and order (T, 4); steps without a prediction are NaN and -1.
 
-    A predictions file from `dynswitch replay` names its sources by SHA-256; a recording that
-    is not among them is refused (trials of different sessions can share log times).
+    Predictions made from another recording (by content: see :mod:`.provenance`) are
+    refused, whether from `dynswitch replay` or recorded on another rig run.
     """
-    sources = track.metadata.get("sources", {}).get("json")
-    if sources and track.path.resolve() != trial.path.resolve():
-        import hashlib
-        import json
+    from .provenance import check_predictions_for
 
-        listed = json.loads(sources)
-        with open(trial.path, "rb") as f:
-            digest = hashlib.file_digest(f, "sha256").hexdigest()
-        if digest not in {s.get("sha256") for s in listed}:
-            names = ", ".join(s.get("name", "?") for s in listed)
-            raise ReadError(f"{track.path} holds predictions for {names}, not for {trial.name}")
+    check_predictions_for(trial.path, track)
     k = np.searchsorted(track.log_time_ns, trial.log_time_ns).clip(0, max(len(track.step) - 1, 0))
     hit = (
         track.log_time_ns[k] == trial.log_time_ns
@@ -709,8 +701,9 @@ def send_trial(
 
     ``normalised`` (T, 4) are the time-normalised predictions p_j (1 - gamma) and
     ``offered`` (T, 4) the learner's order at each step (both or neither). A saved view is
-    written to a temporary file and renamed when complete, so an existing file is either
-    kept or replaced whole; spawned and served views stay connected until ``close()``.
+    encoded in memory, written to a temporary file and renamed when complete, so an existing
+    file is either kept or replaced whole; spawned and served views stay connected until
+    ``close()``.
     """
     sink = parse_sink(sink) if isinstance(sink, str) else sink
     if (normalised is None) != (offered is None):
@@ -737,20 +730,22 @@ def send_trial(
     assert sink.path is not None
     out = sink.path
     check_output(out, force)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.partial")
-    rec = open_stream(Sink("save", path=tmp), bp, hosted=False)
+    # encoded in memory and written by us: rerun's own file sink logs a failed write (a full
+    # disk) and then waits for ever in flush()
+    import rerun as rr
+
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4(), send_properties=True)
+    stream = rr.binary_stream(recording=rec)
     try:
+        rec.send_blueprint(bp, make_active=False, make_default=True)
         sender = Sender(rec, trial.emg_channels, trial.name)
         send_properties(rec, trial)
         sender.send(batch)
-        rec.flush()
+        data = stream.read() or b""
+    finally:
         rec.disconnect()
-        os.replace(tmp, out)
-    except BaseException:
-        rec.disconnect()
-        tmp.unlink(missing_ok=True)
-        raise
+    data += stream.read(flush=False) or b""
+    write_atomic(out, data)
     result.emg_samples = sender.emg_samples
     result.path = out
     return result
@@ -782,6 +777,7 @@ def view_files(
     sink = parse_sink(sink) if isinstance(sink, str) else sink
     if sink.kind == "save":
         assert sink.path is not None
+        check_not_inputs([sink.path], [recording, predictions])
         check_output(sink.path, force)
     trial = load(recording)
     track = None
