@@ -314,14 +314,15 @@ def test_predictions_of_another_trial_are_refused(predictions, tmp_path):
     other = tmp_path / "trial-01.mcap"  # another session's trial 1: the same log times
     record_sim_trial(RecordConfig(seed=4, trial=1, duration_s=5.0), other)
     trial = load(other)
-    with pytest.raises(ReadError, match="holds predictions for trial-01.mcap, not for"):
+    with pytest.raises(ReadError, match="holds predictions for /.*trial-01.mcap, not for /"):
         views.align_predictions(trial, load_predictions(predictions))
-    # the recording's own /learn/predictions need no sources, only matching log times
+    # predictions recorded on the rig belong to the recording that holds them, by content
     track = dataclasses.replace(load_predictions(predictions), metadata={})
+    with pytest.raises(ReadError, match="holds predictions for the recording it is part of"):
+        views.align_predictions(trial, track)
+    own = dataclasses.replace(track, path=other)
     with pytest.raises(ReadError, match="no predictions for the steps"):
-        views.align_predictions(
-            dataclasses.replace(trial, log_time_ns=trial.log_time_ns + 1), track
-        )
+        views.align_predictions(dataclasses.replace(trial, log_time_ns=trial.log_time_ns + 1), own)
 
 
 # --- the command ----------------------------------------------------------------------------
