@@ -46,7 +46,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..capture.ax12 import DIRECTION_BIT
-from ..outputs import check_not_inputs, write_atomic
+from ..outputs import check_not_inputs, output_dir, write_atomic
 from ..replay.recording import PredictionTrack, Trial, load, load_predictions
 from ..schemas import catalogue, topics
 from ..schemas.catalogue import JOINTS
@@ -779,6 +779,7 @@ def view_files(
         assert sink.path is not None
         check_not_inputs([sink.path], [recording, predictions])
         check_output(sink.path, force)
+        output_dir(sink.path.parent)  # before the work, not after it
     trial = load(recording)
     track = None
     if predictions is not None:
