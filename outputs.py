@@ -15,7 +15,6 @@ Three rules, kept here so that no writer has its own version of them:
 from __future__ import annotations
 
 import contextlib
-import errno
 import os
 import secrets
 from collections.abc import Iterable, Iterator
@@ -65,11 +64,12 @@ def output_dir(path: str | Path) -> Path:
         raise os_error(d, e) from None
     if not os.access(d, os.W_OK | os.X_OK):
         # access() reports a read-only file system as EROFS even to root
+        probe = d / f".{secrets.token_hex(6)}.probe"
         try:
-            probe = os.open(d / f".{secrets.token_hex(6)}.probe", os.O_WRONLY | os.O_CREAT, 0o600)
+            os.close(os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
         except OSError as e:
             raise os_error(d, e) from None
-        os.close(probe)
+        probe.unlink()
     return d
 
 
@@ -115,7 +115,3 @@ def write_atomic(path: str | Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file and a rename."""
     with replacing(path) as tmp, open(tmp, "wb") as f:
         f.write(data)
-
-
-def is_disk_full(e: BaseException) -> bool:
-    return isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT)

@@ -84,7 +84,7 @@ def replay_predictions(
         "learner": {"json": horde.config.to_json()},
     }
     tmp = out.with_name(f".{out.name}.partial")
-    rec = Recorder(tmp, meta, topic_names=(topics.PREDICTIONS,), force=True)
+    rec = Recorder(tmp, meta, topic_names=(topics.PREDICTIONS,), force=True, output=out)
     pacer = Pacer(rate) if rate is not None else None
     try:
         for p in range(1, passes + 1):

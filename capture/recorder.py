@@ -41,7 +41,8 @@ class Recorder:
 
     An ``OSError`` while writing (a full disk) closes the file as far as it was written and
     raises :class:`RecordingError` (kept in ``failed``; later messages are dropped); what
-    reached the disk can be rebuilt with ``recover``.
+    reached the disk can be rebuilt with ``recover``. When ``path`` is a temporary that
+    becomes ``output`` (and is removed on failure), errors name ``output``.
     """
 
     def __init__(
@@ -53,11 +54,14 @@ class Recorder:
         flush_interval_s: float = 1.0,
         fsync_interval_s: float = 1.0,
         observer: Callable[[str, bytes, int], None] | None = None,
+        output: str | Path | None = None,
     ) -> None:
         for name, v in (("flush", flush_interval_s), ("fsync", fsync_interval_s)):
             if not (math.isfinite(v) and v >= 0):
                 raise RecordingError(f"the {name} interval must be a finite number of seconds >= 0")
         self.path = Path(path)
+        # the file a temporary ``path`` becomes, named in errors (its writer removes it)
+        self.output = None if output is None else Path(output)
         self.finished = False
         self.messages = 0
         self.fsyncs = 0
@@ -96,8 +100,11 @@ class Recorder:
             yield
         except OSError as e:
             self._close_quietly()
+            reason = e.strerror or str(e)
             self.failed = RecordingError(
-                f"cannot write {self.path}: {e.strerror or e}; what was written can be "
+                f"cannot write {self.output}: {reason}"
+                if self.output is not None
+                else f"cannot write {self.path}: {reason}; what was written can be "
                 f"rebuilt with `dynswitch recover {self.path} FIXED.mcap`"
             )
             raise self.failed from None

@@ -278,7 +278,8 @@ def test_an_impossible_output_path_is_one_line(trials, tmp_path, request, comman
 def test_a_full_disk_is_one_line_and_leaves_no_temporaries(trials, full_disk, command):
     before = [p.read_bytes() for p in trials]
     line = error_line(run(*_command(command, trials, full_disk / "out")))
-    assert "No space left on device" in line and str(full_disk) in line
+    assert "No space left on device" in line and f"cannot write {full_disk / 'out'}" in line
+    assert ".partial" not in line  # the file the user asked for, not a temporary
     assert [p.read_bytes() for p in trials] == before
     assert not temporaries(full_disk)
 

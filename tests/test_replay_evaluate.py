@@ -87,7 +87,7 @@ def test_replay_refuses_to_overwrite_or_touch_its_sources(short_trial, tmp_path)
     with pytest.raises(RecordingError, match="--force"):
         replay_predictions([short_trial], out, SMALL)
     assert out.read_bytes() == b"keep"
-    with pytest.raises(RecordingError, match="never modified"):
+    with pytest.raises(RecordingError, match="never writes over its inputs"):
         replay_predictions([short_trial], short_trial, SMALL, force=True)
 
 
