@@ -1090,6 +1090,15 @@ def rig_check(
         id_t = tuple(int(i) for i in ids.split(","))
     except ValueError:
         raise click.BadParameter("comma-separated integers", param_hint="--ids") from None
+    if (
+        not 1 <= len(id_t) <= 4
+        or len(set(id_t)) != len(id_t)
+        or not all(0 <= i <= 253 for i in id_t)
+    ):
+        raise click.BadParameter(
+            f"{ids!r}: one to four different servo ids, each 0-253 (254 is the broadcast id)",
+            param_hint="--ids",
+        )
     out: dict[str, Any] = {}
     ok = True
     if servo_port is not None:

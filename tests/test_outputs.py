@@ -166,6 +166,12 @@ def test_rig_check_refuses_nan_seconds():
     assert "--seconds" in line
 
 
+@pytest.mark.parametrize("ids", ["-1,2,3,4", "1,2,3,256", "1,1,3,4", "1,2,3,4,5"])
+def test_rig_check_refuses_servo_ids_the_bus_cannot_address(ids):
+    line = error_line(run("rig", "check", "--servo-port", "emulated", "--ids", ids), code=2)
+    assert "--ids" in line and "0-253" in line
+
+
 @pytest.mark.parametrize("start", ["5000", "1e300", "12"])
 def test_replay_start_beyond_the_end_is_refused_with_the_duration(trials, tmp_path, start):
     out = tmp_path / "p.mcap"
