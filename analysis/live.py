@@ -27,6 +27,7 @@ from .views import (
     APPLICATION_ID,
     SERVE_LINGER_S,
     Decision,
+    RrdWriter,
     Sender,
     Sink,
     StepBatch,
@@ -335,11 +336,14 @@ class _LiveWorker:
         cur, self.current = self.current, None
         if cur is None:
             return
-        cur.send(final=True)
-        if cur.rec is None:
-            return
-        cur.rec.flush()
-        cur.rec.disconnect()
+        try:
+            cur.send(final=True)
+        finally:
+            if cur.file is not None:
+                cur.file.close()
+            elif cur.rec is not None:
+                cur.rec.flush()
+                cur.rec.disconnect()
 
     def close(self) -> None:
         self._end_trial()
@@ -372,6 +376,7 @@ class _LiveTrial:
         self.channels = channels
         self.tracker = DecisionTracker()
         self.rec: Any = None
+        self.file: RrdWriter | None = None  # a saved view's file
         self.sender: Sender | None = None
         # rows from messages: log time -> parts of the step
         self.parts: dict[int, dict[str, Any]] = {}
@@ -388,7 +393,12 @@ class _LiveTrial:
     def _connect(self) -> Sender:
         if self.sender is None:
             hosted = self.view.host is not None
-            self.rec = open_stream(self.sink, blueprint(self.channels), hosted=hosted)
+            if self.sink.kind == "save":
+                assert self.sink.path is not None
+                self.file = RrdWriter(self.sink.path, blueprint(self.channels))
+                self.rec = self.file.rec
+            else:
+                self.rec = open_stream(self.sink, blueprint(self.channels), hosted=hosted)
             self.sender = Sender(self.rec, self.channels, self.name)
             if self.trial is not None:
                 send_properties(self.rec, self.trial)

@@ -35,6 +35,7 @@ built, so importing dynswitch stays light.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 import uuid
@@ -46,7 +47,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..capture.ax12 import DIRECTION_BIT
-from ..outputs import check_not_inputs, output_dir, write_atomic
+from ..outputs import check_not_inputs, os_error, output_dir, replacing
 from ..replay.recording import PredictionTrack, Trial, load, load_predictions
 from ..schemas import catalogue, topics
 from ..schemas.catalogue import JOINTS
@@ -604,17 +605,66 @@ def open_stream(sink: Sink, bp: rrb.Blueprint, hosted: bool) -> rr.RecordingStre
     of an earlier stream is already listening at the sink's address."""
     import rerun as rr
 
-    rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4(), send_properties=True)
     if sink.kind == "save":
-        assert sink.path is not None
-        rec.save(sink.path, default_blueprint=bp)
-    elif sink.kind == "spawn":
+        raise DynswitchError("a saved view is written by RrdWriter, not a rerun file sink")
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4(), send_properties=True)
+    if sink.kind == "spawn":
         rec.spawn(port=sink.port, default_blueprint=bp)
     elif hosted:
         rec.set_sinks(rr.GrpcSink(sink.url), default_blueprint=bp)
     else:
         rec.set_sinks(rr.GrpcServerSink(bind_ip=sink.host, port=sink.port), default_blueprint=bp)
     return rec
+
+
+class RrdWriter:
+    """A rerun recording written to ``path`` as an .rrd by us, when it is closed.
+
+    rerun's own file sink (``RecordingStream.save``) logs a failed write (a full disk) and
+    then waits for ever in ``flush()``; here the stream is encoded in memory and written by
+    :meth:`close` in one piece (read in several pieces while sending, the file fails rerun's
+    CRC check), so a failed write is an ``OSError`` of ours: one line naming ``shown_as``
+    (default ``path``).
+    """
+
+    def __init__(self, path: Path, bp: rrb.Blueprint, shown_as: Path | None = None) -> None:
+        import rerun as rr
+
+        self.path = Path(path)
+        self.shown_as = Path(shown_as) if shown_as is not None else self.path
+        self.failed: RecordingError | None = None
+        try:
+            self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        except OSError as e:
+            raise os_error(self.shown_as, e) from None
+        self.rec = rr.RecordingStream(
+            APPLICATION_ID, recording_id=uuid.uuid4(), send_properties=True
+        )
+        self._stream = rr.binary_stream(recording=self.rec)
+        self.rec.send_blueprint(bp, make_active=False, make_default=True)
+
+    def drain(self, flush: bool = False) -> None:
+        """Append what the stream has encoded (all that was sent, with ``flush``)."""
+        data = self._stream.read(flush=flush)
+        if data and self.failed is None:
+            try:
+                self._file.write(data)
+                self._file.flush()
+            except OSError as e:
+                self.failed = os_error(self.shown_as, e)
+                raise self.failed from None
+
+    def close(self) -> None:
+        """Write the rest and close the file; raises the first failed write, if any."""
+        try:
+            self.drain(flush=True)
+            self.rec.disconnect()
+            self.drain()
+        finally:
+            with contextlib.suppress(OSError):
+                self._file.close()
+        if self.failed is not None:
+            raise self.failed
 
 
 def check_output(path: Path, force: bool) -> None:
@@ -701,9 +751,9 @@ def send_trial(
 
     ``normalised`` (T, 4) are the time-normalised predictions p_j (1 - gamma) and
     ``offered`` (T, 4) the learner's order at each step (both or neither). A saved view is
-    encoded in memory, written to a temporary file and renamed when complete, so an existing
-    file is either kept or replaced whole; spawned and served views stay connected until
-    ``close()``.
+    written (by an :class:`RrdWriter`) to a temporary file and renamed when complete, so an
+    existing file is either kept or replaced whole; spawned and served views stay connected
+    until ``close()``.
     """
     sink = parse_sink(sink) if isinstance(sink, str) else sink
     if (normalised is None) != (offered is None):
@@ -730,22 +780,14 @@ def send_trial(
     assert sink.path is not None
     out = sink.path
     check_output(out, force)
-    # encoded in memory and written by us: rerun's own file sink logs a failed write (a full
-    # disk) and then waits for ever in flush()
-    import rerun as rr
-
-    rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4(), send_properties=True)
-    stream = rr.binary_stream(recording=rec)
-    try:
-        rec.send_blueprint(bp, make_active=False, make_default=True)
-        sender = Sender(rec, trial.emg_channels, trial.name)
-        send_properties(rec, trial)
-        sender.send(batch)
-        data = stream.read() or b""
-    finally:
-        rec.disconnect()
-    data += stream.read(flush=False) or b""
-    write_atomic(out, data)
+    with replacing(out) as tmp:
+        writer = RrdWriter(tmp, bp, shown_as=out)
+        try:
+            sender = Sender(writer.rec, trial.emg_channels, trial.name)
+            send_properties(writer.rec, trial)
+            sender.send(batch)
+        finally:
+            writer.close()
     result.emg_samples = sender.emg_samples
     result.path = out
     return result

@@ -290,6 +290,26 @@ def test_a_full_disk_is_one_line_and_leaves_no_temporaries(trials, full_disk, co
     assert not temporaries(full_disk)
 
 
+def test_a_live_view_saved_to_a_full_disk_is_one_line_and_the_recording_whole(small_disk, tmp_path):
+    with open(small_disk / "filler", "wb") as f:
+        f.write(b"\0" * (2048 - 64) * 1024)  # 64 KB left: less than a trial's view
+    live = small_disk / "live.rrd"
+    args = ["record", "--duration", "3", "--out", tmp_path / "rec", "--rerun", f"save:{live}"]
+    # in a process of its own, bounded: rerun's file sink waited for ever on a full disk
+    r = subprocess.run(
+        [sys.executable, "-m", "dynswitch.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        check=False,
+    )
+    assert r.returncode == 1, r.stderr
+    assert "Traceback" not in r.stderr
+    errors = [line for line in r.stderr.splitlines() if line.startswith("Error:")]
+    assert errors == [f"Error: rerun live view failed: cannot write {live}: {os.strerror(28)}"]
+    assert load(tmp_path / "rec" / "trial-01.mcap").steps == 150  # the recording is whole
+
+
 def test_a_recording_that_fills_the_disk_can_be_recovered(small_disk, tmp_path):
     out = small_disk / "rec"
     line = error_line(run("record", "--duration", "120", "--out", out))
