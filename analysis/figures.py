@@ -105,7 +105,7 @@ def sensitivity(levels: list[dict], path: Path) -> None:
     axes[0].legend(frameon=False, fontsize=8)
     fig.suptitle("Sensitivity: learned order, best baseline and expert order", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, metadata={"Software": None})
+    fig.savefig(path, format="png", metadata={"Software": None})
     plt.close(fig)
 
 
@@ -147,7 +147,7 @@ def fig5(
     axes[-1].set_xlabel("time step (20 ms)")
     axes[0].set_title(title or "Fig. 5: predictions (lines) against joint activity (filled)")
     fig.tight_layout()
-    fig.savefig(path, metadata={"Software": None})
+    fig.savefig(path, format="png", metadata={"Software": None})
     plt.close(fig)
 
 
@@ -163,5 +163,5 @@ def fig7(error_by_pass: list[float], path: Path) -> None:
     ax.set_title("Fig. 7: prediction error by pass")
     ax.set_ylim(bottom=0)
     fig.tight_layout()
-    fig.savefig(path, metadata={"Software": None})
+    fig.savefig(path, format="png", metadata={"Software": None})
     plt.close(fig)

@@ -35,8 +35,8 @@ built, so importing dynswitch stays light.
 
 from __future__ import annotations
 
+import contextlib
 import logging
-import os
 import time
 import uuid
 from collections.abc import Callable
@@ -47,6 +47,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..capture.ax12 import DIRECTION_BIT
+from ..outputs import check_not_inputs, os_error, output_dir, replacing
 from ..replay.recording import PredictionTrack, Trial, load, load_predictions
 from ..schemas import catalogue, topics
 from ..schemas.catalogue import JOINTS
@@ -604,11 +605,10 @@ def open_stream(sink: Sink, bp: rrb.Blueprint, hosted: bool) -> rr.RecordingStre
     of an earlier stream is already listening at the sink's address."""
     import rerun as rr
 
-    rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4(), send_properties=True)
     if sink.kind == "save":
-        assert sink.path is not None
-        rec.save(sink.path, default_blueprint=bp)
-    elif sink.kind == "spawn":
+        raise DynswitchError("a saved view is written by RrdWriter, not a rerun file sink")
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4(), send_properties=True)
+    if sink.kind == "spawn":
         rec.spawn(port=sink.port, default_blueprint=bp)
     elif hosted:
         rec.set_sinks(rr.GrpcSink(sink.url), default_blueprint=bp)
@@ -617,11 +617,61 @@ def open_stream(sink: Sink, bp: rrb.Blueprint, hosted: bool) -> rr.RecordingStre
     return rec
 
 
+class RrdWriter:
+    """A rerun recording written to ``path`` as an .rrd by us, when it is closed.
+
+    rerun's own file sink (``RecordingStream.save``) logs a failed write (a full disk) and
+    then waits for ever in ``flush()``; here the stream is encoded in memory and written by
+    :meth:`close` in one piece (read in several pieces while sending, the file fails rerun's
+    CRC check), so a failed write is an ``OSError`` of ours: one line naming ``shown_as``
+    (default ``path``).
+    """
+
+    def __init__(self, path: Path, bp: rrb.Blueprint, shown_as: Path | None = None) -> None:
+        import rerun as rr
+
+        self.path = Path(path)
+        self.shown_as = Path(shown_as) if shown_as is not None else self.path
+        self.failed: RecordingError | None = None
+        try:
+            self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        except OSError as e:
+            raise os_error(self.shown_as, e) from None
+        self.rec = rr.RecordingStream(
+            APPLICATION_ID, recording_id=uuid.uuid4(), send_properties=True
+        )
+        self._stream = rr.binary_stream(recording=self.rec)
+        self.rec.send_blueprint(bp, make_active=False, make_default=True)
+
+    def drain(self, flush: bool = False) -> None:
+        """Append what the stream has encoded (all that was sent, with ``flush``)."""
+        data = self._stream.read(flush=flush)
+        if data and self.failed is None:
+            try:
+                self._file.write(data)
+                self._file.flush()
+            except OSError as e:
+                self.failed = os_error(self.shown_as, e)
+                raise self.failed from None
+
+    def close(self) -> None:
+        """Write the rest and close the file; raises the first failed write, if any."""
+        try:
+            self.drain(flush=True)
+            self.rec.disconnect()
+            self.drain()
+        finally:
+            with contextlib.suppress(OSError):
+                self._file.close()
+        if self.failed is not None:
+            raise self.failed
+
+
 def check_output(path: Path, force: bool) -> None:
-    if path.exists() and not force:
-        raise RecordingError(f"{path} exists; use --force to overwrite it")
     if path.is_dir():
         raise RecordingError(f"{path} is a directory")
+    if path.exists() and not force:
+        raise RecordingError(f"{path} exists; use --force to overwrite it")
 
 
 # --------------------------------------------------------------------------------------------
@@ -655,20 +705,12 @@ def align_predictions(trial: Trial, track: PredictionTrack) -> tuple[np.ndarray,
     """The rows of a predictions track that belong to ``trial``'s steps (by log time):
     normalised (T, 4) and order (T, 4); steps without a prediction are NaN and -1.
 
-    A predictions file from `dynswitch replay` names its sources by SHA-256; a recording that
-    is not among them is refused (trials of different sessions can share log times).
+    Predictions made from another recording (by content: see :mod:`.provenance`) are
+    refused, whether from `dynswitch replay` or recorded on another rig run.
     """
-    sources = track.metadata.get("sources", {}).get("json")
-    if sources and track.path.resolve() != trial.path.resolve():
-        import hashlib
-        import json
+    from .provenance import check_predictions_for
 
-        listed = json.loads(sources)
-        with open(trial.path, "rb") as f:
-            digest = hashlib.file_digest(f, "sha256").hexdigest()
-        if digest not in {s.get("sha256") for s in listed}:
-            names = ", ".join(s.get("name", "?") for s in listed)
-            raise ReadError(f"{track.path} holds predictions for {names}, not for {trial.name}")
+    check_predictions_for(trial.path, track)
     k = np.searchsorted(track.log_time_ns, trial.log_time_ns).clip(0, max(len(track.step) - 1, 0))
     hit = (
         track.log_time_ns[k] == trial.log_time_ns
@@ -709,8 +751,9 @@ def send_trial(
 
     ``normalised`` (T, 4) are the time-normalised predictions p_j (1 - gamma) and
     ``offered`` (T, 4) the learner's order at each step (both or neither). A saved view is
-    written to a temporary file and renamed when complete, so an existing file is either
-    kept or replaced whole; spawned and served views stay connected until ``close()``.
+    written (by an :class:`RrdWriter`) to a temporary file and renamed when complete, so an
+    existing file is either kept or replaced whole; spawned and served views stay connected
+    until ``close()``.
     """
     sink = parse_sink(sink) if isinstance(sink, str) else sink
     if (normalised is None) != (offered is None):
@@ -737,20 +780,14 @@ def send_trial(
     assert sink.path is not None
     out = sink.path
     check_output(out, force)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.partial")
-    rec = open_stream(Sink("save", path=tmp), bp, hosted=False)
-    try:
-        sender = Sender(rec, trial.emg_channels, trial.name)
-        send_properties(rec, trial)
-        sender.send(batch)
-        rec.flush()
-        rec.disconnect()
-        os.replace(tmp, out)
-    except BaseException:
-        rec.disconnect()
-        tmp.unlink(missing_ok=True)
-        raise
+    with replacing(out) as tmp:
+        writer = RrdWriter(tmp, bp, shown_as=out)
+        try:
+            sender = Sender(writer.rec, trial.emg_channels, trial.name)
+            send_properties(writer.rec, trial)
+            sender.send(batch)
+        finally:
+            writer.close()
     result.emg_samples = sender.emg_samples
     result.path = out
     return result
@@ -782,7 +819,9 @@ def view_files(
     sink = parse_sink(sink) if isinstance(sink, str) else sink
     if sink.kind == "save":
         assert sink.path is not None
+        check_not_inputs([sink.path], [recording, predictions])
         check_output(sink.path, force)
+        output_dir(sink.path.parent)  # before the work, not after it
     trial = load(recording)
     track = None
     if predictions is not None:
