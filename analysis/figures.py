@@ -64,7 +64,7 @@ def fig4(summary: dict, path: Path) -> None:
     ax.set_xlabel("next joint ranked first, % of switching cases (95% CI over trials)")
     ax.set_title("Fig. 4: next joint ranked first at the end of each movement", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, metadata={"Software": None})
+    fig.savefig(path, format="png", metadata={"Software": None})
     plt.close(fig)
 
 
