@@ -11,12 +11,12 @@ temporary file and renamed, so a failed recovery leaves nothing half-written.
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
+from ..outputs import replacing
 from ..schemas import topics
 from ..schemas.errors import ReadError, RecordingError
 from .scan import scan
@@ -74,10 +74,9 @@ def recover(src: str | Path, dst: str | Path, force: bool = False) -> RecoverRep
     rep.problems = list(res.problems)
     rep.lost_ns = list(res.lost_ns)
     msgs = sorted(res.messages, key=lambda m: (m.log_time, m.channel_id, m.sequence))
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=dst.parent, prefix=f".{dst.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
+    # written beside dst and renamed into place, with the mode the umask gives
+    with replacing(dst) as tmp:
+        with open(tmp, "wb") as f:
             w = Writer(f, chunk_size=1 << 40, compression=CompressionType.ZSTD, enable_crcs=True)
             header = res.header
             w.start(
@@ -113,8 +112,4 @@ def recover(src: str | Path, dst: str | Path, force: bool = False) -> RecoverRep
             w.finish()
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, dst)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return rep

@@ -411,8 +411,11 @@ def test_every_output_honours_the_umask(trials, tmp_path, group_umask):
     assert r.exit_code == 0, r.output
     r = run("evaluate", *trials, "--folds", "2", "--passes", "1", "--out", tmp_path / "ev")
     assert r.exit_code == 0, r.output
+    r = run("recover", trials[0], tmp_path / "r.mcap")
+    assert r.exit_code == 0, r.output
     written = [p for p in tmp_path.rglob("*") if p.is_file()]
-    assert len(written) >= 1 + 6 + 1 + 6
+    assert len(written) >= 1 + 6 + 1 + 6 + 1
+    assert (tmp_path / "r.mcap") in written
     modes = {p.relative_to(tmp_path).as_posix(): stat.S_IMODE(p.stat().st_mode) for p in written}
     assert modes == dict.fromkeys(modes, group_umask)
 
