@@ -9,6 +9,11 @@ reported ``ok=False`` with its last good values, and its status error bits (over
 overheating, input voltage, angle limit) are reported whenever they are set. Faults never
 stop the loop; only a vanished port (a pulled USB adapter) raises :class:`BusDisconnected`.
 
+A reply the SDK cannot parse is a bus fault like a corrupt one: the SDK indexes the packets
+it receives without checking their length (a late status packet taken for the next one, or a
+short one, makes ``ping`` raise ``IndexError``), so every exception it raises on a reply
+(:data:`_REPLY_ERRORS`) is counted as a corrupt reply and retried, never let out.
+
 The SDK's :class:`PortHandler` is used through its own seams: packet timeouts follow the
 adapter's latency timer instead of the SDK's fixed 16 ms, and waiting for a reply blocks in
 ``select`` instead of spinning.
@@ -19,6 +24,7 @@ from __future__ import annotations
 import logging
 import os
 import select
+import struct
 import termios
 import time
 from collections.abc import Sequence
@@ -147,6 +153,10 @@ def _port_handler_class(sdk: Any) -> type:
 
 
 _PORT_ERRORS = (OSError, termios.error)  # pyserial's SerialException is an OSError
+# what the SDK raises parsing a bad reply: short packets and data indexed past their end
+# (IndexError), a header search that found nothing (UnboundLocalError), bytes or data it
+# cannot convert (ValueError, TypeError, struct.error)
+_REPLY_ERRORS = (LookupError, ValueError, TypeError, struct.error, UnboundLocalError)
 
 
 class Ax12Bus:
@@ -222,9 +232,12 @@ class Ax12Bus:
         for sid in self.ids:
             info = ServoInfo(sid, False)
             for _ in range(self.config.max_retries + 1):  # a noisy bus loses the odd reply
-                model, res, err = self._io(lambda s=sid: self._ph.ping(self._port, s))
+                model, res, err = self._io(
+                    lambda s=sid: self._ph.ping(self._port, s), (0, self._sdk.COMM_RX_CORRUPT, 0)
+                )
                 if res == self._sdk.COMM_SUCCESS:
                     break
+                self._drain()
             if res != self._sdk.COMM_SUCCESS:
                 info.problem = self._ph.getTxRxResult(res).split("] ")[-1]
                 out.append(info)
@@ -279,7 +292,11 @@ class Ax12Bus:
                 # EEPROM: written only when it differs, it wears with every write
                 self._write(sid, ax12.CW_ANGLE_LIMIT[0], _words(cw, ccw))
             self._write(sid, ax12.TORQUE_LIMIT[0], _words(c.torque_limit))
-        readings = self.read()
+        for _ in range(c.max_retries + 1):  # not yet at 50 Hz: a lost reply is asked again
+            readings = self.read()
+            if all(r.ok for r in readings):
+                break
+            self._drain()
         if not all(r.ok for r in readings):
             bad = [r.servo_id for r in readings if not r.ok]
             raise DeviceError(f"servo(s) {bad} gave no valid state at start")
@@ -375,8 +392,13 @@ class Ax12Bus:
                     off.addParam(sid, [0])
                 off.txPacket()
                 for sid in self.ids:  # and once more each, confirmed where the servo answers
-                    self._ph.write1ByteTxRx(self._port, sid, ax12.TORQUE_ENABLE[0], 0)
-        except _PORT_ERRORS as e:
+                    self._io(
+                        lambda s=sid: self._ph.write1ByteTxRx(
+                            self._port, s, ax12.TORQUE_ENABLE[0], 0
+                        ),
+                        (self._sdk.COMM_RX_CORRUPT, 0),
+                    )
+        except (*_PORT_ERRORS, DeviceError) as e:
             log.warning("servo bus: torque off failed: %s", e)
         finally:
             self.close()
@@ -398,16 +420,52 @@ class Ax12Bus:
 
     # -- transactions -----------------------------------------------------------------------
 
-    def _io(self, fn: Any) -> Any:
+    def _io(self, fn: Any, bad_reply: Any = None) -> Any:
+        """``fn()``, one SDK transaction; ``bad_reply`` (what ``fn`` returns for a corrupt
+        reply) if the SDK raised on the reply, for transactions that wait for one.
+
+        Raises:
+            BusDisconnected: the port failed.
+        """
         if self._port is None or not self._connected:
             raise BusDisconnected(f"servo bus {self.config.port} is not open")
         try:
             return fn()
+        except _REPLY_ERRORS as e:
+            if bad_reply is None:
+                raise
+            # the SDK marks the port busy for a transaction and frees it once the reply is
+            # parsed: free it here, or every later transaction is refused as "port in use"
+            self._port.is_using = False
+            log.debug("servo bus: unparseable reply (%s: %s)", type(e).__name__, e)
+            return bad_reply
         except _PORT_ERRORS as e:
             self._connected = False
             raise BusDisconnected(
                 f"servo bus {self.config.port} disconnected ({_reason(e)})"
             ) from None
+
+    def _drain(self) -> None:
+        """Discard what still arrives for a transaction that failed, until the port has been
+        quiet for one reply timeout (ten at most, on a babbling bus).
+
+        Protocol 1.0 replies carry no sequence number: a reply that comes just after its
+        timeout is taken for the reply to the next instruction, and if that instruction goes
+        to the same servo, every reply after it is one off (a ping's reply read as the model
+        number the next READ asked for). Used outside the 50 Hz step only: within a step the
+        next READ goes to another servo, and the SDK skips replies from other ids."""
+        port = self._port
+        quiet_s = (port.timeout_extra_ms + 0.2) / 1000.0
+        end = time.monotonic() + 10 * quiet_s
+
+        def discard() -> bool:
+            ready, _, _ = select.select([port.ser.fd], [], [], quiet_s)
+            if ready:
+                port.ser.read(4096)
+            return bool(ready)
+
+        while time.monotonic() < end and self._io(discard):
+            pass
 
     def _read_state(self, sid: int) -> tuple[bytes | None, int]:
         return self._read_block_err(sid, ax12.STATE_BLOCK_START, ax12.STATE_BLOCK_LENGTH)
@@ -417,10 +475,14 @@ class Ax12Bus:
             data, _ = self._read_block_err(sid, address, length)
             if data is not None:
                 return data
+            self._drain()
         return None
 
     def _read_block_err(self, sid: int, address: int, length: int) -> tuple[bytes | None, int]:
-        data, res, err = self._io(lambda: self._ph.readTxRx(self._port, sid, address, length))
+        data, res, err = self._io(
+            lambda: self._ph.readTxRx(self._port, sid, address, length),
+            ([], self._sdk.COMM_RX_CORRUPT, 0),
+        )
         sdk = self._sdk
         if res == sdk.COMM_SUCCESS and len(data) == length:
             return bytes(data), err
@@ -433,7 +495,8 @@ class Ax12Bus:
     def _write(self, sid: int, address: int, data: Sequence[int]) -> None:
         for _ in range(self.config.max_retries + 1):
             res, err = self._io(
-                lambda: self._ph.writeTxRx(self._port, sid, address, len(data), list(data))
+                lambda: self._ph.writeTxRx(self._port, sid, address, len(data), list(data)),
+                (self._sdk.COMM_RX_CORRUPT, 0),
             )
             if res == self._sdk.COMM_SUCCESS:
                 if err & ~(ax12.ERR_OVERLOAD | ax12.ERR_OVERHEATING | ax12.ERR_INPUT_VOLTAGE):
@@ -441,6 +504,7 @@ class Ax12Bus:
                         f"servo {sid}: writing address {address} failed: {ax12.error_text(err)}"
                     )
                 return
+            self._drain()
         raise DeviceError(f"servo {sid}: no reply writing address {address}")
 
     def _maybe_recover(self, k: int, sid: int, err: int) -> None:
@@ -455,7 +519,8 @@ class Ax12Bus:
         res, _ = self._io(
             lambda: self._ph.writeTxRx(
                 self._port, sid, ax12.TORQUE_LIMIT[0], 2, _words(c.torque_limit)
-            )
+            ),
+            (self._sdk.COMM_RX_CORRUPT, 0),
         )
         if res == self._sdk.COMM_SUCCESS:
             self.recoveries += 1
