@@ -157,7 +157,9 @@ def _rig_options(f: Any) -> Any:
             default="",
             metavar="SPEC",
             help="Faults the emulated bus injects, e.g. 'drop=0.01,checksum=0.005,"
-            "overload@10:4,drop@20:2:50,unplug@30' (KIND@SECONDS[:ID[:COUNT]]).",
+            "overload@10:4,drop@20:2:50,unplug@30' (KIND@SECONDS[:ID[:COUNT]]; KIND is "
+            "drop, checksum, short, garbled, late, overload, overheating, voltage, "
+            "angle_limit).",
         ),
         click.option(
             "--rt-priority",
@@ -302,6 +304,8 @@ def _record_on_rig(
             f"{path}: {res.steps} steps ({res.steps / 50:.1f} s), {res.balls} balls, "
             f"{res.presses} switch presses, {res.faults} faults, {res.reason}"
         )
+        if res.emulator_late:
+            line += f"; {res.emulator_late} servo replies late from the emulator (host busy)"
         if realtime and res.lateness_ns:
             import numpy as np
 

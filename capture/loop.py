@@ -50,7 +50,12 @@ class OnlineLearner(Protocol):
 
 
 class World(Protocol):
-    """A simulated world the loop advances after commanding the servos."""
+    """A simulated world the loop advances after commanding the servos.
+
+    A world whose servo bus is emulated on the host may also have ``late_servos(lost) ->
+    set[int]``: which of the servos ``lost`` this step it lost to its own lateness (see
+    ``rig.py``).
+    """
 
     display: DisplayState
     task: Any
@@ -74,6 +79,9 @@ class LoopResult:
     lateness_ns: list[int] = field(default_factory=list)
     reason: str = ""
     faults: int = 0  # fault events recorded (servo errors, lost replies, EMG gaps)
+    # replies lost because an emulated bus answered late (its host was busy): recorded as
+    # notes, not faults, since the bus itself lost nothing
+    emulator_late: int = 0
     device_error: str = ""  # the device failure that ended the trial, if one did
 
 
@@ -108,6 +116,7 @@ class RigLoop:
         self.frames = FrameBuilder()
         self.stop_requested = False
         self._events_seen = 0
+        self._late = 0  # servo replies an emulated bus lost to its own lateness
         self._update_display()
 
     def _update_display(self) -> None:
@@ -250,6 +259,7 @@ class RigLoop:
                     res.faults += self._record_faults(
                         step, log_ns, readings, prev_ok, prev_err, block.gap, block.first_index
                     )
+                    res.emulator_late = self._late
 
                 if self.learner is not None:
                     p = self.learner.step(norm, activity)
@@ -379,11 +389,33 @@ class RigLoop:
         first_index: int,
     ) -> int:
         """Write a fault event for each servo whose state got worse this step, and for an
-        EMG gap; updates ``prev_ok`` / ``prev_err`` in place. Returns the events written."""
+        EMG gap; updates ``prev_ok`` / ``prev_err`` in place. Returns the events written.
+
+        A servo an emulated bus answered late (the world says which) gets a note instead of
+        a fault, and counts in ``_late``: the reply was sent, the host delayed it."""
         n = 0
+        late: set[int] = set()
+        late_servos = getattr(self.world, "late_servos", None)
+        lost = {r.servo_id for j, r in enumerate(readings) if not r.ok and prev_ok[j]}
+        if late_servos is not None and lost:
+            late = late_servos(lost)
+            if lost - late:
+                log.debug("step %d: lost %s, late %s", step, lost, late)
         for j, r in enumerate(readings):
             new_bits = r.error_bits & ~prev_err[j]
             text = ""
+            if not r.ok and prev_ok[j] and r.servo_id in late:
+                text = (
+                    f"servo {r.servo_id} ({catalogue.JOINTS[j]}): no reply in time; the "
+                    "emulated bus answered late (its host was busy), not a bus fault"
+                )
+                self.recorder.write(
+                    topics.EVENTS, messages.event(step, "note", text=text), log_ns, log_ns
+                )
+                log.info("step %d: %s", step, text)
+                self._late += 1
+                prev_err[j] = r.error_bits
+                continue  # prev_ok stays: a real fault of this servo next step is recorded
             if not r.ok and prev_ok[j]:
                 text = f"servo {r.servo_id} ({catalogue.JOINTS[j]}): no valid reply"
             elif new_bits:

@@ -110,6 +110,7 @@ class _EmulatedWorld:
         self.task = world.task
 
     def advance(self, dt_s: float) -> None:
+        self.emulator.take_interval()  # lateness is judged per step: this step's starts now
         if not self.emulator.wait_consumed(self.bus.bytes_sent, self.wait_s):
             # the host delayed the bytes on the pty: the servos see the command a step late,
             # as they would a late packet, and the loop keeps its rate
@@ -117,6 +118,14 @@ class _EmulatedWorld:
         with self.emulator.lock:
             self.world.advance(dt_s)
         self.emulator.tick(self.world.t_s)
+
+    def late_servos(self, lost: set[int]) -> set[int]:
+        """Of the servos ``lost`` (no valid reply this step), those lost to the host's
+        lateness rather than to a fault of the bus (see
+        :meth:`~dynswitch.capture.ax12_emulator.BusInterval.lost_to_lateness`). Waits
+        (``wait_s`` at most) for the emulator to answer what the driver sent."""
+        caught_up = self.emulator.wait_consumed(self.bus.bytes_sent, self.wait_s)
+        return self.emulator.take_interval(behind=not caught_up).lost_to_lateness(lost)
 
     @property
     def finished(self) -> bool:

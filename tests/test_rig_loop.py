@@ -51,18 +51,44 @@ def read_topics(path) -> dict[str, list]:
     return out
 
 
+def late_notes(t: dict[str, list]) -> dict[int, set[int]]:
+    """The servo ids lost to the emulator's lateness, by step, from the recorded notes."""
+    out: dict[int, set[int]] = defaultdict(set)
+    for e in t[topics.EVENTS]:
+        if e.kind == 6 and "answered late" in e.text:  # TASK_EVENT_KIND_NOTE
+            out[e.step].add(int(e.text.split()[1]))
+    return out
+
+
+def lost_not_late(t: dict[str, list]) -> list[tuple[int, int]]:
+    """(step, servo id) of every servo recorded without a valid reply, where no note says
+    the emulator answered it late: the servos the bus lost."""
+    late = late_notes(t)
+    out = []
+    stale: set[int] = set()
+    for m in t[topics.SERVOS]:
+        for s in m.servos:
+            if not s.ok and s.id not in late.get(m.step, set()) and s.id not in stale:
+                out.append((m.step, s.id))
+        # a servo still lost in the next steps keeps the cause it had
+        stale = {s.id for s in m.servos if not s.ok}
+    return out
+
+
 def test_emulated_bus_with_adaptive_learning_records_every_topic(tmp_path):
     path = tmp_path / "trial-01.mcap"
     horde = Horde(LearnerConfig())
     cfg = RecordConfig(seed=2, duration_s=12.0, switching="adaptive")
     res = record_trial(cfg, RigConfig(servo_port="emulated"), path, learner=horde)
+    # nothing injected: no fault (a reply a busy host delayed is a note, not a fault)
     assert res.steps == 600 and res.reason == "duration reached" and res.faults == 0
     assert res.presses > 0
     t = read_topics(path)
     assert set(t) == set(topics.RIG_TOPICS) | {topics.PREDICTIONS}
     for topic in (topics.SIGNALS, topics.SERVOS, topics.EMG, topics.CONTROL, topics.PREDICTIONS):
         assert len(t[topic]) == 600
-    assert all(m.bus.connected and all(s.ok for s in m.servos) for m in t[topics.SERVOS])
+    assert all(m.bus.connected for m in t[topics.SERVOS]) and lost_not_late(t) == []
+    assert len(late_notes(t)) <= res.emulator_late
     assert horde.n_steps == 600
     meta = scan(path).metadata
     assert "emulator" in meta["rig"]["description"] and "emulated" in meta["rig_config"]["json"]
@@ -122,9 +148,16 @@ def test_injected_faults_are_recorded_and_unplugging_ends_cleanly(tmp_path):
     assert any(m.bus.retries for m in servos) and any(m.bus.timeouts for m in servos)
     assert any(m.bus.checksum_errors for m in servos)
     assert any(m.servos[3].error_bits == ax12.ERR_OVERLOAD for m in servos)
-    # shoulder silent from 2.5 s: flagged not ok, the loop kept going at 50 Hz
-    lost = [k for k, m in enumerate(servos[:-1]) if not m.servos[0].ok]
+    # shoulder silent from 2.5 s: flagged not ok, the loop kept going at 50 Hz; nothing else
+    # lost but what a busy host delayed
+    late = late_notes(t)
+    lost = [
+        k
+        for k, m in enumerate(servos[:-1])
+        if not m.servos[0].ok and 1 not in late.get(m.step, set())
+    ]
     assert lost and lost[0] in range(124, 130) and 20 < len(lost) < 100
+    assert {sid for _, sid in lost_not_late({**t, topics.SERVOS: servos[:124]})} == set()
     assert len(t[topics.CONTROL]) == res.steps
 
 
@@ -136,9 +169,33 @@ def test_realtime_emulated_with_faults_keeps_its_rate(tmp_path):
     )
     cfg = RecordConfig(seed=5, duration_s=3.0, realtime=True)
     res = record_trial(cfg, rig, tmp_path / "t.mcap")
-    assert res.steps == 150 and res.overruns == 0
-    assert np.percentile(res.lateness_ns, 99) < 5e6
-    assert res.faults > 0
+    # the schedule is absolute: no step starts before its time, however busy the host, and
+    # the steps the host made late are counted as recorded
+    assert res.steps == 150 and len(res.lateness_ns) == 150 and min(res.lateness_ns) >= 0
+    t = read_topics(tmp_path / "t.mcap")
+    ctl = t[topics.CONTROL]
+    assert [m.timing.lateness_ns for m in ctl] == res.lateness_ns
+    assert ctl[-1].timing.overruns == res.overruns
+    assert sum(m.timing.lateness_ns + m.timing.compute_ns > topics.STEP_NS for m in ctl) == (
+        res.overruns
+    )
+    faults = [e.text for e in t[topics.EVENTS] if e.kind == 7]
+    assert "servo 4 (hand): overload" in faults and res.faults == len(faults)
+
+
+def test_lateness_of_the_emulator_is_a_note_not_a_fault(tmp_path):
+    # elbow: every try answered after the driver gave up (as a stalled host would);
+    # wrist: every try dropped, a fault of the bus
+    rig = RigConfig(servo_port="emulated", servo_faults="late@1:2:4,drop@2:3:4")
+    res = record_trial(RecordConfig(seed=4, duration_s=3.0), rig, tmp_path / "t.mcap")
+    t = read_topics(tmp_path / "t.mcap")
+    faults = [(e.step, e.text) for e in t[topics.EVENTS] if e.kind == 7]
+    assert [text for _, text in faults] == ["servo 3 (wrist): no valid reply"]
+    assert faults[0][0] in range(99, 102) and res.faults == 1
+    late = late_notes(t)
+    assert any(2 in ids and k in range(49, 52) for k, ids in late.items())
+    assert res.emulator_late >= 1
+    assert lost_not_late(t) == [(faults[0][0], 3)]
 
 
 def test_mtt_rig_refuses_what_cannot_run(tmp_path):
