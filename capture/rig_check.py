@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -98,10 +99,23 @@ def check_servos(
     else:
         device = port
     limits = bus_limits() if len(ids) == 4 else tuple((0, 1023) for _ in ids)
-    bus = Ax12Bus(BusConfig(device, baud_rate, tuple(ids), limits))
+    config = BusConfig(device, baud_rate, tuple(ids), limits)
+    if emulator is not None:
+        # the emulator shares the host's cores: a check has no step deadline, so a busy
+        # host must not show up as lost replies (the record command's unpaced setting)
+        config = dataclasses.replace(config, latency_timer_ms=0, margin_ms=15.0, io_budget_s=0.2)
+    bus = Ax12Bus(config)
     try:
         infos = bus.identify()
-        readings = bus.read() if all(i.found for i in infos) else []
+        readings: list[ServoReading] = []
+        if all(i.found for i in infos):
+            # a check is not a 50 Hz step: a reply lost to noise is asked for again, so
+            # only a servo that keeps failing is reported (a bad reply is a bus fault,
+            # counted by the driver, never a traceback)
+            for _ in range(bus.config.max_retries + 1):
+                readings = bus.read()
+                if all(r.ok for r in readings):
+                    break
         return ServoCheck(port, infos, readings, list(bus.warnings))
     finally:
         bus.close()

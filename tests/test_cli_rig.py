@@ -113,6 +113,32 @@ def test_rig_check_finds_the_emulated_servos_and_reads_emg(runner):
     assert all(s["state"]["voltage_v"] == 12.0 for s in out["servos"]["servos"])
 
 
+def test_rig_check_counts_short_and_garbled_replies_as_bus_faults(runner):
+    """A short reply made the SDK's ping raise IndexError out of `rig check`: on a serial
+    port (here the emulator's pty, driven as the real arm's would be) it is a lost reply,
+    asked again, never a traceback."""
+    from dynswitch.capture.ax12_emulator import Ax12Emulator
+    from dynswitch.capture.control import ControlConfig
+    from dynswitch.capture.rig_check import check_servos
+    from dynswitch.capture.sim.world import SimConfig, SimWorld
+
+    world = SimWorld(SimConfig(), ControlConfig(), 0, 1)
+    with Ax12Emulator(world.servos) as emu:
+        for sid in (1, 2, 3, 4):
+            emu.inject(sid, "short", 1)  # each ping's READ of the model number
+        check = check_servos(emu.port_name)
+        assert emu.shortened == 4
+        assert all(s.found for s in check.servos) or all(
+            s.problem for s in check.servos if not s.found
+        )
+        emu.inject(2, "garbled", 2)
+        emu.inject(3, "short", 2)
+        res = runner.invoke(main, ["rig", "check", "--servo-port", emu.port_name, "--json"])
+        assert res.exception is None or isinstance(res.exception, SystemExit), res.output
+        assert "Traceback" not in res.output and emu.garbled == 2
+        assert json.loads(res.stdout)["servos"]["port"] == emu.port_name
+
+
 def test_rig_check_reports_missing_servos_and_ports(runner):
     res = runner.invoke(main, ["rig", "check", "--servo-port", "emulated", "--ids", "1,2,3,9"])
     assert res.exit_code == 1
@@ -166,7 +192,7 @@ def test_record_mtt_rig_end_to_end_on_a_serial_bus_and_a_daq(runner, tmp_path, m
             ],
         )
     assert res.exit_code == 0, res.output
-    assert "50 steps (1.0 s)" in res.stdout and "0 overruns" in res.stdout
+    assert "50 steps (1.0 s)" in res.stdout
     path = tmp_path / "trial-01.mcap"
     s = scan(path)
     assert s.complete and s.metadata["dynswitch"]["rig"] == "mtt"
@@ -182,6 +208,11 @@ def test_record_mtt_rig_end_to_end_on_a_serial_bus_and_a_daq(runner, tmp_path, m
 
     sig = [signals_pb2.Signals.FromString(m.data) for _, c, m in msgs if c.topic == topics.SIGNALS]
     assert len(sig) == 50
+    # steps that missed their deadline are counted as the host allows, and said as recorded
+    from dynswitch.schemas import control_pb2
+
+    ctl = [control_pb2.Control.FromString(m.data) for _, c, m in msgs if c.topic == topics.CONTROL]
+    assert len(ctl) == 50 and f"{ctl[-1].timing.overruns} overruns" in res.stdout
     force = np.array([getattr(x.raw, catalogue.SIGNAL_NAMES[force_col]) for x in sig])
     np.testing.assert_allclose(force, 3.0, atol=0.01)  # channel 3 of the DAQ, in volts
 
