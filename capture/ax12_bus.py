@@ -132,6 +132,38 @@ def _port_handler_class(sdk: Any) -> type:
             super().__init__(port_name)
             self.timeout_extra_ms = timeout_extra_ms
             self.bytes_sent = 0
+            self.late_ids: set[int] = set()  # servos whose reply came after its transaction
+            self.late_replies = 0
+            self._rx = bytearray()  # bytes read in the transaction in progress
+            self._tx_id = -1  # the id its instruction went to
+
+        def clearPort(self) -> None:  # noqa: N802 - SDK name
+            # the SDK flushes the input before each instruction: a reply still waiting then,
+            # or one of another id that the last transaction read past, came too late for
+            # the instruction it answered (a servo slow to answer, a host slow to deliver)
+            self.note_late()
+            super().clearPort()
+
+        def note_late(self) -> None:
+            """Account for the late replies read past or waiting in the port (and drop the
+            waiting ones, as the next instruction's flush would)."""
+            self._note_late(self._rx, self._tx_id)
+            self._rx = bytearray()
+            waiting = self.ser.in_waiting
+            if waiting:
+                self._note_late(self.ser.read(waiting), -1)
+
+        def _note_late(self, data: bytes | bytearray, own_id: int) -> None:
+            i = data.find(b"\xff\xff")
+            while 0 <= i and i + 3 < len(data):
+                sid = data[i + 2]
+                if sid == 0xFF:  # a longer preamble
+                    i += 1
+                    continue
+                if sid != own_id and sid < 0xFE:
+                    self.late_ids.add(sid)
+                    self.late_replies += 1
+                i = data.find(b"\xff\xff", i + 4 + data[i + 3])
 
         def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802 - SDK name
             self.packet_start_time = self.getCurrentTime()
@@ -142,9 +174,12 @@ def _port_handler_class(sdk: Any) -> type:
             ready, _, _ = select.select([self.ser.fd], [], [], max(left_ms, 0.0) / 1000.0)
             if not ready:
                 return b""
-            return self.ser.read(length)
+            data = self.ser.read(length)
+            self._rx += data
+            return data
 
         def writePort(self, packet: list[int]) -> int:  # noqa: N802 - SDK name
+            self._tx_id = packet[2]
             n = self.ser.write(bytes(packet))
             self.bytes_sent += n
             return n
@@ -175,6 +210,7 @@ class Ax12Bus:
         self._goals = [0] * len(self.ids)
         self._speeds = [0] * len(self.ids)
         self._count = _Counters()
+        self._late_seen = 0
         self._connected = False
         self._last_recover = [-1e9] * len(self.ids)
         self.recoveries = 0
@@ -210,6 +246,7 @@ class Ax12Bus:
         if not ok:
             raise DeviceError(f"{c.port}: baud rate {c.baud_rate} is not supported")
         self._port = port
+        self._late_seen = 0
         self._connected = True
         self._sync = self._sdk.GroupSyncWrite(port, self._ph, ax12.GOAL_POSITION[0], 4)
         for sid in self.ids:
@@ -405,17 +442,32 @@ class Ax12Bus:
 
     def status(self) -> dict[str, int]:
         """Bus health since the last call: failed transactions, retries, timeouts, corrupt
-        replies, status packets with error bits, and whether the port is connected."""
+        replies, status packets with error bits, replies that came after the driver stopped
+        waiting for them, and whether the port is connected."""
         c = self._count
+        late = 0 if self._port is None else self._port.late_replies
         out = {
             "errors": c.errors,
             "retries": c.retries,
             "timeouts": c.timeouts,
             "checksum_errors": c.checksum_errors,
             "servo_errors": c.servo_errors,
+            "late_replies": late - self._late_seen,
             "connected": int(self._connected),
         }
         self._count = _Counters()
+        self._late_seen = late
+        return out
+
+    def take_late_ids(self) -> set[int]:
+        """The ids of the servos whose replies came after the driver had stopped waiting for
+        them, since the last call: read past by a later transaction, or still waiting in the
+        port (dropped now, as the next instruction's flush would). Call it between reads."""
+        port = self._port
+        if port is None:
+            return set()
+        port.note_late()
+        out, port.late_ids = port.late_ids, set()
         return out
 
     # -- transactions -----------------------------------------------------------------------

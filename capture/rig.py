@@ -110,7 +110,9 @@ class _EmulatedWorld:
         self.task = world.task
 
     def advance(self, dt_s: float) -> None:
-        self.emulator.take_interval()  # lateness is judged per step: this step's starts now
+        # lateness is judged per step: this step's starts now
+        self.emulator.take_interval()
+        self.bus.take_late_ids()
         if not self.emulator.wait_consumed(self.bus.bytes_sent, self.wait_s):
             # the host delayed the bytes on the pty: the servos see the command a step late,
             # as they would a late packet, and the loop keeps its rate
@@ -125,7 +127,13 @@ class _EmulatedWorld:
         :meth:`~dynswitch.capture.ax12_emulator.BusInterval.lost_to_lateness`). Waits
         (``wait_s`` at most) for the emulator to answer what the driver sent."""
         caught_up = self.emulator.wait_consumed(self.bus.bytes_sent, self.wait_s)
-        return self.emulator.take_interval(behind=not caught_up).lost_to_lateness(lost)
+        interval = self.emulator.take_interval(behind=not caught_up)
+        # and a reply the driver found late when it flushed the port for the next servo
+        interval.late |= self.bus.take_late_ids()
+        late = interval.lost_to_lateness(lost)
+        if lost - late:
+            log.debug("emulated bus: %s lost, not to lateness: %s", lost - late, interval)
+        return late
 
     @property
     def finished(self) -> bool:

@@ -61,9 +61,12 @@ def rig():
 
 
 def settled(emu: Ax12Emulator, bus: Ax12Bus) -> BusInterval:
-    """What the emulator did since the last call, once it has answered all the driver sent."""
+    """What the emulator did since the last call, once it has answered all the driver sent;
+    with the replies the driver itself found late."""
     caught_up = emu.wait_consumed(bus.bytes_sent, 1.0)
-    return emu.take_interval(behind=not caught_up)
+    interval = emu.take_interval(behind=not caught_up)
+    interval.late |= bus.take_late_ids()
+    return interval
 
 
 def read_until_ok(emu: Ax12Emulator, bus: Ax12Bus, tries: int = 10):
@@ -231,6 +234,8 @@ def test_lateness_of_the_emulator_is_told_apart_from_a_bus_fault(rig):
     iv = settled(emu, bus)
     assert not r[1].ok and not r[2].ok
     assert st["timeouts"] >= 2  # how many tries fit the budget depends on the host
+    # the driver saw them come after it gave up: it read past them asking the wrist
+    assert st["late_replies"] >= 1
     assert 2 in iv.late and 3 in iv.injected
     lost = {x.servo_id for x in r if not x.ok}
     assert 2 in iv.lost_to_lateness(lost) and 3 not in iv.lost_to_lateness(lost)
