@@ -27,7 +27,7 @@ import select
 import struct
 import termios
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -75,6 +75,7 @@ class BusConfig:
     start_speed: int = 60  # moving speed while the arm takes up its start position (units)
     recover_overload: bool = True  # re-arm the torque after an overload shutdown
     recover_interval_s: float = 1.0
+    setup_patience_s: float = 0.5  # how long a transaction at start-up is asked again
     sysfs: str = "/sys"
 
     def __post_init__(self) -> None:
@@ -268,7 +269,7 @@ class Ax12Bus:
         out = []
         for sid in self.ids:
             info = ServoInfo(sid, False)
-            for _ in range(self.config.max_retries + 1):  # a noisy bus loses the odd reply
+            for _ in self._setup_tries():  # a noisy bus loses the odd reply
                 model, res, err = self._io(
                     lambda s=sid: self._ph.ping(self._port, s), (0, self._sdk.COMM_RX_CORRUPT, 0)
                 )
@@ -329,7 +330,7 @@ class Ax12Bus:
                 # EEPROM: written only when it differs, it wears with every write
                 self._write(sid, ax12.CW_ANGLE_LIMIT[0], _words(cw, ccw))
             self._write(sid, ax12.TORQUE_LIMIT[0], _words(c.torque_limit))
-        for _ in range(c.max_retries + 1):  # not yet at 50 Hz: a lost reply is asked again
+        for _ in self._setup_tries():  # not yet at 50 Hz: a lost reply is asked again
             readings = self.read()
             if all(r.ok for r in readings):
                 break
@@ -497,6 +498,16 @@ class Ax12Bus:
                 f"servo bus {self.config.port} disconnected ({_reason(e)})"
             ) from None
 
+    def _setup_tries(self) -> Iterator[int]:
+        """Tries of a transaction outside the 50 Hz step (finding the servos, start-up): at
+        least ``1 + max_retries``, and more while ``setup_patience_s`` lasts, so a reply
+        lost to noise or to a busy host is asked again before a servo is called silent."""
+        end = time.monotonic() + self.config.setup_patience_s
+        k = 0
+        while k <= self.config.max_retries or time.monotonic() < end:
+            yield k
+            k += 1
+
     def _drain(self) -> None:
         """Discard what still arrives for a transaction that failed, until the port has been
         quiet for one reply timeout (ten at most, on a babbling bus).
@@ -523,7 +534,7 @@ class Ax12Bus:
         return self._read_block_err(sid, ax12.STATE_BLOCK_START, ax12.STATE_BLOCK_LENGTH)
 
     def _read_block(self, sid: int, address: int, length: int) -> bytes | None:
-        for _ in range(self.config.max_retries + 1):
+        for _ in self._setup_tries():
             data, _ = self._read_block_err(sid, address, length)
             if data is not None:
                 return data
@@ -545,7 +556,7 @@ class Ax12Bus:
         return None, err
 
     def _write(self, sid: int, address: int, data: Sequence[int]) -> None:
-        for _ in range(self.config.max_retries + 1):
+        for _ in self._setup_tries():
             res, err = self._io(
                 lambda: self._ph.writeTxRx(self._port, sid, address, len(data), list(data)),
                 (self._sdk.COMM_RX_CORRUPT, 0),
