@@ -467,7 +467,10 @@ class Ax12Bus:
         port = self._port
         if port is None:
             return set()
-        port.note_late()
+        try:
+            port.note_late()
+        except _PORT_ERRORS:
+            pass  # a failed port is the next transaction's to report, as BusDisconnected
         out, port.late_ids = port.late_ids, set()
         return out
 
