@@ -9,6 +9,11 @@ reported ``ok=False`` with its last good values, and its status error bits (over
 overheating, input voltage, angle limit) are reported whenever they are set. Faults never
 stop the loop; only a vanished port (a pulled USB adapter) raises :class:`BusDisconnected`.
 
+A reply the SDK cannot parse is a bus fault like a corrupt one: the SDK indexes the packets
+it receives without checking their length (a late status packet taken for the next one, or a
+short one, makes ``ping`` raise ``IndexError``), so every exception it raises on a reply
+(:data:`_REPLY_ERRORS`) is counted as a corrupt reply and retried, never let out.
+
 The SDK's :class:`PortHandler` is used through its own seams: packet timeouts follow the
 adapter's latency timer instead of the SDK's fixed 16 ms, and waiting for a reply blocks in
 ``select`` instead of spinning.
@@ -19,9 +24,10 @@ from __future__ import annotations
 import logging
 import os
 import select
+import struct
 import termios
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -69,6 +75,7 @@ class BusConfig:
     start_speed: int = 60  # moving speed while the arm takes up its start position (units)
     recover_overload: bool = True  # re-arm the torque after an overload shutdown
     recover_interval_s: float = 1.0
+    setup_patience_s: float = 0.5  # how long a transaction at start-up is asked again
     sysfs: str = "/sys"
 
     def __post_init__(self) -> None:
@@ -126,6 +133,38 @@ def _port_handler_class(sdk: Any) -> type:
             super().__init__(port_name)
             self.timeout_extra_ms = timeout_extra_ms
             self.bytes_sent = 0
+            self.late_ids: set[int] = set()  # servos whose reply came after its transaction
+            self.late_replies = 0
+            self._rx = bytearray()  # bytes read in the transaction in progress
+            self._tx_id = -1  # the id its instruction went to
+
+        def clearPort(self) -> None:  # noqa: N802 - SDK name
+            # the SDK flushes the input before each instruction: a reply still waiting then,
+            # or one of another id that the last transaction read past, came too late for
+            # the instruction it answered (a servo slow to answer, a host slow to deliver)
+            self.note_late()
+            super().clearPort()
+
+        def note_late(self) -> None:
+            """Account for the late replies read past or waiting in the port (and drop the
+            waiting ones, as the next instruction's flush would)."""
+            self._note_late(self._rx, self._tx_id)
+            self._rx = bytearray()
+            waiting = self.ser.in_waiting
+            if waiting:
+                self._note_late(self.ser.read(waiting), -1)
+
+        def _note_late(self, data: bytes | bytearray, own_id: int) -> None:
+            i = data.find(b"\xff\xff")
+            while 0 <= i and i + 3 < len(data):
+                sid = data[i + 2]
+                if sid == 0xFF:  # a longer preamble
+                    i += 1
+                    continue
+                if sid != own_id and sid < 0xFE:
+                    self.late_ids.add(sid)
+                    self.late_replies += 1
+                i = data.find(b"\xff\xff", i + 4 + data[i + 3])
 
         def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802 - SDK name
             self.packet_start_time = self.getCurrentTime()
@@ -136,9 +175,12 @@ def _port_handler_class(sdk: Any) -> type:
             ready, _, _ = select.select([self.ser.fd], [], [], max(left_ms, 0.0) / 1000.0)
             if not ready:
                 return b""
-            return self.ser.read(length)
+            data = self.ser.read(length)
+            self._rx += data
+            return data
 
         def writePort(self, packet: list[int]) -> int:  # noqa: N802 - SDK name
+            self._tx_id = packet[2]
             n = self.ser.write(bytes(packet))
             self.bytes_sent += n
             return n
@@ -147,6 +189,10 @@ def _port_handler_class(sdk: Any) -> type:
 
 
 _PORT_ERRORS = (OSError, termios.error)  # pyserial's SerialException is an OSError
+# what the SDK raises parsing a bad reply: short packets and data indexed past their end
+# (IndexError), a header search that found nothing (UnboundLocalError), bytes or data it
+# cannot convert (ValueError, TypeError, struct.error)
+_REPLY_ERRORS = (LookupError, ValueError, TypeError, struct.error, UnboundLocalError)
 
 
 class Ax12Bus:
@@ -165,6 +211,7 @@ class Ax12Bus:
         self._goals = [0] * len(self.ids)
         self._speeds = [0] * len(self.ids)
         self._count = _Counters()
+        self._late_seen = 0
         self._connected = False
         self._last_recover = [-1e9] * len(self.ids)
         self.recoveries = 0
@@ -200,6 +247,7 @@ class Ax12Bus:
         if not ok:
             raise DeviceError(f"{c.port}: baud rate {c.baud_rate} is not supported")
         self._port = port
+        self._late_seen = 0
         self._connected = True
         self._sync = self._sdk.GroupSyncWrite(port, self._ph, ax12.GOAL_POSITION[0], 4)
         for sid in self.ids:
@@ -221,10 +269,13 @@ class Ax12Bus:
         out = []
         for sid in self.ids:
             info = ServoInfo(sid, False)
-            for _ in range(self.config.max_retries + 1):  # a noisy bus loses the odd reply
-                model, res, err = self._io(lambda s=sid: self._ph.ping(self._port, s))
+            for _ in self._setup_tries():  # a noisy bus loses the odd reply
+                model, res, err = self._io(
+                    lambda s=sid: self._ph.ping(self._port, s), (0, self._sdk.COMM_RX_CORRUPT, 0)
+                )
                 if res == self._sdk.COMM_SUCCESS:
                     break
+                self._drain()
             if res != self._sdk.COMM_SUCCESS:
                 info.problem = self._ph.getTxRxResult(res).split("] ")[-1]
                 out.append(info)
@@ -279,7 +330,11 @@ class Ax12Bus:
                 # EEPROM: written only when it differs, it wears with every write
                 self._write(sid, ax12.CW_ANGLE_LIMIT[0], _words(cw, ccw))
             self._write(sid, ax12.TORQUE_LIMIT[0], _words(c.torque_limit))
-        readings = self.read()
+        for _ in self._setup_tries():  # not yet at 50 Hz: a lost reply is asked again
+            readings = self.read()
+            if all(r.ok for r in readings):
+                break
+            self._drain()
         if not all(r.ok for r in readings):
             bad = [r.servo_id for r in readings if not r.ok]
             raise DeviceError(f"servo(s) {bad} gave no valid state at start")
@@ -375,52 +430,125 @@ class Ax12Bus:
                     off.addParam(sid, [0])
                 off.txPacket()
                 for sid in self.ids:  # and once more each, confirmed where the servo answers
-                    self._ph.write1ByteTxRx(self._port, sid, ax12.TORQUE_ENABLE[0], 0)
-        except _PORT_ERRORS as e:
+                    self._io(
+                        lambda s=sid: self._ph.write1ByteTxRx(
+                            self._port, s, ax12.TORQUE_ENABLE[0], 0
+                        ),
+                        (self._sdk.COMM_RX_CORRUPT, 0),
+                    )
+        except (*_PORT_ERRORS, DeviceError) as e:
             log.warning("servo bus: torque off failed: %s", e)
         finally:
             self.close()
 
     def status(self) -> dict[str, int]:
         """Bus health since the last call: failed transactions, retries, timeouts, corrupt
-        replies, status packets with error bits, and whether the port is connected."""
+        replies, status packets with error bits, replies that came after the driver stopped
+        waiting for them, and whether the port is connected."""
         c = self._count
+        late = 0 if self._port is None else self._port.late_replies
         out = {
             "errors": c.errors,
             "retries": c.retries,
             "timeouts": c.timeouts,
             "checksum_errors": c.checksum_errors,
             "servo_errors": c.servo_errors,
+            "late_replies": late - self._late_seen,
             "connected": int(self._connected),
         }
         self._count = _Counters()
+        self._late_seen = late
+        return out
+
+    def take_late_ids(self) -> set[int]:
+        """The ids of the servos whose replies came after the driver had stopped waiting for
+        them, since the last call: read past by a later transaction, or still waiting in the
+        port (dropped now, as the next instruction's flush would). Call it between reads."""
+        port = self._port
+        if port is None:
+            return set()
+        try:
+            port.note_late()
+        except _PORT_ERRORS:
+            pass  # a failed port is the next transaction's to report, as BusDisconnected
+        out, port.late_ids = port.late_ids, set()
         return out
 
     # -- transactions -----------------------------------------------------------------------
 
-    def _io(self, fn: Any) -> Any:
+    def _io(self, fn: Any, bad_reply: Any = None) -> Any:
+        """``fn()``, one SDK transaction; ``bad_reply`` (what ``fn`` returns for a corrupt
+        reply) if the SDK raised on the reply, for transactions that wait for one.
+
+        Raises:
+            BusDisconnected: the port failed.
+        """
         if self._port is None or not self._connected:
             raise BusDisconnected(f"servo bus {self.config.port} is not open")
         try:
             return fn()
+        except _REPLY_ERRORS as e:
+            if bad_reply is None:
+                raise
+            # the SDK marks the port busy for a transaction and frees it once the reply is
+            # parsed: free it here, or every later transaction is refused as "port in use"
+            self._port.is_using = False
+            log.debug("servo bus: unparseable reply (%s: %s)", type(e).__name__, e)
+            return bad_reply
         except _PORT_ERRORS as e:
             self._connected = False
             raise BusDisconnected(
                 f"servo bus {self.config.port} disconnected ({_reason(e)})"
             ) from None
 
+    def _setup_tries(self) -> Iterator[int]:
+        """Tries of a transaction outside the 50 Hz step (finding the servos, start-up): at
+        least ``1 + max_retries``, and more while ``setup_patience_s`` lasts, so a reply
+        lost to noise or to a busy host is asked again before a servo is called silent."""
+        end = time.monotonic() + self.config.setup_patience_s
+        k = 0
+        while k <= self.config.max_retries or time.monotonic() < end:
+            yield k
+            k += 1
+
+    def _drain(self) -> None:
+        """Discard what still arrives for a transaction that failed, until the port has been
+        quiet for one reply timeout (ten at most, on a babbling bus).
+
+        Protocol 1.0 replies carry no sequence number: a reply that comes just after its
+        timeout is taken for the reply to the next instruction, and if that instruction goes
+        to the same servo, every reply after it is one off (a ping's reply read as the model
+        number the next READ asked for). Used outside the 50 Hz step only: within a step the
+        next READ goes to another servo, and the SDK skips replies from other ids."""
+        port = self._port
+        quiet_s = (port.timeout_extra_ms + 0.2) / 1000.0
+        end = time.monotonic() + 10 * quiet_s
+
+        def discard() -> bool:
+            ready, _, _ = select.select([port.ser.fd], [], [], quiet_s)
+            if ready:
+                port.ser.read(4096)
+            return bool(ready)
+
+        while time.monotonic() < end and self._io(discard):
+            pass
+
     def _read_state(self, sid: int) -> tuple[bytes | None, int]:
         return self._read_block_err(sid, ax12.STATE_BLOCK_START, ax12.STATE_BLOCK_LENGTH)
 
     def _read_block(self, sid: int, address: int, length: int) -> bytes | None:
-        for _ in range(self.config.max_retries + 1):
+        for _ in self._setup_tries():
             data, _ = self._read_block_err(sid, address, length)
             if data is not None:
                 return data
+            self._drain()
         return None
 
     def _read_block_err(self, sid: int, address: int, length: int) -> tuple[bytes | None, int]:
-        data, res, err = self._io(lambda: self._ph.readTxRx(self._port, sid, address, length))
+        data, res, err = self._io(
+            lambda: self._ph.readTxRx(self._port, sid, address, length),
+            ([], self._sdk.COMM_RX_CORRUPT, 0),
+        )
         sdk = self._sdk
         if res == sdk.COMM_SUCCESS and len(data) == length:
             return bytes(data), err
@@ -431,9 +559,10 @@ class Ax12Bus:
         return None, err
 
     def _write(self, sid: int, address: int, data: Sequence[int]) -> None:
-        for _ in range(self.config.max_retries + 1):
+        for _ in self._setup_tries():
             res, err = self._io(
-                lambda: self._ph.writeTxRx(self._port, sid, address, len(data), list(data))
+                lambda: self._ph.writeTxRx(self._port, sid, address, len(data), list(data)),
+                (self._sdk.COMM_RX_CORRUPT, 0),
             )
             if res == self._sdk.COMM_SUCCESS:
                 if err & ~(ax12.ERR_OVERLOAD | ax12.ERR_OVERHEATING | ax12.ERR_INPUT_VOLTAGE):
@@ -441,6 +570,7 @@ class Ax12Bus:
                         f"servo {sid}: writing address {address} failed: {ax12.error_text(err)}"
                     )
                 return
+            self._drain()
         raise DeviceError(f"servo {sid}: no reply writing address {address}")
 
     def _maybe_recover(self, k: int, sid: int, err: int) -> None:
@@ -455,7 +585,8 @@ class Ax12Bus:
         res, _ = self._io(
             lambda: self._ph.writeTxRx(
                 self._port, sid, ax12.TORQUE_LIMIT[0], 2, _words(c.torque_limit)
-            )
+            ),
+            (self._sdk.COMM_RX_CORRUPT, 0),
         )
         if res == self._sdk.COMM_SUCCESS:
             self.recoveries += 1
