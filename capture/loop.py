@@ -185,7 +185,8 @@ class RigLoop:
         read_emg, detect_press = self.emg.read, self.detector.update
         command, read_servos, read_force = self.bus.command, self.bus.read, self.force.read
         build_frame, normalise = self.frames.build, catalogue.normalise
-        write_bytes = rec.write_bytes
+        write_step, bus_status = rec.write_step, self.bus.status
+        emg_rate_hz, emg_names = self.emg.sample_rate_hz, tuple(self.emg.channel_names)
         try:
             while step < max_steps and not self.stop_requested:
                 log_ns = start_ns + step * topics.STEP_NS
@@ -279,38 +280,20 @@ class RigLoop:
                         shown = now_shown
                         self.on_display(shown[0], shown[1], switched)
 
-                write_bytes(
-                    topics.SIGNALS,
-                    messages.signals_bytes(step, raw, norm, activity, valid, status),
-                    log_ns,
-                    log_ns,
-                )
-                write_bytes(
-                    topics.SERVOS,
-                    messages.servos_bytes(step, readings, self.bus.status()),
-                    log_ns,
-                    log_ns,
-                )
-                write_bytes(
-                    topics.EMG,
-                    messages.emg_block_bytes(
-                        step,
-                        block.samples,
-                        block.first_index,
-                        block.gap,
-                        self.emg.sample_rate_hz,
-                        tuple(self.emg.channel_names),
-                    ),
-                    log_ns,
-                    log_ns,
-                )
                 compute = (time.monotonic_ns() - started) if cfg.realtime else 0
                 if cfg.realtime and lateness + compute > topics.STEP_NS:
                     res.overruns += 1
-                write_bytes(
-                    topics.CONTROL,
-                    messages.control_bytes(
-                        step,
+                # signals, servos, EMG block and control: the recorder encodes them (with
+                # the steps around them) when it closes the chunk
+                write_step(
+                    log_ns,
+                    log_ns,
+                    step,
+                    (raw, norm, activity, valid, status),
+                    readings,
+                    bus_status(),
+                    (block.samples, block.first_index, block.gap, emg_rate_hz, emg_names),
+                    (
                         sel,
                         self.display.in_force,  # the list in force, as just shown
                         presses,
@@ -319,8 +302,6 @@ class RigLoop:
                         mode,
                         (period, lateness, compute, res.overruns),
                     ),
-                    log_ns,
-                    log_ns,
                 )
                 self._write_events(step, log_ns)
                 res.presses += presses

@@ -17,6 +17,7 @@ import struct
 import zlib
 from typing import BinaryIO
 
+import numpy as np
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
@@ -142,6 +143,39 @@ class ChunkWriter:
             self._t_end = log_time
         self._counts[channel_id] += 1
         self._n_messages += 1
+
+    def add_encoded(
+        self,
+        channel_ids: tuple[int, ...],
+        data: bytes,
+        log_times: np.ndarray,
+        offsets: np.ndarray,
+    ) -> None:
+        """Message records already encoded (``capture.step_records``): ``data`` holds rows
+        of one record per channel in ``channel_ids``; ``log_times`` (n,) is each row's log
+        time and ``offsets`` (n, channels) each record's offset in ``data``. The same chunk
+        content and index entries as :meth:`add_message` of each record in turn."""
+        n = len(log_times)
+        if n == 0:
+            return
+        t = log_times.tolist()
+        lo, hi = min(t), max(t)
+        if self._n_messages == 0 or lo < self._t_start:
+            self._t_start = lo
+        if hi > self._t_end:
+            self._t_end = hi
+        entries = np.empty((n, 2), dtype=np.int64)
+        entries[:, 0] = log_times
+        for k, cid in enumerate(channel_ids):
+            entries[:, 1] = offsets[:, k] + self._chunk_size
+            idx = self._index.get(cid)
+            if idx is None:
+                idx = self._index[cid] = []
+            idx += entries.ravel().tolist()
+            self._counts[cid] += n
+        self._parts.append(data)
+        self._chunk_size += len(data)
+        self._n_messages += n * len(channel_ids)
 
     def flush(self) -> None:
         """Close the open chunk (if it holds messages) and write its message indexes."""

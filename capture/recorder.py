@@ -9,14 +9,18 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from ..schemas import topics
 from ..schemas.errors import RecordingError
 from ..schemas.registry import file_descriptor_set
+from .devices import ServoReading
 from .mcap_writer import ChunkWriter
+from .step_records import StepRecords
 
 
 class Recorder:
@@ -73,6 +77,12 @@ class Recorder:
         self._last_fsync = time.monotonic_ns()
         self.messages = 0
         self.finished = False
+        # the four per-step topics of write_step, encoded many steps at once
+        self._step_topics = (topics.SIGNALS, topics.SERVOS, topics.EMG, topics.CONTROL)
+        self._steps = StepRecords(
+            tuple(self._channels.get(t, 0) for t in self._step_topics)  # type: ignore[arg-type]
+        )
+        self._bus_seen: tuple[dict[str, int], tuple[int, ...]] = ({}, ())
         # sees every message written, (topic, data, log_time_ns): a live rerun view
         self.observer = observer
 
@@ -83,12 +93,9 @@ class Recorder:
     def write_bytes(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
         """Append one serialized message; closes the chunk when ``flush_interval_s`` of log
         time has passed since the chunk began."""
-        if self._next_flush_ns is None:
-            self._next_flush_ns = log_time_ns + self._flush_ns
-        elif log_time_ns >= self._next_flush_ns:
-            self.flush()
-            while self._next_flush_ns <= log_time_ns:
-                self._next_flush_ns += self._flush_ns
+        self._roll_chunk(log_time_ns)
+        if self._steps.n:
+            self._drain_steps()  # the steps kept come first, as they were written first
         seq = self._seq[topic]
         self._seq[topic] = seq + 1
         self._writer.add_message(
@@ -102,8 +109,68 @@ class Recorder:
         if self.observer is not None:
             self.observer(topic, data, log_time_ns)
 
+    def _roll_chunk(self, log_time_ns: int) -> None:
+        """Close the chunk when ``flush_interval_s`` of log time has passed since it began."""
+        if self._next_flush_ns is None:
+            self._next_flush_ns = log_time_ns + self._flush_ns
+        elif log_time_ns >= self._next_flush_ns:
+            self.flush()
+            while self._next_flush_ns <= log_time_ns:
+                self._next_flush_ns += self._flush_ns
+
+    def write_step(
+        self,
+        log_time_ns: int,
+        publish_time_ns: int,
+        step: int,
+        signals: tuple[np.ndarray, np.ndarray, np.ndarray, bool, int],
+        readings: Sequence[ServoReading],
+        bus: dict[str, int],
+        emg: tuple[np.ndarray, int, int, float, tuple[str, ...]],
+        control: tuple[int, tuple[int, ...], int, bool, Sequence[float], str, tuple[int, ...]],
+    ) -> None:
+        """One step's four messages, as ``write_bytes`` of ``messages.signals_bytes``,
+        ``servos_bytes``, ``emg_block_bytes`` and ``control_bytes`` in turn would write them
+        (the same bytes): ``signals`` (raw, normalised, activity, valid, status), ``emg``
+        (samples, first index, gap, rate, channel names), ``control`` (selected, list in
+        force, presses, switched, velocity, mode, timing). They are encoded together with
+        the steps around them when the chunk closes or another message is written; the
+        observer, if any, sees them at once."""
+        self._roll_chunk(log_time_ns)
+        seq = self._seq
+        t = self._step_topics
+        seqs = (seq[t[0]], seq[t[1]], seq[t[2]], seq[t[3]])
+        for name in t:
+            seq[name] += 1
+        seen, bus_values = self._bus_seen
+        if bus != seen:
+            bus_values = (
+                bus.get("errors", 0), bus.get("retries", 0), bus.get("timeouts", 0),
+                bus.get("checksum_errors", 0), 1 if bus.get("connected", 1) else 0,
+            )  # fmt: skip
+            self._bus_seen = (dict(bus), bus_values)
+        args = (seqs, log_time_ns, publish_time_ns, step, signals, readings, bus_values, emg)
+        if not self._steps.add(*args, control):
+            self._drain_steps()  # a step of another shape: encode those kept first
+            self._steps.add(*args, control)
+        self.messages += 4
+        if self.observer is not None:
+            self._drain_steps()
+
+    def _drain_steps(self) -> None:
+        """Encode the steps kept by :meth:`write_step` into the open chunk."""
+        enc = self._steps.take()
+        if enc is None:
+            return
+        self._writer.add_encoded(self._steps.channels, enc.data, enc.log_times, enc.offsets)
+        if self.observer is not None:
+            data, t = enc.data, enc.log_times.tolist()
+            for k, start, end, row in enc.messages():
+                self.observer(self._step_topics[k], data[start:end], t[row])
+
     def flush(self) -> None:
         """Finish the chunk in progress and hand it to the OS (and the disk, with fsync)."""
+        self._drain_steps()
         self._writer.flush()
         self._file.flush()
         now = time.monotonic_ns()
@@ -115,6 +182,7 @@ class Recorder:
         """Write the summary and indexes and close the file."""
         if self.finished:
             return
+        self._drain_steps()
         self._writer.finish()
         self._file.flush()
         os.fsync(self._file.fileno())
@@ -125,6 +193,7 @@ class Recorder:
         """Close without a summary (the file stays readable up to its last chunk)."""
         if not self.finished:
             try:
+                self._drain_steps()
                 self._writer.flush()
             finally:
                 self._file.close()
