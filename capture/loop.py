@@ -246,7 +246,7 @@ class RigLoop:
                     status |= STATUS_SERVO_FAULT
                 if block.gap:
                     status |= STATUS_EMG_GAP
-                if ((raw < _LOW) | (raw > _HIGH)).any():
+                if _any((raw < _LOW) | (raw > _HIGH)):
                     status |= STATUS_CLIPPED
                 valid = status & (STATUS_SERVO_FAULT | STATUS_EMG_GAP) == 0
                 if (
@@ -406,3 +406,4 @@ class RigLoop:
 
 _LOW = np.array([s.low for s in catalogue.SIGNALS])
 _HIGH = np.array([s.high for s in catalogue.SIGNALS])
+_any = np.logical_or.reduce  # ndarray.any without its Python wrapper

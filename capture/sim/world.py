@@ -104,31 +104,41 @@ class SimWorld:
             )
         speed = 0.0
         if self._motion_artefact:
-            speed = sum(abs(s.velocity) for s in self.servos) * ax12.RAD_PER_UNIT
+            s0, s1, s2, s3 = self.servos  # sum() of the four, in order, written out
+            speed = (
+                abs(s0.velocity) + abs(s1.velocity) + abs(s2.velocity) + abs(s3.velocity)
+            ) * ax12.RAD_PER_UNIT
         return self.emg.block(act, n_samples, speed)
 
     def advance(self, dt_s: float) -> None:
         """Move the world on by one step after the servos have been commanded."""
         cfg = self.config
-        pos = self.positions()
+        servos = self.servos
+        shoulder, elbow, wrist, hand = servos
+        # the true positions as floats (the values of positions(), without the array)
         obstacle, self.force_v = self.task.update(
-            pos[0], pos[1], pos[2], pos[3], cfg.user.slip_chance * max(0.0, cfg.user.variability)
+            shoulder.position,
+            elbow.position,
+            wrist.position,
+            hand.position,
+            cfg.user.slip_chance * max(0.0, cfg.user.variability),
         )
-        hand = self.servos[3]
         hand.block_above = obstacle
         hand.extra_load = 0.0
         if obstacle is not None and hand.position >= task.HAND_CONTACT:
             hand.extra_load = 9.0 * (hand.position - task.HAND_CONTACT)
         held = self.task.state.held is not None
-        self.servos[1].holding_payload = held
-        self.servos[2].holding_payload = held
-        total = sum(abs(s.load) for s in self.servos) / 1023.0
-        self.supply_v = (
+        elbow.holding_payload = held
+        wrist.holding_payload = held
+        # sum() of the four, in order, written out (no generator every 20 ms)
+        total = (abs(shoulder.load) + abs(elbow.load) + abs(wrist.load) + abs(hand.load)) / 1023.0
+        supply_v = self.supply_v = (
             cfg.supply_v + cfg.battery_drift_v_per_s * self.t_s - cfg.supply_sag_v * total / 4.0
         )
-        for s in self.servos:
-            s.voltage_v = self.supply_v
-            s.step(dt_s, cfg.ambient_c)
+        ambient_c = cfg.ambient_c
+        for s in servos:
+            s.voltage_v = supply_v
+            s.step(dt_s, ambient_c)
         self.t_s += dt_s
 
     @property
@@ -155,8 +165,25 @@ class SimServoBus:
         out = []
         for sid, s in zip(self.ids, self.world.servos, strict=True):
             pos, speed, load, volt, temp, moving = s.read_state()
-            reading = (sid, pos, speed, load, volt, temp, moving == 1, s.goal_position)
-            out.append(_new_tuple(ServoReading, (*reading, s.moving_speed, 0, 0, True)))
+            out.append(
+                _new_tuple(
+                    ServoReading,
+                    (
+                        sid,
+                        pos,
+                        speed,
+                        load,
+                        volt,
+                        temp,
+                        moving == 1,
+                        s.goal_position,
+                        s.moving_speed,
+                        0,
+                        0,
+                        True,
+                    ),
+                )  # fmt: skip
+            )
         return out
 
     def command(self, goals: list[int], speeds: list[int]) -> None:
