@@ -8,9 +8,11 @@ records of consecutive steps whose varints have the same widths share one byte l
 of constants (keys, lengths, record headers) with holes for values. :class:`StepRecords`
 keeps each step's values and, when asked (at the close of a chunk, or before any other
 message), fills the holes of all its rows with a few numpy assignments into strided views
-of one buffer. The bytes are those of the per-message encoders in ``schemas/wire.py`` and
-``capture/mcap_writer.py``, record for record (``tests/test_step_records.py`` checks both
-against each other and against the protobuf runtime).
+of one buffer (rows of other widths, as a paced loop's timing makes them, are encoded layout
+by layout and put back in step order). The bytes are those of the per-message encoders in
+``schemas/wire.py`` and ``capture/mcap_writer.py``, record for record
+(``tests/test_step_records.py`` checks both against each other and against the protobuf
+runtime).
 """
 
 from __future__ import annotations
@@ -354,19 +356,16 @@ class EncodedSteps:
     data: bytes
     log_times: np.ndarray  # (n,) ns
     offsets: np.ndarray  # (n, 4) byte offsets of each row's four records in data
-    runs: list[tuple[int, int, _Layout]]  # (offset in data, rows, layout) of each run
+    row_starts: list[int]  # offset of each row in data
+    row_layouts: list[_Layout]
 
     def messages(self) -> list[tuple[int, int, int, int]]:
         """(topic index 0-3, start, end, row) of each message's serialized bytes in
         ``data``, in record order."""
         out = []
-        row = 0
-        for at, rows, layout in self.runs:
-            for r in range(rows):
-                row_at = at + r * layout.size
-                for k, (s, e) in enumerate(layout.message_spans):
-                    out.append((k, row_at + s, row_at + e, row))
-                row += 1
+        for row, (at, layout) in enumerate(zip(self.row_starts, self.row_layouts, strict=True)):
+            for k, (s, e) in enumerate(layout.message_spans):
+                out.append((k, at + s, at + e, row))
         return out
 
 
@@ -503,14 +502,15 @@ class StepRecords:
         var = ((varints[:, :, None] >> _SHIFTS) & _LOW7).astype(np.uint8)
         var |= (_BYTE_INDEX < (widths - 1)[:, :, None]).view(np.uint8) << 7
         sources["var"] = var
-        change = np.flatnonzero((widths[1:] != widths[:-1]).any(axis=1)) + 1
-        bounds = [0, *change.tolist(), n]
-        parts: list[np.ndarray] = []
-        runs: list[tuple[int, int, _Layout]] = []
-        offsets = np.empty((n, 4), dtype=np.int64)
-        at = 0
-        for a, b in zip(bounds[:-1], bounds[1:], strict=True):
-            w = tuple(widths[a].tolist())
+        if n == 1 or not (widths[1:] != widths[:-1]).any():
+            keys, which = widths[:1], np.zeros(n, dtype=np.intp)
+        else:  # (a paced loop's timing varies in width from step to step)
+            keys, which = np.unique(widths, axis=0, return_inverse=True)
+            which = which.reshape(-1)
+        layouts: list[_Layout] = []
+        encoded: list[np.ndarray] = []  # the rows of each layout, (rows, size)
+        for u, w_row in enumerate(keys):
+            w = tuple(w_row.tolist())
             key = (w, n_servos, names, n_emg, n_order)
             layout = self._layouts.get(key)
             if layout is None:
@@ -522,14 +522,30 @@ class StepRecords:
                     n_emg,
                     n_order,
                 )
-            part = sources if b - a == n else {k: v[a:b] for k, v in sources.items()}
-            rows = layout.encode(part, b - a)
-            parts.append(rows.reshape(-1))
-            base = at + layout.size * np.arange(b - a)
-            offsets[a:b] = base[:, None] + np.asarray(layout.record_starts)[None, :]
-            runs.append((at, b - a, layout))
-            at += layout.size * (b - a)
-        data = np.concatenate(parts).tobytes() if len(parts) > 1 else parts[0].tobytes()
+            if len(keys) == 1:
+                part, m = sources, n
+            else:
+                rows_of = np.flatnonzero(which == u)
+                part, m = {k: v[rows_of] for k, v in sources.items()}, len(rows_of)
+            layouts.append(layout)
+            encoded.append(layout.encode(part, m))
+        row_layouts = [layouts[u] for u in which.tolist()] if len(keys) > 1 else [layouts[0]] * n
+        sizes = np.array([lay.size for lay in layouts])[which]
+        starts = np.concatenate(([0], np.cumsum(sizes[:-1])))
+        record_starts = np.array([lay.record_starts for lay in layouts])[which]
+        offsets = starts[:, None] + record_starts
+        if len(keys) == 1:
+            data = encoded[0].tobytes()
+        else:  # the rows back in step order
+            whole = [rows.tobytes() for rows in encoded]
+            taken = [0] * len(keys)
+            pieces = []
+            for u in which.tolist():
+                size = layouts[u].size
+                at = taken[u]
+                pieces.append(whole[u][at : at + size])
+                taken[u] = at + size
+            data = b"".join(pieces)
         log_times = ints[:, _N_INTS].astype(np.int64)
         self._reset()
-        return EncodedSteps(data, log_times, offsets, runs)
+        return EncodedSteps(data, log_times, offsets, starts.tolist(), row_layouts)
