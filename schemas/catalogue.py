@@ -119,7 +119,8 @@ def signal_index(name: str) -> int:
 
 def normalise(raw: np.ndarray) -> np.ndarray:
     """Raw signals (..., 32) -> normalised (..., 32) in [0, 1]. NaN stays NaN."""
-    return np.clip((np.asarray(raw, dtype=np.float64) - _LOW) / _SPAN, 0.0, 1.0)
+    # ndarray.clip is what np.clip calls, two Python frames fewer (once a step in the loop)
+    return ((np.asarray(raw, dtype=np.float64) - _LOW) / _SPAN).clip(0.0, 1.0)
 
 
 def joint_index(name: str) -> int:

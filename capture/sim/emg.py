@@ -245,7 +245,10 @@ class EmgSynth:
         """
         cfg = self.config
         act = activation.tolist() if isinstance(activation, np.ndarray) else list(activation)
-        a0, a1, a2 = (0.0 if a < 0.0 else (1.0 if a > 1.0 else float(a)) for a in act)
+        x0, x1, x2 = act  # each clipped to [0, 1], written out (no generator every 20 ms)
+        a0 = 0.0 if x0 < 0.0 else (1.0 if x0 > 1.0 else float(x0))
+        a1 = 0.0 if x1 < 0.0 else (1.0 if x1 > 1.0 else float(x1))
+        a2 = 0.0 if x2 < 0.0 else (1.0 if x2 > 1.0 else float(x2))
         # co-contraction: the antagonist of the driven control muscle tightens a little
         k = cfg.cocontraction
         a0, a1 = max(a0, k * a1), max(a1, k * a0)
