@@ -18,6 +18,7 @@ import numpy as np
 from ..schemas import topics
 from ..schemas.errors import RecordingError
 from ..schemas.registry import file_descriptor_set
+from . import messages
 from .devices import ServoReading
 from .mcap_writer import ChunkWriter
 from .step_records import StepRecords
@@ -136,6 +137,11 @@ class Recorder:
         force, presses, switched, velocity, mode, timing). They are encoded together with
         the steps around them when the chunk closes or another message is written; the
         observer, if any, sees them at once."""
+        if self.observer is not None:
+            # a live view sees every message as it is written: the per-message encoders
+            self._write_step_each(log_time_ns, publish_time_ns, step, signals, readings, bus,
+                                  emg, control)  # fmt: skip
+            return
         self._roll_chunk(log_time_ns)
         seq = self._seq
         t = self._step_topics
@@ -154,11 +160,33 @@ class Recorder:
             self._drain_steps()  # a step of another shape: encode those kept first
             self._steps.add(*args, control)
         self.messages += 4
-        if self.observer is not None:
-            self._drain_steps()
+
+    def _write_step_each(
+        self,
+        log_time_ns: int,
+        publish_time_ns: int,
+        step: int,
+        signals: tuple[np.ndarray, np.ndarray, np.ndarray, bool, int],
+        readings: Sequence[ServoReading],
+        bus: dict[str, int],
+        emg: tuple[np.ndarray, int, int, float, tuple[str, ...]],
+        control: tuple[int, tuple[int, ...], int, bool, Sequence[float], str, tuple[int, ...]],
+    ) -> None:
+        t, p = log_time_ns, publish_time_ns
+        samples, first_index, gap, rate_hz, names = emg
+        self.write_bytes(topics.SIGNALS, messages.signals_bytes(step, *signals), t, p)
+        self.write_bytes(topics.SERVOS, messages.servos_bytes(step, readings, bus), t, p)
+        self.write_bytes(
+            topics.EMG,
+            messages.emg_block_bytes(step, samples, first_index, gap, rate_hz, names),
+            t,
+            p,
+        )
+        self.write_bytes(topics.CONTROL, messages.control_bytes(step, *control), t, p)
 
     def _drain_steps(self) -> None:
-        """Encode the steps kept by :meth:`write_step` into the open chunk."""
+        """Encode the steps kept by :meth:`write_step` into the open chunk (an observer
+        set since they were kept sees them now)."""
         enc = self._steps.take()
         if enc is None:
             return

@@ -147,6 +147,20 @@ def test_the_observer_sees_the_same_messages_as_they_are_written(tmp_path):
     b = _record(tmp_path / "b.mcap", rows, False, seen_each)
     assert a == b
     assert seen_batched == seen_each and len(seen_each) > 4 * 120
+    # an observer attached while steps are kept (before the first chunk closes) sees them too
+    quiet = _rows(4, 120, True, 0.0)
+    seen_each = []
+    expected = _record(tmp_path / "d.mcap", quiet, False, seen_each)
+    seen_late: list = []
+    with Recorder(tmp_path / "c.mcap", {"dynswitch": {"seed": "7"}}) as rec:
+        for k, (t, v, _event) in enumerate(quiet):
+            if k == 20:
+                rec.observer = lambda *m: seen_late.append(m)
+            rec.write_step(
+                t, t, v["step"], v["signals"], v["readings"], v["bus"], v["emg"], v["control"]
+            )
+    assert (tmp_path / "c.mcap").read_bytes() == expected
+    assert seen_late == seen_each
 
 
 @settings(max_examples=60, deadline=None)
