@@ -498,9 +498,10 @@ class StepRecords:
         n_emg = int(np.prod(emg_shape))
         # varint widths and bytes of every row; rows of equal widths share a layout
         varints = ints[:, _VARINTS]
-        widths = 1 + (varints[:, :, None] >= _LIMITS).sum(axis=2)
-        var = ((varints[:, :, None] >> _SHIFTS) & _LOW7).astype(np.uint8)
-        var |= (_BYTE_INDEX < (widths - 1)[:, :, None]).view(np.uint8) << 7
+        widths = 1 + np.searchsorted(_LIMITS, varints, side="right")
+        w_max = int(widths.max())
+        var = ((varints[:, :, None] >> _SHIFTS[:w_max]) & _LOW7).astype(np.uint8)
+        var |= (_BYTE_INDEX[:w_max] < (widths - 1)[:, :, None]).view(np.uint8) << 7
         sources["var"] = var
         if n == 1 or not (widths[1:] != widths[:-1]).any():
             keys, which = widths[:1], np.zeros(n, dtype=np.intp)
