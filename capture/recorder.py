@@ -13,15 +13,20 @@ import math
 import os
 import secrets
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from ..outputs import os_error
 from ..schemas import topics
 from ..schemas.errors import RecordingError
 from ..schemas.registry import file_descriptor_set
+from . import messages
+from .devices import ServoReading
 from .mcap_writer import ChunkWriter
+from .step_records import StepRecords
 
 LOG_TIME_MAX_NS = 2**63
 """Log times are unsigned 64-bit in MCAP; ours are nanoseconds in [0, 2^63)."""
@@ -90,6 +95,12 @@ class Recorder:
         # chunks are flushed on the rig's clock; fsync on the wall clock, at least this often
         self._fsync_ns = int(fsync_interval_s * 1e9)
         self._last_fsync = time.monotonic_ns()
+        # the four per-step topics of write_step, encoded many steps at once
+        self._step_topics = (topics.SIGNALS, topics.SERVOS, topics.EMG, topics.CONTROL)
+        self._steps = StepRecords(
+            tuple(self._channels.get(t, 0) for t in self._step_topics)  # type: ignore[arg-type]
+        )
+        self._bus_seen: tuple[dict[str, int], tuple[int, ...]] = ({}, ())
         # sees every message written, (topic, data, log_time_ns): a live rerun view
         self.observer = observer
 
@@ -116,23 +127,11 @@ class Recorder:
     def write_bytes(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
         """Append one serialized message; closes the chunk when ``flush_interval_s`` of log
         time has passed since the chunk began. Times are ns in [0, 2^63)."""
-        if self.failed is not None:
-            return  # the file is closed and its error on the way up (the loop's last words)
-        if self.finished:
-            raise RecordingError(f"{self.path} is closed; nothing more can be written to it")
-        for t in (log_time_ns, publish_time_ns):
-            if not 0 <= t < LOG_TIME_MAX_NS:
-                raise RecordingError(f"{self.path}: log time {t} ns is outside [0, 2^63)")
-        if self._next_flush_ns is None:
-            self._next_flush_ns = log_time_ns + self._flush_ns
-        elif log_time_ns >= self._next_flush_ns:
-            self.flush()
-            # the next boundary on the grid of flush intervals, past this message
-            if self._flush_ns > 0:
-                behind = (log_time_ns - self._next_flush_ns) // self._flush_ns + 1
-                self._next_flush_ns += behind * self._flush_ns
-            else:
-                self._next_flush_ns = log_time_ns
+        if not self._accepts(log_time_ns, publish_time_ns):
+            return
+        self._roll_chunk(log_time_ns)
+        if self._steps.n:
+            self._drain_steps()  # the steps kept come first, as they were written first
         seq = self._seq[topic]
         self._seq[topic] = seq + 1
         self._writer.add_message(
@@ -146,9 +145,114 @@ class Recorder:
         if self.observer is not None:
             self.observer(topic, data, log_time_ns)
 
+    def _accepts(self, log_time_ns: int, publish_time_ns: int) -> bool:
+        """False once the file has failed (its error is on the way up: the loop's last
+        words are dropped); refuses a closed file and times outside [0, 2^63)."""
+        if self.failed is not None:
+            return False
+        if self.finished:
+            raise RecordingError(f"{self.path} is closed; nothing more can be written to it")
+        for t in (log_time_ns, publish_time_ns):
+            if not 0 <= t < LOG_TIME_MAX_NS:
+                raise RecordingError(f"{self.path}: log time {t} ns is outside [0, 2^63)")
+        return True
+
+    def _roll_chunk(self, log_time_ns: int) -> None:
+        """Close the chunk when ``flush_interval_s`` of log time has passed since it began."""
+        if self._next_flush_ns is None:
+            self._next_flush_ns = log_time_ns + self._flush_ns
+        elif log_time_ns >= self._next_flush_ns:
+            self.flush()
+            # the next boundary on the grid of flush intervals, past this message
+            if self._flush_ns > 0:
+                behind = (log_time_ns - self._next_flush_ns) // self._flush_ns + 1
+                self._next_flush_ns += behind * self._flush_ns
+            else:
+                self._next_flush_ns = log_time_ns
+
+    def write_step(
+        self,
+        log_time_ns: int,
+        publish_time_ns: int,
+        step: int,
+        signals: tuple[np.ndarray, np.ndarray, np.ndarray, bool, int],
+        readings: Sequence[ServoReading],
+        bus: dict[str, int],
+        emg: tuple[np.ndarray, int, int, float, tuple[str, ...]],
+        control: tuple[int, tuple[int, ...], int, bool, Sequence[float], str, tuple[int, ...]],
+    ) -> None:
+        """One step's four messages, as ``write_bytes`` of ``messages.signals_bytes``,
+        ``servos_bytes``, ``emg_block_bytes`` and ``control_bytes`` in turn would write them
+        (the same bytes): ``signals`` (raw, normalised, activity, valid, status), ``emg``
+        (samples, first index, gap, rate, channel names), ``control`` (selected, list in
+        force, presses, switched, velocity, mode, timing). They are encoded together with
+        the steps around them when the chunk closes or another message is written; the
+        observer, if any, sees them at once."""
+        if not self._accepts(log_time_ns, publish_time_ns):
+            return
+        if self.observer is not None:
+            # a live view sees every message as it is written: the per-message encoders
+            self._write_step_each(log_time_ns, publish_time_ns, step, signals, readings, bus,
+                                  emg, control)  # fmt: skip
+            return
+        self._roll_chunk(log_time_ns)
+        seq = self._seq
+        t = self._step_topics
+        seqs = (seq[t[0]], seq[t[1]], seq[t[2]], seq[t[3]])
+        for name in t:
+            seq[name] += 1
+        seen, bus_values = self._bus_seen
+        if bus != seen:
+            bus_values = (
+                bus.get("errors", 0), bus.get("retries", 0), bus.get("timeouts", 0),
+                bus.get("checksum_errors", 0), 1 if bus.get("connected", 1) else 0,
+            )  # fmt: skip
+            self._bus_seen = (dict(bus), bus_values)
+        args = (seqs, log_time_ns, publish_time_ns, step, signals, readings, bus_values, emg)
+        if not self._steps.add(*args, control):
+            self._drain_steps()  # a step of another shape: encode those kept first
+            self._steps.add(*args, control)
+        self.messages += 4
+
+    def _write_step_each(
+        self,
+        log_time_ns: int,
+        publish_time_ns: int,
+        step: int,
+        signals: tuple[np.ndarray, np.ndarray, np.ndarray, bool, int],
+        readings: Sequence[ServoReading],
+        bus: dict[str, int],
+        emg: tuple[np.ndarray, int, int, float, tuple[str, ...]],
+        control: tuple[int, tuple[int, ...], int, bool, Sequence[float], str, tuple[int, ...]],
+    ) -> None:
+        t, p = log_time_ns, publish_time_ns
+        samples, first_index, gap, rate_hz, names = emg
+        self.write_bytes(topics.SIGNALS, messages.signals_bytes(step, *signals), t, p)
+        self.write_bytes(topics.SERVOS, messages.servos_bytes(step, readings, bus), t, p)
+        self.write_bytes(
+            topics.EMG,
+            messages.emg_block_bytes(step, samples, first_index, gap, rate_hz, names),
+            t,
+            p,
+        )
+        self.write_bytes(topics.CONTROL, messages.control_bytes(step, *control), t, p)
+
+    def _drain_steps(self) -> None:
+        """Encode the steps kept by :meth:`write_step` into the open chunk (an observer
+        set since they were kept sees them now)."""
+        enc = self._steps.take()
+        if enc is None:
+            return
+        self._writer.add_encoded(self._steps.channels, enc.data, enc.log_times, enc.offsets)
+        if self.observer is not None:
+            data, t = enc.data, enc.log_times.tolist()
+            for k, start, end, row in enc.messages():
+                self.observer(self._step_topics[k], data[start:end], t[row])
+
     def flush(self) -> None:
         """Finish the chunk in progress and hand it to the OS (and the disk, with fsync)."""
         with self._writing():
+            self._drain_steps()
             self._writer.flush()
             self._file.flush()
             now = time.monotonic_ns()
@@ -162,6 +266,7 @@ class Recorder:
         if self.finished:
             return
         with self._writing():
+            self._drain_steps()
             self._writer.finish()
             self._file.flush()
             os.fsync(self._file.fileno())
@@ -174,6 +279,7 @@ class Recorder:
         raises: it runs while another error is on its way to the user."""
         if not self.finished:
             try:
+                self._drain_steps()
                 self._writer.flush()
                 self._file.flush()
             except OSError:
