@@ -12,7 +12,7 @@ import numpy as np
 
 from ..schemas import catalogue, topics
 from ..schemas.errors import ReadError
-from .scan import ScanResult, scan
+from .scan import MAX_LOG_TIME_NS, Rereader, ScanResult, iter_payloads, scan
 
 log = logging.getLogger(__name__)
 
@@ -188,88 +188,303 @@ def parse_messages(path: Path, topic: str, msgs: list[Any]) -> list[Any]:
     return out
 
 
+DECODED_RATIO = 3
+DECODED_SLACK = 16 << 20
+MAX_DECODED_BYTES = 224 << 20
+"""A trial's arrays take about 1.4 kB a step, 1.8x the bytes of its file (2.6x without EMG);
+no file may decode into more than :data:`DECODED_RATIO` times its size + 16 MiB, 224 MiB in
+all (a recording of about 100 MB holds 180 MB of arrays; the scanner refuses more content)."""
+
+_STEP_BYTES = 8 * 2 + 8 * 32 * 2 + 8 * 4 + 1 + 8 + 8 * 4 + 8 + 8 * 4 + 8 * 2
+"""Arrays of one step of a Trial: times and steps, raw and normalised signals, activity,
+valid, selected joint, order in force, presses, velocity, lateness and overruns."""
+_SERVO_STEP_BYTES = 4 * 8 * 8
+_PREDICTION_STEP_BYTES = 4 * 8
+_BLOCK_BYTES = 3 * 8
+_EVENT_BYTES = 256  # a tuple of five and what it holds
+_PREDICTION_ROW_BYTES = 8 * 4 * 3 + 8 * 4
+
+_SIG, _CTL, _EMG, _SRV, _EV, _PRED = range(6)
+_CODES = {
+    topics.SIGNALS: _SIG,
+    topics.CONTROL: _CTL,
+    topics.EMG: _EMG,
+    topics.SERVOS: _SRV,
+    topics.EVENTS: _EV,
+    topics.PREDICTIONS: _PRED,
+}
+
+
+def max_decoded_bytes(size: int) -> int:
+    """Most bytes of arrays a plausible recording of ``size`` bytes decodes into."""
+    return min(DECODED_RATIO * size + DECODED_SLACK, MAX_DECODED_BYTES)
+
+
+def _check_decoded(res: ScanResult, what: str, nbytes: int) -> None:
+    if nbytes > max_decoded_bytes(res.size):
+        raise ReadError(
+            f"{res.path}: refused: its {what} would decode into {nbytes:,} bytes, more than a "
+            f"recording of {res.size:,} bytes could hold (at most {DECODED_RATIO}x its size "
+            f"+ {DECODED_SLACK >> 20} MiB, {MAX_DECODED_BYTES >> 20} MiB in all)"
+        )
+
+
+@dataclass
+class _Plan:
+    """One topic of a compact scan: its messages in decoding order (log time, then sequence
+    for a recording; log time alone for a predictions file; file order on ties)."""
+
+    files: np.ndarray  # file-order indices of its messages, in decoding order
+    times: np.ndarray  # their log times, int64
+    out_of_order: bool
+
+
+class _Index:
+    """A compact scan's index as numpy arrays, and what it takes to find one message again."""
+
+    def __init__(self, res: ScanResult) -> None:
+        idx = res.index
+        self.res = res
+        self.channel = np.frombuffer(idx.channel, dtype=np.uint16)
+        log = np.frombuffer(idx.log_time, dtype=np.uint64)
+        if len(log) and int(log.max()) > MAX_LOG_TIME_NS:
+            # only a record outside any chunk can carry one (a chunk's are left out)
+            raise ReadError(f"{res.path}: a message stamped after 2^63 ns (the year 2262)")
+        self.log_time = log.astype(np.int64)
+        self.sequence = np.frombuffer(idx.sequence, dtype=np.uint32)
+        self.size = np.frombuffer(idx.size, dtype=np.uint32)
+        counts = np.frombuffer(idx.source_count, dtype=np.int64)
+        self.source_start = np.concatenate(([0], np.cumsum(counts)[:-1])).astype(np.int64)
+
+    def plan(self, cid: int | None, by_sequence: bool = True) -> _Plan:
+        if cid is None:
+            empty = np.zeros(0, dtype=np.int64)
+            return _Plan(empty, empty, False)
+        files = np.flatnonzero(self.channel == cid)
+        t = self.log_time[files]
+        out_of_order = bool(np.any(t[1:] < t[:-1]))
+        if by_sequence:
+            order = np.lexsort((self.sequence[files], t))  # stable: file order on ties
+        else:
+            order = np.argsort(t, kind="stable")
+        return _Plan(files[order], t[order], out_of_order)
+
+    def payload(self, k: int) -> memoryview:
+        """The payload of message ``k`` (file order), decoding only the source it is in."""
+        s = int(np.searchsorted(self.source_start, k, side="right")) - 1
+        skip = k - int(self.source_start[s])
+        with Rereader(self.res) as again:
+            for j, (_, data) in enumerate(again.payloads(s)):
+                if j == skip:
+                    return data
+        raise ReadError(f"{self.res.path}: a message the scan indexed cannot be found again")
+
+
+def _rows_of(t_ref: np.ndarray, plan: _Plan) -> np.ndarray:
+    """For each message of ``plan`` (decoding order) the reference row whose log time it
+    has (the first message of that time, as :func:`_align` picks), or -1."""
+    idx = _align(t_ref, plan.times)
+    rows = np.full(len(plan.times), -1, dtype=np.int64)
+    used = idx >= 0
+    rows[idx[used]] = np.flatnonzero(used)
+    return rows
+
+
+def _parse(cls: Any, data: memoryview) -> Any:
+    obj = cls()
+    try:
+        obj.ParseFromString(data)
+    except Exception:  # noqa: BLE001 - protobuf raises DecodeError and others
+        return None
+    return obj
+
+
 def load(path: str | Path, required: tuple[str, ...] = REQUIRED_TOPICS) -> Trial:
-    """Scan, validate and decode one recording. Damage is reported in ``Trial.warnings``."""
-    res = scan(path)
+    """Scan, validate and decode one recording. Damage is reported in ``Trial.warnings``.
+
+    The scan keeps an index of the messages rather than the messages; their order, the
+    steps and every array's size follow from the index, the arrays are allocated once, and
+    the chunks are read and decoded again one at a time straight into them. Memory is the
+    scan's (the file, while it is proven), then the index (about 40 bytes a message), the
+    arrays (about 1.4 kB a step) and one chunk."""
+    res = scan(path, compact=True)
     by_topic = validate(res, required)
-    per_topic: dict[int, list] = {cid: [] for cid in by_topic.values()}
-    for m in res.messages:
-        lst = per_topic.get(m.channel_id)
-        if lst is not None:
-            lst.append(m)
+    index = _Index(res)
     warnings = list(res.problems)
-    for cid, lst in per_topic.items():
-        times = [m.log_time for m in lst]
-        if any(b < a for a, b in zip(times, times[1:], strict=False)):
-            warnings.append(
-                f"{res.channels[cid].topic}: messages out of log-time order were put in order"
-            )
-        lst.sort(key=lambda m: (m.log_time, m.sequence))  # stable: file order on ties
+    plans: dict[str, _Plan] = {}
+    for topic, cid in by_topic.items():
+        plans[topic] = plan = index.plan(cid)
+        if plan.out_of_order:
+            warnings.append(f"{topic}: messages out of log-time order were put in order")
+    for topic in _CODES:
+        plans.setdefault(topic, index.plan(None))
     if res.damaged:
         warnings.append("the recording is damaged; `dynswitch recover` rebuilds a clean copy")
 
-    def decoded(topic: str) -> tuple[np.ndarray, list[Any]]:
-        cid = by_topic.get(topic)
-        if cid is None:
-            return np.zeros(0, dtype=np.int64), []
-        msgs = per_topic[cid]
-        out = parse_messages(res.path, topic, msgs)
-        return np.array([m.log_time for m in msgs], dtype=np.int64), out
-
-    t_sig, sig = decoded(topics.SIGNALS)
-    if len(sig) == 0:
+    sig = plans[topics.SIGNALS]
+    if len(sig.files) == 0:
         raise ReadError(f"{res.path}: no {topics.SIGNALS} messages")
-    t_unique, first = np.unique(t_sig, return_index=True)
-    if len(t_unique) != len(t_sig):
-        warnings.append(f"{len(t_sig) - len(t_unique)} duplicated {topics.SIGNALS} log times")
-        sig = [sig[i] for i in first]
-        t_sig = t_unique
-    names = catalogue.SIGNAL_NAMES
-    raw = np.array([[getattr(m.raw, n) for n in names] for m in sig], dtype=np.float64)
-    norm = np.array([[getattr(m.normalised, n) for n in names] for m in sig], dtype=np.float64)
-    act = np.array(
-        [[m.activity.shoulder, m.activity.elbow, m.activity.wrist, m.activity.hand] for m in sig]
+    t_sig, first = np.unique(sig.times, return_index=True)
+    if len(t_sig) != len(sig.times):
+        warnings.append(f"{len(sig.times) - len(t_sig)} duplicated {topics.SIGNALS} log times")
+    T = len(t_sig)
+    ev, emg_plan = plans[topics.EVENTS], plans[topics.EMG]
+    n_ev, n_blocks = len(ev.files), len(emg_plan.files)
+    has_srv, has_pred = (
+        len(plans[topics.SERVOS].files) > 0,
+        len(plans[topics.PREDICTIONS].files) > 0,
     )
-    if not np.all(np.isfinite(norm)) or not np.all(np.isfinite(act)):
-        bad = int(np.sum(~np.isfinite(norm).all(axis=1) | ~np.isfinite(act).all(axis=1)))
-        warnings.append(f"{bad} steps hold NaN or infinite signals; they are treated as invalid")
-    valid = np.array([m.valid for m in sig], dtype=bool) & np.isfinite(norm).all(axis=1)
-    valid &= np.isfinite(act).all(axis=1)
-    norm = np.nan_to_num(norm, nan=0.0, posinf=1.0, neginf=0.0)
-    act = np.nan_to_num(act, nan=0.0, posinf=1.0, neginf=0.0)
-    if np.any((norm < 0) | (norm > 1)):
-        warnings.append("normalised signals outside [0, 1] were clipped")
-        norm = np.clip(norm, 0.0, 1.0)
-    steps = np.array([m.step for m in sig], dtype=np.int64)
-    T = len(sig)
 
-    t_ctl, ctl = decoded(topics.CONTROL)
-    idx = _align(t_sig, t_ctl)
+    # where each message goes: its topic, and its row (or -1: decoded, checked, not kept)
+    code = np.full(len(index.channel), -1, dtype=np.int8)
+    dest = np.full(len(index.channel), -1, dtype=np.int64)
+    rank = np.full(len(index.channel), -1, dtype=np.int64)  # its place in decoding order
+    for topic, c in _CODES.items():
+        plan = plans[topic]
+        code[plan.files] = c
+        rank[plan.files] = np.arange(len(plan.files))
+    sig_rows = np.full(len(sig.files), -1, dtype=np.int64)
+    sig_rows[first] = np.arange(T)
+    dest[sig.files] = sig_rows
+    for topic in (topics.CONTROL, topics.SERVOS, topics.PREDICTIONS):
+        dest[plans[topic].files] = _rows_of(t_sig, plans[topic])
+    dest[ev.files] = np.arange(n_ev)
+    dest[emg_plan.files] = np.arange(n_blocks)
+    del sig_rows, first
+
+    # the first EMG block (in log-time order) gives the channels and the block size
+    emg_head = None
+    if n_blocks:
+        emg_head = _parse(topics.MESSAGE_TYPES[topics.EMG], index.payload(emg_plan.files[0]))
+    n_ch = len(emg_head.channel_names) if emg_head is not None else 0
+    spc0 = emg_head.samples_per_channel if emg_head is not None else 0
+    emg_bytes = n_blocks * n_ch * spc0 * 4
+    regular = n_ch > 0 and emg_bytes <= int(index.size[emg_plan.files].sum())
+    _check_decoded(
+        res,
+        f"{T:,} steps",
+        T * _STEP_BYTES
+        + has_srv * T * _SERVO_STEP_BYTES
+        + has_pred * T * _PREDICTION_STEP_BYTES
+        + n_ev * _EVENT_BYTES
+        + n_blocks * _BLOCK_BYTES
+        + (emg_bytes if regular else 0),
+    )
+
+    names = catalogue.SIGNAL_NAMES
+    raw = np.empty((T, 32))
+    norm = np.empty((T, 32))
+    act = np.empty((T, 4))
+    valid = np.empty(T, dtype=bool)
+    steps = np.empty(T, dtype=np.int64)
     selected = np.full(T, -1, dtype=np.int64)
     order = np.full((T, 4), -1, dtype=np.int64)
     presses = np.zeros(T, dtype=np.int64)
     vel = np.zeros((T, 4))
     late = np.zeros(T, dtype=np.int64)
     over = np.zeros(T, dtype=np.int64)
+    has_ctl = np.zeros(T, dtype=bool)
+    regs = np.zeros((T, 4, 8), dtype=np.int64) if has_srv else None
+    pred = np.full((T, 4), np.nan) if has_pred else None
+    events: list[Any] = [None] * n_ev
+    emg = np.empty((n_ch, n_blocks * spc0), dtype=np.float32) if regular else None
+    emg_first = np.zeros(n_blocks, dtype=np.int64)
+    emg_gaps = np.zeros(n_blocks, dtype=np.int64)
+    emg_spc = np.zeros(n_blocks, dtype=np.int64)
+    emg_bad = False
     bad_joint: set[int] = set()
     n_bad_joint = 0
-    for i, k in enumerate(idx):
-        if k < 0:
+    bad_kinds: set[int] = set()
+    n_bad_kinds = 0
+    undecodable: dict[int, tuple[int, int]] = {}  # topic code -> first (rank, file index)
+    classes = {c: topics.MESSAGE_TYPES[t] for t, c in _CODES.items()}
+
+    for k, (_, data) in enumerate(iter_payloads(res)):
+        c = int(code[k])
+        if c < 0:
             continue
-        c = ctl[k]
-        if not known_joint(c.selected_joint) or not all(map(known_joint, c.switching_order)):
-            named = (c.selected_joint, *c.switching_order)
-            bad_joint.update(j for j in named if not known_joint(j))
-            n_bad_joint += 1
-        selected[i] = joint_index(c.selected_joint)
-        order[i] = joint_order(c.switching_order)
-        presses[i] = c.switch_presses
-        v = c.commanded_velocity_rad_s
-        vel[i] = (v.shoulder, v.elbow, v.wrist, v.hand)
-        late[i] = c.timing.lateness_ns
-        over[i] = c.timing.overruns
-    if np.any(idx < 0):
-        warnings.append(f"{int(np.sum(idx < 0))} steps have no {topics.CONTROL} message")
+        m = _parse(classes[c], data)
+        if m is None:
+            r = int(rank[k])
+            if c not in undecodable or r < undecodable[c][0]:
+                undecodable[c] = (r, k)
+            continue
+        i = int(dest[k])
+        if c == _SIG:
+            if i >= 0:
+                raw[i] = [getattr(m.raw, n) for n in names]
+                norm[i] = [getattr(m.normalised, n) for n in names]
+                a = m.activity
+                act[i] = (a.shoulder, a.elbow, a.wrist, a.hand)
+                valid[i] = m.valid
+                steps[i] = m.step
+        elif c == _CTL:
+            if i < 0:
+                continue
+            if not known_joint(m.selected_joint) or not all(map(known_joint, m.switching_order)):
+                named = (m.selected_joint, *m.switching_order)
+                bad_joint.update(j for j in named if not known_joint(j))
+                n_bad_joint += 1
+            has_ctl[i] = True
+            selected[i] = joint_index(m.selected_joint)
+            order[i] = joint_order(m.switching_order)
+            presses[i] = m.switch_presses
+            v = m.commanded_velocity_rad_s
+            vel[i] = (v.shoulder, v.elbow, v.wrist, v.hand)
+            late[i] = m.timing.lateness_ns
+            over[i] = m.timing.overruns
+        elif c == _EMG:
+            a = np.asarray(m.samples, dtype=np.float32)
+            spc = m.samples_per_channel
+            if n_ch == 0 or a.size != n_ch * spc:
+                emg_bad = True
+                continue
+            emg_spc[i], emg_first[i], emg_gaps[i] = spc, m.first_sample_index, m.gap_samples
+            if regular and spc == spc0:
+                emg[:, i * spc0 : (i + 1) * spc0] = a.reshape(n_ch, spc)
+            else:
+                regular = False
+        elif c == _SRV:
+            if i >= 0:
+                regs[i] = servo_rows(m.servos)
+        elif c == _EV:
+            if event_kind(m.kind).startswith("unknown_"):
+                bad_kinds.add(m.kind)
+                n_bad_kinds += 1
+            t = int(ev.times[i])
+            events[i] = (t, int(m.step), event_kind(m.kind), int(m.ball), m.text)
+        elif i >= 0:
+            v = m.prediction
+            pred[i] = (v.shoulder, v.elbow, v.wrist, v.hand)
+    del code, dest, rank
+
+    # the errors, in the order the topics are decoded in
+    for c in (_SIG, _CTL, _EMG, _SRV, _EV, _PRED):
+        if c in undecodable:
+            k = undecodable[c][1]
+            topic = next(t for t, v in _CODES.items() if v == c)
+            raise ReadError(
+                f"{res.path}: a {topic} message at {int(index.log_time[k])} ns does not decode"
+            )
+        if c == _EMG and emg_bad:
+            raise ReadError(f"{res.path}: an EMG block's size does not match its header")
+
+    fin_norm = np.isfinite(norm).all(axis=1)
+    fin_act = np.isfinite(act).all(axis=1)
+    if not fin_norm.all() or not fin_act.all():
+        bad = int(np.sum(~fin_norm | ~fin_act))
+        warnings.append(f"{bad} steps hold NaN or infinite signals; they are treated as invalid")
+    valid &= fin_norm
+    valid &= fin_act
+    del fin_norm, fin_act
+    np.nan_to_num(norm, copy=False, nan=0.0, posinf=1.0, neginf=0.0)
+    np.nan_to_num(act, copy=False, nan=0.0, posinf=1.0, neginf=0.0)
+    if np.any((norm < 0) | (norm > 1)):
+        warnings.append("normalised signals outside [0, 1] were clipped")
+        np.clip(norm, 0.0, 1.0, out=norm)
+
+    if not has_ctl.all():
+        warnings.append(f"{int(np.sum(~has_ctl))} steps have no {topics.CONTROL} message")
     if n_bad_joint:
         warnings.append(_unknown_enums(topics.CONTROL, "joint", n_bad_joint, bad_joint))
     if np.any(selected < 0):
@@ -294,29 +509,18 @@ def load(path: str | Path, required: tuple[str, ...] = REQUIRED_TOPICS) -> Trial
         warnings=warnings,
     )
 
-    t_emg, emg = decoded(topics.EMG)
-    if emg:
-        trial.emg_channels = tuple(emg[0].channel_names)
-        trial.emg_rate_hz = emg[0].sample_rate_hz
-        n_ch = len(trial.emg_channels)
-        blocks = []
-        for b in emg:
-            a = np.asarray(b.samples, dtype=np.float32)
-            if n_ch == 0 or a.size != n_ch * b.samples_per_channel:
-                raise ReadError(f"{res.path}: an EMG block's size does not match its header")
-            blocks.append(a.reshape(n_ch, b.samples_per_channel))
-        trial.emg = np.concatenate(blocks, axis=1)
-        trial.emg_first_index = np.array([b.first_sample_index for b in emg], dtype=np.int64)
-        trial.emg_gaps = np.array([b.gap_samples for b in emg], dtype=np.int64)
-        trial.emg_block_time_ns = t_emg
+    if n_blocks:
+        trial.emg_channels = tuple(emg_head.channel_names)
+        trial.emg_rate_hz = emg_head.sample_rate_hz
+        if not regular:
+            emg = None  # what the first pass wrote is given up before the exact array
+            emg = _emg_irregular(res, index, emg_plan, n_ch, emg_spc)
+        trial.emg = emg
+        trial.emg_first_index = emg_first
+        trial.emg_gaps = emg_gaps
+        trial.emg_block_time_ns = emg_plan.times
 
-    t_srv, srv = decoded(topics.SERVOS)
-    if srv:
-        regs = np.zeros((T, 4, 8), dtype=np.int64)
-        for i, k in enumerate(_align(t_sig, t_srv)):
-            if k < 0:
-                continue
-            regs[i] = servo_rows(srv[k].servos)
+    if regs is not None:
         trial.servo_registers = regs
         limits = np.array([1023, 2047, 2047, 255, 255, 1, 255, 1])
         bad = (regs < 0) | (regs > limits)
@@ -326,29 +530,39 @@ def load(path: str | Path, required: tuple[str, ...] = REQUIRED_TOPICS) -> Trial
                 "their AX-12 ranges"
             )
 
-    t_ev, evs = decoded(topics.EVENTS)
-    bad_kinds = {e.kind for e in evs if event_kind(e.kind).startswith("unknown_")}
-    for t, e in zip(t_ev, evs, strict=True):
-        trial.events.append((int(t), int(e.step), event_kind(e.kind), int(e.ball), e.text))
+    trial.events = events
     if bad_kinds:
-        n = sum(1 for e in evs if e.kind in bad_kinds)
         shown = ", ".join(str(v) for v in sorted(bad_kinds)[:5])
         warnings.append(
-            f"{n} {topics.EVENTS} messages hold an event kind this dynswitch does not know "
-            f"({shown}); they are kept as unknown_<value>"
+            f"{n_bad_kinds} {topics.EVENTS} messages hold an event kind this dynswitch does not "
+            f"know ({shown}); they are kept as unknown_<value>"
         )
-
-    t_pr, prs = decoded(topics.PREDICTIONS)
-    if prs:
-        p = np.full((T, 4), np.nan)
-        for i, k in enumerate(_align(t_sig, t_pr)):
-            if k >= 0:
-                v = prs[k].prediction
-                p[i] = (v.shoulder, v.elbow, v.wrist, v.hand)
-        trial.predictions = p
+    trial.predictions = pred
     for w in warnings:
         log.warning("%s: %s", res.path.name, w)
     return trial
+
+
+def _emg_irregular(
+    res: ScanResult, index: _Index, plan: _Plan, n_ch: int, spc: np.ndarray
+) -> np.ndarray:
+    """The EMG of blocks of different sizes: once every block's size is known, a second
+    pass over the EMG messages alone fills an array of exactly their sum."""
+    total = int(spc.sum())
+    _check_decoded(res, f"{len(plan.files):,} EMG blocks", n_ch * total * 4)
+    emg = np.empty((n_ch, total), dtype=np.float32)
+    col = np.concatenate(([0], np.cumsum(spc)[:-1]))
+    cls = topics.MESSAGE_TYPES[topics.EMG]
+    block = np.full(len(index.channel), -1, dtype=np.int64)
+    block[plan.files] = np.arange(len(plan.files))
+    for k, (_, data) in enumerate(iter_payloads(res)):
+        b = int(block[k])
+        if b < 0:
+            continue
+        m = _parse(cls, data)
+        s, c0 = int(spc[b]), int(col[b])
+        emg[:, c0 : c0 + s] = np.asarray(m.samples, dtype=np.float32).reshape(n_ch, s)
+    return emg
 
 
 def _align(t_ref: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -386,37 +600,67 @@ class PredictionTrack:
 
 
 def load_predictions(path: str | Path) -> PredictionTrack:
-    """Decode the /learn/predictions topic of a file (from `dynswitch replay` or the rig)."""
-    res = scan(path)
+    """Decode the /learn/predictions topic of a file (from `dynswitch replay` or the rig).
+
+    Like :func:`load`, from an index of the messages into arrays allocated once."""
+    res = scan(path, compact=True)
     by_topic = validate(res, required=(topics.PREDICTIONS,))
-    cid = by_topic[topics.PREDICTIONS]
-    msgs = sorted((m for m in res.messages if m.channel_id == cid), key=lambda m: m.log_time)
-    rows = parse_messages(res.path, topics.PREDICTIONS, msgs)
-    n = len(rows)
-
-    def jv(v: Any) -> tuple[float, float, float, float]:
-        return (v.shoulder, v.elbow, v.wrist, v.hand)
-
-    order = np.array([joint_order(r.switching_order) for r in rows], dtype=np.int64).reshape(n, 4)
+    index = _Index(res)
+    plan = index.plan(by_topic[topics.PREDICTIONS], by_sequence=False)
+    n = len(plan.files)
+    _check_decoded(res, f"{n:,} predictions", n * _PREDICTION_ROW_BYTES)
+    row = np.full(len(index.channel), -1, dtype=np.int64)
+    row[plan.files] = np.arange(n)
+    step = np.empty(n, dtype=np.int64)
+    prediction = np.empty((n, 4))
+    normalised = np.empty((n, 4))
+    order = np.empty((n, 4), dtype=np.int64)
+    selected = np.empty(n, dtype=np.int64)
+    pass_number = np.empty(n, dtype=np.int64)
+    n_bad, unknown = 0, set()
+    undecodable: tuple[int, int] | None = None  # the first (row, file index)
+    cls = topics.MESSAGE_TYPES[topics.PREDICTIONS]
+    for k, (_, data) in enumerate(iter_payloads(res)):
+        i = int(row[k])
+        if i < 0:
+            continue
+        r = _parse(cls, data)
+        if r is None:
+            if undecodable is None or i < undecodable[0]:
+                undecodable = (i, k)
+            continue
+        step[i] = r.step
+        v = r.prediction
+        prediction[i] = (v.shoulder, v.elbow, v.wrist, v.hand)
+        v = r.normalised
+        normalised[i] = (v.shoulder, v.elbow, v.wrist, v.hand)
+        order[i] = joint_order(r.switching_order)
+        selected[i] = joint_index(r.selected_joint)
+        pass_number[i] = getattr(r, "pass")
+        named = (r.selected_joint, *r.switching_order)
+        if not all(map(known_joint, named)):
+            n_bad += 1
+            unknown.update(j for j in named if not known_joint(j))
+    del row
+    if undecodable is not None:
+        t = int(index.log_time[undecodable[1]])
+        raise ReadError(f"{res.path}: a {topics.PREDICTIONS} message at {t} ns does not decode")
     warnings = list(res.problems)
     if res.damaged:
         warnings.append("the file is damaged; `dynswitch recover` rebuilds a clean copy")
-    bad = [r for r in rows if not all(map(known_joint, (r.selected_joint, *r.switching_order)))]
-    if bad:
-        values = {j for r in bad for j in (r.selected_joint, *r.switching_order)}
-        unknown = {j for j in values if not known_joint(j)}
-        warnings.append(_unknown_enums(topics.PREDICTIONS, "joint", len(bad), unknown))
+    if n_bad:
+        warnings.append(_unknown_enums(topics.PREDICTIONS, "joint", n_bad, unknown))
     for w in warnings:
         log.warning("%s: %s", res.path.name, w)
     return PredictionTrack(
         path=res.path,
         metadata=res.metadata,
-        log_time_ns=np.array([m.log_time for m in msgs], dtype=np.int64),
-        step=np.array([r.step for r in rows], dtype=np.int64),
-        prediction=np.array([jv(r.prediction) for r in rows]).reshape(n, 4),
-        normalised=np.array([jv(r.normalised) for r in rows]).reshape(n, 4),
+        log_time_ns=plan.times,
+        step=step,
+        prediction=prediction,
+        normalised=normalised,
         order=order,
-        selected=np.array([joint_index(r.selected_joint) for r in rows], dtype=np.int64),
-        pass_number=np.array([getattr(r, "pass") for r in rows], dtype=np.int64),
+        selected=selected,
+        pass_number=pass_number,
         warnings=warnings,
     )

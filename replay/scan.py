@@ -21,7 +21,9 @@ import os
 import stat
 import struct
 import zlib
+from array import array
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
@@ -77,6 +79,38 @@ class RawMessage:
     data: bytes
 
 
+class MessageIndex:
+    """What a compact scan keeps of each message, in file order: channel, log time, sequence
+    and payload size, as typed arrays (22 bytes a message) rather than an object each; the
+    payloads stay in the file and are read and decoded again, source by source, by
+    :func:`iter_payloads`. A source is a chunk or a lone message record; its length and CRC
+    prove that what is read again is what was scanned."""
+
+    __slots__ = (
+        "channel",
+        "log_time",
+        "sequence",
+        "size",
+        "source_at",
+        "source_length",
+        "source_crc",
+        "source_count",
+    )
+
+    def __init__(self) -> None:
+        self.channel = array("H")
+        self.log_time = array("Q")
+        self.sequence = array("I")
+        self.size = array("I")
+        self.source_at = array("q")  # byte offset of each source record
+        self.source_length = array("q")  # its length, header included
+        self.source_crc = array("I")  # the CRC-32 of its bytes
+        self.source_count = array("q")  # messages kept from it
+
+    def __len__(self) -> int:
+        return len(self.channel)
+
+
 @dataclass
 class ScanResult:
     """Everything readable in one file, and what could not be read."""
@@ -97,6 +131,8 @@ class ScanResult:
     problems: list[str] = field(default_factory=list)
     lost_ns: list[tuple[int | None, int | None]] = field(default_factory=list)
     """Log-time ranges (first, last ns; None: unknown, open) whose messages may be lost."""
+    index: MessageIndex | None = None
+    """With ``scan(..., compact=True)``: the messages, indexed instead of held in ``messages``."""
 
     @property
     def damaged(self) -> bool:
@@ -206,9 +242,13 @@ class _Chunk:
     indexed: Counter = field(default_factory=Counter)  # entries in its message indexes
 
 
-def scan(path: str | Path) -> ScanResult:
+def scan(path: str | Path, compact: bool = False) -> ScanResult:
     """Read all records of ``path``. Raises ReadError when it is not an MCAP file at all or
     expands beyond any plausible recording; every lesser damage is in ``problems``.
+
+    ``compact``: keep no object per message but a :class:`MessageIndex`, from which
+    :func:`iter_payloads` reads and yields the payloads again chunk by chunk. Every check and
+    every decision is the same either way.
 
     Records are walked with ``struct`` over the file's bytes rather than through the mcap
     library's stream reader: message and message-index records are the bulk of a recording
@@ -220,6 +260,8 @@ def scan(path: str | Path) -> ScanResult:
     buf = read_regular(p)
     n = len(buf)
     res = ScanResult(path=p, size=n)
+    if compact:
+        res.index = MessageIndex()
     if n == 0:
         raise ReadError(f"{p}: empty file, not an MCAP recording")
     if buf[: len(MAGIC)] != MAGIC:
@@ -247,6 +289,7 @@ class _Walker:
         self.data_crc: int | None = None
         self.ours = False  # the header says our recorder wrote the file
         self.after_bad_chunk = False
+        self.kept = 0  # messages kept so far
 
     # -- the frame: footer, data section, summary ------------------------------------------
     def run(self) -> None:
@@ -378,7 +421,11 @@ class _Walker:
                     f"(log time {log_t} ns): dynswitch writes none, so it cannot be validated"
                 )
                 return
-            self._add([RawMessage(cid, log_t, pub_t, seq, bytes(body[_MSG_HEAD.size :]))])
+            data = bytes(body[_MSG_HEAD.size :])
+            if res.index is not None:
+                self._add_compact(pos, [(cid, log_t, seq, len(data))])
+                return
+            self._add([RawMessage(cid, log_t, pub_t, seq, data)])
         elif opcode in (OP_SCHEMA, OP_CHANNEL, OP_METADATA, OP_HEADER):
             _read_meta_record(opcode, bytes(body), res)
             if opcode == OP_HEADER:
@@ -397,6 +444,9 @@ class _Walker:
             ) from None
         self.content += len(raw)
         probe = ScanResult(path=res.path, size=res.size)
+        if res.index is not None:
+            self._chunk_compact(pos, body, t0, t1, raw, probe)
+            return
         try:
             _chunk_records(memoryview(raw), probe)
         except _ERRORS as e:
@@ -417,20 +467,81 @@ class _Walker:
         self.counts.update(counts)
         self._add(msgs)
 
+    def _chunk_compact(
+        self, pos: int, body: memoryview, t0: int, t1: int, raw: bytes, probe: ScanResult
+    ) -> None:
+        """:meth:`_chunk` for a compact scan: the same checks and decisions, but the chunk's
+        messages go to the index (at most as many as the file may still hold are kept while
+        the chunk is walked, so that a chunk of tiny messages cannot exhaust memory before it
+        is refused)."""
+        res = self.res
+        room = max_messages(res.size) - self.kept + 1
+        cols = MessageIndex()
+        counts: Counter = Counter()
+        try:
+            late, late_min = _chunk_records_compact(memoryview(raw), probe, cols, counts, room)
+        except _ERRORS as e:
+            raise _ChunkDamage(_why(e), t0, t1) from None
+        res.schemas.update(probe.schemas)
+        res.channels.update(probe.channels)
+        if late:
+            res.problems.append(
+                f"left out {late} messages of the chunk at byte {pos} stamped after "
+                f"2^63 ns (the year 2262): not a rig clock"
+            )
+            res.lost_ns.append((late_min, None))
+        self.last = self.chunks[pos] = _Chunk(pos, 9 + len(body), t0, t1, counts)
+        self.counts.update(counts)
+        kept = sum(counts.values()) - late
+        if kept > len(cols):  # more than the file may hold: refused by _count below
+            self._count(kept)
+        self._add_columns(pos, cols)
+
+    def _add_compact(self, pos: int, rows: list[tuple[int, int, int, int]]) -> None:
+        cols = MessageIndex()
+        for cid, log_t, seq, size in rows:
+            cols.channel.append(cid)
+            cols.log_time.append(log_t)
+            cols.sequence.append(seq)
+            cols.size.append(size)
+        self._add_columns(pos, cols)
+
+    def _add_columns(self, pos: int, cols: MessageIndex) -> None:
+        if not len(cols):
+            return
+        index = self.res.index
+        self._count(len(cols))
+        index.channel.extend(cols.channel)
+        index.log_time.extend(cols.log_time)
+        index.sequence.extend(cols.sequence)
+        index.size.extend(cols.size)
+        length = 9 + _OP_LEN.unpack_from(self.buf, pos)[1]
+        index.source_at.append(pos)
+        index.source_length.append(length)
+        index.source_crc.append(zlib.crc32(self.view[pos : pos + length]))
+        index.source_count.append(len(cols))
+        self._times(min(cols.log_time), max(cols.log_time))
+
+    def _count(self, k: int) -> None:
+        res = self.res
+        self.kept += k
+        if self.kept > max_messages(res.size):
+            raise ReadError(
+                f"{res.path}: refused: more than {max_messages(res.size):,} messages, more "
+                f"than a recording of {res.size:,} bytes could hold"
+            )
+
+    def _times(self, lo: int, hi: int) -> None:
+        self.t_min = lo if self.t_min is None else min(self.t_min, lo)
+        self.t_max = hi if self.t_max is None else max(self.t_max, hi)
+
     def _add(self, msgs: list[RawMessage]) -> None:
         if not msgs:
             return
         res = self.res
         res.messages.extend(msgs)
-        if len(res.messages) > max_messages(res.size):
-            raise ReadError(
-                f"{res.path}: refused: more than {max_messages(res.size):,} messages, more "
-                f"than a recording of {res.size:,} bytes could hold"
-            )
-        lo = min(m.log_time for m in msgs)
-        hi = max(m.log_time for m in msgs)
-        self.t_min = lo if self.t_min is None else min(self.t_min, lo)
-        self.t_max = hi if self.t_max is None else max(self.t_max, hi)
+        self._count(len(msgs))
+        self._times(min(m.log_time for m in msgs), max(m.log_time for m in msgs))
 
     def _message_index(self, pos: int, body: memoryview) -> None:
         cid, records_len = _U16_U32.unpack_from(body, 0)
@@ -676,6 +787,112 @@ def _chunk_records(body: memoryview, res: ScanResult) -> None:
         else:
             raise ValueError(f"a record with opcode 0x{opcode:02x} inside a chunk")
         pos = end
+
+
+def _chunk_records_compact(
+    body: memoryview, res: ScanResult, cols: MessageIndex, counts: Counter, room: int
+) -> tuple[int, int | None]:
+    """:func:`_chunk_records` into ``cols``: at most ``room`` messages are kept (all are
+    counted per channel in ``counts``), and those stamped after :data:`MAX_LOG_TIME_NS` are
+    left out. Returns how many were left out and the earliest log time among them."""
+    pos = 0
+    n = len(body)
+    late, late_min = 0, None
+    unpack_head = _OP_LEN.unpack_from
+    unpack_msg = _MSG_HEAD.unpack_from
+    channel, log_time, sequence, size = cols.channel, cols.log_time, cols.sequence, cols.size
+    while pos < n:
+        opcode, length = unpack_head(body, pos)
+        start = pos + 9
+        end = start + length
+        if end > n:
+            raise ValueError("a record runs past the end of its chunk")
+        if opcode == OP_MESSAGE:
+            cid, seq, log_t, _ = unpack_msg(body, start)
+            counts[cid] += 1
+            if log_t > MAX_LOG_TIME_NS:
+                late += 1
+                late_min = log_t if late_min is None else min(late_min, log_t)
+            elif len(channel) < room:
+                channel.append(cid)
+                log_time.append(log_t)
+                sequence.append(seq)
+                size.append(max(0, length - _MSG_HEAD.size))
+        elif opcode in (OP_SCHEMA, OP_CHANNEL):
+            _read_meta_record(opcode, bytes(body[start:end]), res)
+        else:
+            raise ValueError(f"a record with opcode 0x{opcode:02x} inside a chunk")
+        pos = end
+    return late, late_min
+
+
+def iter_payloads(res: ScanResult) -> Iterator[tuple[int, memoryview]]:
+    """(channel id, payload) of every message of a compact scan, in the order of its index,
+    read and decoded again one source at a time: at most one chunk is held."""
+    with Rereader(res) as again:
+        for s in range(len(res.index.source_at)):
+            yield from again.payloads(s)
+
+
+class Rereader:
+    """The sources of a compact scan, read again from the file: each must be, byte for byte
+    (length and CRC-32), what the scan proved, or the file changed while it was read."""
+
+    def __init__(self, res: ScanResult) -> None:
+        self.res = res
+        self.fd = -1
+
+    def __enter__(self) -> Rereader:
+        p = self.res.path
+        try:
+            self.fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+        except OSError as e:
+            raise ReadError(f"{p}: cannot be read again ({e.strerror})") from None
+        st = os.fstat(self.fd)
+        if not stat.S_ISREG(st.st_mode) or st.st_size != self.res.size:
+            self.__exit__()
+            raise self._changed("its size or kind")
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        if self.fd >= 0:
+            os.close(self.fd)
+            self.fd = -1
+
+    def _changed(self, what: str) -> ReadError:
+        return ReadError(f"{self.res.path}: changed while it was read ({what})")
+
+    def payloads(self, s: int) -> Iterator[tuple[int, memoryview]]:
+        """(channel id, payload) of the messages that source ``s`` kept."""
+        index = self.res.index
+        pos, length = index.source_at[s], index.source_length[s]
+        want = index.source_count[s]
+        try:
+            rec = os.pread(self.fd, length, pos)
+        except OSError as e:
+            raise ReadError(f"{self.res.path}: cannot be read again ({e.strerror})") from None
+        if len(rec) != length or zlib.crc32(rec) != index.source_crc[s]:
+            raise self._changed(f"the record at byte {pos}")
+        opcode = rec[0]
+        body = memoryview(rec)[9:]
+        if opcode == OP_MESSAGE:
+            yield _MSG_HEAD.unpack_from(body, 0)[0], body[_MSG_HEAD.size :]
+            return
+        # the same bytes the scan proved: the same records come out
+        raw = memoryview(_decode_chunk(body, self.res.size, 0)[2])
+        del rec, body
+        unpack_head = _OP_LEN.unpack_from
+        unpack_msg = _MSG_HEAD.unpack_from
+        p, n, got = 0, len(raw), 0
+        while p < n and got < want:
+            opcode, length = unpack_head(raw, p)
+            start = p + 9
+            p = start + length
+            if opcode == OP_MESSAGE:
+                cid, _, log_t, _ = unpack_msg(raw, start)
+                if log_t <= MAX_LOG_TIME_NS:
+                    got += 1
+                    yield cid, raw[start + _MSG_HEAD.size : p]
 
 
 def _next_chunk(buf: bytes, pos: int, limit: int) -> int | None:
