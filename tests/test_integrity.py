@@ -22,15 +22,18 @@ import zstandard
 from click.testing import CliRunner
 from mcap.data_stream import RecordBuilder
 from mcap.reader import make_reader
-from mcap.records import Chunk, DataEnd, Footer
+from mcap.records import Attachment, Chunk, DataEnd, Footer
 
 from dynswitch.capture import messages
+from dynswitch.capture.config import RecordConfig
 from dynswitch.capture.mcap_writer import MAGIC, ChunkWriter
+from dynswitch.capture.session import record_sim_trial
 from dynswitch.cli import main
+from dynswitch.replay import recording
 from dynswitch.replay.info import describe
-from dynswitch.replay.recording import load, load_predictions
+from dynswitch.replay.recording import load, load_predictions, max_decoded_bytes
 from dynswitch.replay.recover import next_chunk_boundary, recover
-from dynswitch.replay.scan import scan
+from dynswitch.replay.scan import max_messages, scan
 from dynswitch.schemas import events_pb2, predictions_pb2, topics
 from dynswitch.schemas.errors import DynswitchError, ReadError
 from dynswitch.schemas.registry import file_descriptor_set
@@ -418,7 +421,8 @@ import json, sys
 from click.testing import CliRunner
 from dynswitch.cli import main
 from dynswitch.replay.info import describe
-from dynswitch.replay.recording import load, load_predictions
+from dynswitch.replay import recording
+from dynswitch.replay.recording import load, load_predictions, max_decoded_bytes
 from dynswitch.replay.recover import recover
 from dynswitch.schemas.errors import DynswitchError
 out = []
@@ -485,7 +489,8 @@ def peak_mb():
         pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 from dynswitch.replay.info import describe
-from dynswitch.replay.recording import load, load_predictions
+from dynswitch.replay import recording
+from dynswitch.replay.recording import load, load_predictions, max_decoded_bytes
 from dynswitch.replay.recover import recover
 from dynswitch.schemas.errors import DynswitchError
 out = {}
@@ -573,6 +578,115 @@ def test_more_messages_than_a_file_could_hold_are_refused(tmp_path):
         scan(p)
 
 
+# -- 5. `load` streams: memory in proportion to the steps, hostile files refused -------------
+
+LOAD_SCRIPT = """
+import json, logging, resource, sys
+logging.disable(logging.WARNING)
+resource.setrlimit(resource.RLIMIT_AS, (4 << 30, 4 << 30))
+def peak_mb():
+    # VmHWM is this process's own peak (ru_maxrss would count the parent's at fork)
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+from dynswitch.replay.recording import load, load_predictions
+from dynswitch.schemas.errors import DynswitchError
+fn = {"load": load, "predictions": load_predictions}[sys.argv[1]]
+base = peak_mb()
+try:
+    r = fn(sys.argv[2])
+    out = ["ok", len(r.step)]
+except DynswitchError as e:
+    out = ["refused", str(e)]
+print(json.dumps({"base_mb": base, "peak_mb": peak_mb(), "outcome": out}))
+"""
+
+
+def _load_peak(path, reader="load"):
+    """(peak RSS MB of the interpreter with the loader imported, peak after loading, outcome),
+    measured in a process of its own."""
+    r = subprocess.run(
+        [sys.executable, "-c", LOAD_SCRIPT, reader, str(path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout)
+    return out["base_mb"], out["peak_mb"], out["outcome"]
+
+
+STEPS_AT_100_MB = 130_000
+"""Steps of a genuine recording of about 100 MB (770 bytes a step, 45 minutes)."""
+
+
+def test_load_memory_grows_in_proportion_to_the_steps(tmp_path):
+    # two genuine recordings; the slope between them is what a step costs, whatever the
+    # interpreter and the libraries take once
+    peaks = []
+    for seconds in (40, 200):
+        p = tmp_path / f"trial-{seconds}.mcap"
+        record_sim_trial(RecordConfig(seed=5, trial=1, duration_s=float(seconds)), p)
+        base, peak, (kind, steps) = _load_peak(p)
+        assert kind == "ok" and steps == seconds * 50
+        peaks.append((steps, peak, base))
+    (n0, p0, base), (n1, p1, _) = peaks
+    per_step = (p1 - p0) * MB / (n1 - n0)
+    assert per_step < 2500  # bytes: well under 512 MB / 130,000 steps (3.9 kB)
+    assert p1 - base < (n1 * 2500 + 16 * MB) / MB
+    # so a genuine 100 MB recording loads within the bound
+    assert p0 + per_step * (STEPS_AT_100_MB - n0) / MB < MEMORY_BOUND_MB
+
+
+def _tiny_signals_file(path, n_messages, size, channel=1):
+    """``n_messages`` empty messages on ``channel`` (1: /rig/signals, 5: /learn/predictions),
+    each at a log time of its own, in chunks of a whole file padded with an attachment to
+    ``size`` bytes: the most messages the scanner admits for a file of that size."""
+    per_chunk = 20_000
+    chunks = []
+    for first in range(0, n_messages, per_chunk):
+        records = b"".join(
+            _message(channel, T0 + i) for i in range(first, min(n_messages, first + per_chunk))
+        )
+        chunks.append(_chunk(records))
+    p = _with_chunks(path, chunks)
+    pad = size - p.stat().st_size - 64
+    attachment = _record(Attachment(0, 0, "pad", "application/octet-stream", bytes(pad)))
+    _with_chunks(path, [attachment, *chunks])
+    assert abs(path.stat().st_size - size) < 256
+    return path
+
+
+def test_the_most_tiny_messages_a_file_may_hold_are_refused_within_the_bound(tmp_path):
+    size = 8 * MB
+    n = max_messages(size)
+    p = _tiny_signals_file(tmp_path / "tiny.mcap", n, size)
+    assert len(scan(p).messages) == n  # the scanner admits them
+    base, peak, (kind, text) = _load_peak(p)
+    assert kind == "refused" and "\n" not in text
+    assert f"refused: its {n:,} steps would decode into" in text
+    assert peak <= MEMORY_BOUND_MB and peak - base < 64
+    # the same messages as predictions: 128 bytes a row, plausible; they load
+    q = _tiny_signals_file(tmp_path / "tiny-predictions.mcap", n, size, channel=5)
+    base, peak, (kind, rows) = _load_peak(q, "predictions")
+    assert (kind, rows) == ("ok", n)
+    assert peak <= MEMORY_BOUND_MB and peak - base < 64
+
+
+def test_tiny_steps_just_within_the_decoding_bound_load_within_the_memory_bound(tmp_path):
+    size = 4 * MB
+    n = max_decoded_bytes(size) // recording._STEP_BYTES
+    assert n < max_messages(size)
+    p = _tiny_signals_file(tmp_path / "steps.mcap", n, size)
+    base, peak, (kind, steps) = _load_peak(p)
+    assert (kind, steps) == ("ok", n)
+    assert peak <= MEMORY_BOUND_MB
+    assert peak - base < (max_decoded_bytes(size) + size + 16 * MB) / MB
+    q = _tiny_signals_file(tmp_path / "one-more.mcap", n + 1, size)
+    with pytest.raises(ReadError, match="refused: its .* steps would decode into"):
+        load(q)
+
+
 FUZZ_SCRIPT = """
 import json, logging, resource, struct, sys, time, zlib
 logging.disable(logging.WARNING)
@@ -590,7 +704,8 @@ def peak_mb():
         pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 from dynswitch.replay.info import describe
-from dynswitch.replay.recording import load, load_predictions
+from dynswitch.replay import recording
+from dynswitch.replay.recording import load, load_predictions, max_decoded_bytes
 from dynswitch.replay.recover import recover
 from dynswitch.schemas.errors import DynswitchError
 rng = np.random.default_rng(int(sys.argv[3]))
