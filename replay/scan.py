@@ -60,6 +60,18 @@ than this is implausible."""
 MESSAGE_SLACK = 4096
 
 
+CHUNK_BYTES = 512
+"""A recording's chunk takes about 40 kB of its file (one second of rig time), 900 bytes if
+it is closed at every step; more chunks than one per this many bytes are implausible (a
+reader keeps about 600 bytes for each)."""
+CHUNK_COUNT_SLACK = 4096
+
+
+def max_chunks(size: int) -> int:
+    """Most chunks a plausible recording of ``size`` bytes holds."""
+    return size // CHUNK_BYTES + CHUNK_COUNT_SLACK
+
+
 def max_content_bytes(size: int) -> int:
     """Most uncompressed chunk bytes a plausible recording of ``size`` bytes holds."""
     return min(TOTAL_RATIO * size + TOTAL_SLACK, MAX_CONTENT_BYTES)
@@ -232,14 +244,14 @@ class _Implausible(Exception):  # noqa: N818 - internal, becomes a ReadError wit
     """The file's chunks together expand beyond any plausible recording of its size."""
 
 
-@dataclass
+@dataclass(slots=True)
 class _Chunk:
     offset: int
     length: int  # the whole record, header included
     t_start: int
     t_end: int
-    counts: Counter  # messages per channel
-    indexed: Counter = field(default_factory=Counter)  # entries in its message indexes
+    counts: Counter | None  # messages per channel (None once the chunk is closed)
+    indexed: Counter | None = field(default_factory=Counter)  # entries in its indexes
 
 
 def scan(path: str | Path, compact: bool = False) -> ScanResult:
@@ -409,6 +421,11 @@ class _Walker:
             self._close_chunk()
             self.after_bad_chunk = False
             res.chunks += 1
+            if res.chunks > max_chunks(res.size):
+                raise ReadError(
+                    f"{res.path}: refused: more than {max_chunks(res.size):,} chunks, more "
+                    f"than a recording of {res.size:,} bytes could hold"
+                )
             self._chunk(pos, body)
         elif opcode == OP_MESSAGE_INDEX:
             self._message_index(pos, body)
@@ -557,11 +574,15 @@ class _Walker:
     def _close_chunk(self) -> None:
         """Compare the message indexes read after the last chunk with what it holds."""
         c, self.last = self.last, None
-        if c is None or c.indexed == c.counts:
+        if c is None:
+            return
+        indexed, counts = c.indexed, c.counts
+        c.indexed = c.counts = None  # only its place and times are needed from here on
+        if indexed == counts:
             return
         self.res.problems.append(
             f"the message indexes of the chunk at byte {c.offset} ({_span(c.t_start, c.t_end)}) "
-            f"list {sum(c.indexed.values())} messages, the chunk holds {sum(c.counts.values())}"
+            f"list {sum(indexed.values())} messages, the chunk holds {sum(counts.values())}"
         )
 
     # -- the summary -----------------------------------------------------------------------

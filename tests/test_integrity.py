@@ -33,7 +33,7 @@ from dynswitch.replay import recording
 from dynswitch.replay.info import describe
 from dynswitch.replay.recording import load, load_predictions, max_decoded_bytes
 from dynswitch.replay.recover import next_chunk_boundary, recover
-from dynswitch.replay.scan import max_messages, scan
+from dynswitch.replay.scan import max_chunks, max_messages, scan
 from dynswitch.schemas import events_pb2, predictions_pb2, topics
 from dynswitch.schemas.errors import DynswitchError, ReadError
 from dynswitch.schemas.registry import file_descriptor_set
@@ -685,6 +685,24 @@ def test_tiny_steps_just_within_the_decoding_bound_load_within_the_memory_bound(
     q = _tiny_signals_file(tmp_path / "one-more.mcap", n + 1, size)
     with pytest.raises(ReadError, match="refused: its .* steps would decode into"):
         load(q)
+
+
+def test_more_chunks_than_a_file_could_hold_are_refused_within_the_bound(tmp_path):
+    # one empty message in each chunk of 80 bytes: a reader keeps about 600 bytes a chunk
+    head = struct.Struct("<QQQI")
+    chunks = []
+    for i in range(50_000):
+        rec = _message(1, T0 + i)
+        body = head.pack(T0 + i, T0 + i, len(rec), zlib.crc32(rec)) + struct.pack("<IQ", 0, 31)
+        chunks.append(struct.pack("<BQ", 0x06, len(body) + len(rec)) + body + rec)
+    p = _with_chunks(tmp_path / "chunks.mcap", chunks)
+    size = p.stat().st_size
+    assert 50_000 > max_chunks(size) and 50_000 < max_messages(size)
+    with pytest.raises(ReadError, match=f"refused: more than {max_chunks(size):,} chunks"):
+        scan(p)
+    base, peak, (kind, text) = _load_peak(p)
+    assert kind == "refused" and "chunks, more than a recording of" in text
+    assert peak <= MEMORY_BOUND_MB and peak - base < 64
 
 
 FUZZ_SCRIPT = """
