@@ -12,7 +12,8 @@ for a whole one.
 Only regular files are read (a device, a FIFO or a socket is refused before it is opened),
 and no input may expand beyond what a recording could plausibly hold: a chunk claiming more
 than :data:`MAX_CHUNK_RATIO` times its compressed size is damage, a file whose chunks expand
-beyond :func:`max_content_bytes` or hold more than :func:`max_messages` messages is refused.
+beyond :func:`max_content_bytes`, or hold more than :func:`max_messages` messages or
+:func:`max_chunks` chunks, is refused.
 """
 
 from __future__ import annotations
