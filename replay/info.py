@@ -8,11 +8,12 @@ from typing import Any
 import numpy as np
 
 from ..schemas import topics
-from .recording import parse_messages, validate
-from .scan import scan
+from ..schemas.errors import ReadError
+from .recording import validate
+from .scan import iter_payloads, scan
 
 
-def _rate_hz(log_times: list[int]) -> float | None:
+def _rate_hz(log_times: np.ndarray) -> float | None:
     """Messages per second from the median interval (robust to the gap between trials)."""
     if len(log_times) < 2:
         return None
@@ -22,23 +23,30 @@ def _rate_hz(log_times: list[int]) -> float | None:
 
 
 def describe(path: str | Path) -> dict[str, Any]:
-    """A JSON-ready description of one recording (see README, `dynswitch info --json`)."""
-    res = scan(path)
+    """A JSON-ready description of one recording (see README, `dynswitch info --json`).
+
+    Reads through a compact scan (an index of typed arrays, the payloads read again chunk by
+    chunk), so its memory follows the file's size, not its number of messages."""
+    res = scan(path, compact=True)
     by_topic = validate(res, required=())
-    times: dict[int, list[int]] = {}
-    for m in res.messages:
-        times.setdefault(m.channel_id, []).append(m.log_time)
-    counts = {c: len(t) for c, t in times.items()}
-    first = {c: min(t) for c, t in times.items()}
+    index = res.index
+    assert index is not None
+    chan = np.frombuffer(index.channel, dtype=np.uint16) if len(index) else np.zeros(0, np.uint16)
+    log_t = np.frombuffer(index.log_time, dtype=np.uint64) if len(index) else np.zeros(0, np.uint64)
+    counts: dict[int, int] = {}
+    first: dict[int, int] = {}
+    times: dict[int, np.ndarray] = {}
+    for cid in np.unique(chan).tolist():
+        t = log_t[chan == cid].astype(np.int64)
+        counts[cid], first[cid], times[cid] = int(t.size), int(t.min()), t
     topic_info: dict[str, Any] = {}
     for cid, ch in sorted(res.channels.items(), key=lambda kv: kv[1].topic):
-        n = counts.get(cid, 0)
         schema = res.schemas.get(ch.schema_id)
         topic_info[ch.topic] = {
-            "messages": n,
+            "messages": counts.get(cid, 0),
             "schema": schema.name if schema is not None else "",
             "encoding": ch.message_encoding,
-            "rate_hz": _rate_hz(times.get(cid, [])),
+            "rate_hz": _rate_hz(times.get(cid, np.zeros(0, np.int64))),
         }
     # a rig recording counts its steps in /rig/signals, a predictions file in its predictions
     step_topic = topics.SIGNALS if topics.SIGNALS in by_topic else topics.PREDICTIONS
@@ -51,18 +59,47 @@ def describe(path: str | Path) -> dict[str, Any]:
     emg_rate = None
     emg_channels: list[str] = []
     cid = by_topic.get(topics.EMG)
-    if cid is not None:
-        expected = None
-        msgs = sorted((m for m in res.messages if m.channel_id == cid), key=lambda m: m.log_time)
-        for block in parse_messages(res.path, topics.EMG, msgs):
-            if emg_rate is None:
+    if cid is not None and counts.get(cid):
+        n = counts[cid]
+        block_t = np.empty(n, np.int64)
+        block_first = np.empty(n, np.int64)
+        block_spc = np.empty(n, np.int64)
+        block_gap = np.empty(n, np.int64)
+        cls = topics.MESSAGE_TYPES[topics.EMG]
+        earliest = None
+        i = 0
+        for k, (c, data) in enumerate(iter_payloads(res)):
+            if c != cid:
+                continue
+            block = cls()
+            try:
+                block.ParseFromString(data)
+            except Exception:  # noqa: BLE001 - protobuf raises DecodeError and others
+                raise ReadError(
+                    f"{res.path}: a {topics.EMG} message at {int(log_t[k])} ns does not decode"
+                ) from None
+            block_t[i] = int(log_t[k])
+            block_first[i] = block.first_sample_index
+            block_spc[i] = block.samples_per_channel
+            block_gap[i] = block.gap_samples
+            if earliest is None or block_t[i] < earliest:
+                earliest = block_t[i]
                 emg_rate = block.sample_rate_hz
                 emg_channels = list(block.channel_names)
-            if block.gap_samples or (expected is not None and block.first_sample_index != expected):
+            i += 1
+        order = np.argsort(block_t[:i], kind="stable")
+        expected = None
+        for f, spc, gap in zip(
+            block_first[order].tolist(),
+            block_spc[order].tolist(),
+            block_gap[order].tolist(),
+            strict=True,
+        ):
+            if gap or (expected is not None and f != expected):
                 emg_gaps += 1
-                emg_gap_samples += block.gap_samples or abs(block.first_sample_index - expected)
-            emg_samples += block.samples_per_channel
-            expected = block.first_sample_index + block.samples_per_channel
+                emg_gap_samples += gap or abs(f - expected)
+            emg_samples += spc
+            expected = f + spc
     meta = res.metadata.get("dynswitch", {})
     return {
         "path": str(res.path),
