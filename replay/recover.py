@@ -11,15 +11,17 @@ temporary file and renamed, so a failed recovery leaves nothing half-written.
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from ..outputs import replacing
 from ..schemas import topics
 from ..schemas.errors import ReadError, RecordingError
-from .scan import scan
+from .scan import ScanResult, iter_records, scan
 
 FLUSH_NS = 1_000_000_000
 """The recovered file closes a chunk every second of log time, as the recorder does."""
@@ -63,7 +65,8 @@ def recover(src: str | Path, dst: str | Path, force: bool = False) -> RecoverRep
         raise RecordingError(f"{dst} exists; use --force to overwrite it")
     if dst.resolve() == src.resolve():
         raise RecordingError("the output must be a new file; the damaged one is kept as it is")
-    res = scan(src)
+    # a compact scan: an index of typed arrays, the payloads read again chunk by chunk
+    res = scan(src, compact=True)
     if not res.channels:
         raise ReadError(f"{src}: nothing to recover (no channel records could be read)")
     rep = RecoverReport(source=str(src), output=str(dst), was_complete=not res.damaged)
@@ -73,7 +76,7 @@ def recover(src: str | Path, dst: str | Path, force: bool = False) -> RecoverRep
     rep.bytes_unread = res.size - res.truncated_at if res.truncated_at is not None else 0
     rep.problems = list(res.problems)
     rep.lost_ns = list(res.lost_ns)
-    msgs = sorted(res.messages, key=lambda m: (m.log_time, m.channel_id, m.sequence))
+    msgs = _in_log_time_order(res)
     # written beside dst and renamed into place, with the mode the umask gives
     with replacing(dst) as tmp:
         with open(tmp, "wb") as f:
@@ -94,22 +97,45 @@ def recover(src: str | Path, dst: str | Path, force: bool = False) -> RecoverRep
             for name in sorted(res.metadata):
                 w.add_metadata(name, res.metadata[name])
             next_flush = None
-            for m in msgs:
-                cid = channel_ids.get(m.channel_id)
+            for channel, seq, log_time, publish_time, data in msgs:
+                cid = channel_ids.get(channel)
                 if cid is None:
                     continue
                 if next_flush is None:
-                    next_flush = m.log_time + FLUSH_NS
-                elif m.log_time >= next_flush:
+                    next_flush = log_time + FLUSH_NS
+                elif log_time >= next_flush:
                     w.flush()
-                    next_flush = next_chunk_boundary(next_flush, m.log_time)
-                w.add_message(cid, m.log_time, m.data, m.publish_time, m.sequence)
-                topic = res.channels[m.channel_id].topic
+                    next_flush = next_chunk_boundary(next_flush, log_time)
+                w.add_message(cid, log_time, bytes(data), publish_time, seq)
+                topic = res.channels[channel].topic
                 rep.messages[topic] = rep.messages.get(topic, 0) + 1
                 if rep.first_ns is None:
-                    rep.first_ns = m.log_time
-                rep.last_ns = m.log_time
+                    rep.first_ns = log_time
+                rep.last_ns = log_time
             w.finish()
             f.flush()
             os.fsync(f.fileno())
     return rep
+
+
+def _in_log_time_order(res: ScanResult) -> Iterator[tuple[int, int, int, int, memoryview]]:
+    """Every message the scan kept, ordered by (log time, channel, sequence) with file order
+    on ties. A recording in order, the usual case, is streamed a chunk at a time; otherwise
+    the payloads alone are held (never more than the scanner's content bound) and put in
+    order."""
+    index = res.index
+    assert index is not None
+    n = len(index)
+    if n == 0:
+        return
+    log_t = np.frombuffer(index.log_time, dtype=np.uint64)
+    chan = np.frombuffer(index.channel, dtype=np.uint16)
+    seq = np.frombuffer(index.sequence, dtype=np.uint32)
+    order = np.lexsort((np.arange(n), seq, chan, log_t))
+    if bool(np.all(order == np.arange(n))):
+        yield from iter_records(res)
+        return
+    held = [(c, s, t, p, bytes(d)) for c, s, t, p, d in iter_records(res)]
+    for k in order.tolist():
+        c, s, t, p, d = held[k]
+        yield c, s, t, p, memoryview(d)

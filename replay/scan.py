@@ -848,6 +848,14 @@ def _chunk_records_compact(
     return late, late_min
 
 
+def iter_records(res: ScanResult) -> Iterator[tuple[int, int, int, int, memoryview]]:
+    """(channel id, sequence, log time, publish time, payload) of every message of a compact
+    scan, in the order of its index, one source at a time (see :func:`iter_payloads`)."""
+    with Rereader(res) as again:
+        for s in range(len(res.index.source_at)):
+            yield from again.records(s)
+
+
 def iter_payloads(res: ScanResult) -> Iterator[tuple[int, memoryview]]:
     """(channel id, payload) of every message of a compact scan, in the order of its index,
     read and decoded again one source at a time: at most one chunk is held."""
@@ -886,6 +894,12 @@ class Rereader:
 
     def payloads(self, s: int) -> Iterator[tuple[int, memoryview]]:
         """(channel id, payload) of the messages that source ``s`` kept."""
+        for cid, _seq, _log_t, _pub_t, data in self.records(s):
+            yield cid, data
+
+    def records(self, s: int) -> Iterator[tuple[int, int, int, int, memoryview]]:
+        """(channel id, sequence, log time, publish time, payload) of the messages that
+        source ``s`` kept."""
         index = self.res.index
         pos, length = index.source_at[s], index.source_length[s]
         want = index.source_count[s]
@@ -898,7 +912,7 @@ class Rereader:
         opcode = rec[0]
         body = memoryview(rec)[9:]
         if opcode == OP_MESSAGE:
-            yield _MSG_HEAD.unpack_from(body, 0)[0], body[_MSG_HEAD.size :]
+            yield (*_MSG_HEAD.unpack_from(body, 0), body[_MSG_HEAD.size :])
             return
         # the same bytes the scan proved: the same records come out
         raw = memoryview(_decode_chunk(body, self.res.size, 0)[2])
@@ -911,10 +925,10 @@ class Rereader:
             start = p + 9
             p = start + length
             if opcode == OP_MESSAGE:
-                cid, _, log_t, _ = unpack_msg(raw, start)
+                cid, seq, log_t, pub_t = unpack_msg(raw, start)
                 if log_t <= MAX_LOG_TIME_NS:
                     got += 1
-                    yield cid, raw[start + _MSG_HEAD.size : p]
+                    yield cid, seq, log_t, pub_t, raw[start + _MSG_HEAD.size : p]
 
 
 def _next_chunk(buf: bytes, pos: int, limit: int) -> int | None:
