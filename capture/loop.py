@@ -73,6 +73,7 @@ class LoopResult:
     max_lateness_ns: int = 0
     lateness_ns: list[int] = field(default_factory=list)
     reason: str = ""
+    auto_switches: int = 0  # joints the arm selected itself (autonomous switching)
     faults: int = 0  # fault events recorded (servo errors, lost replies, EMG gaps)
     device_error: str = ""  # the device failure that ended the trial, if one did
 
@@ -147,6 +148,15 @@ class RigLoop:
         tail_steps = int(round(cfg.tail_s / dt_s))
         finish_at: int | None = None
         mode = cfg.switching
+        adaptive = mode in ("adaptive", "autonomous")  # the list reordered at movement ends
+        # autonomous switching: armed at a movement end, it counts the steps the same other
+        # joint leads the normalised predictions at or above the threshold; after the dwell
+        # the joint is selected at the start of the next step unless the user presses then
+        auto = cfg.autonomous if mode == "autonomous" else None
+        dwell_steps = max(1, int(round(auto.dwell_s / dt_s))) if auto is not None else 0
+        armed = False
+        dwell_joint, dwell_count, auto_due = -1, 0, -1
+        wire_mode = "adaptive" if mode == "autonomous" else mode  # the list is the adaptive one
         p_last: np.ndarray | None = None  # the learner's latest predictions
         prev_ok = [True] * 4
         prev_err = [0] * 4
@@ -209,7 +219,20 @@ class RigLoop:
                 m_ext, m_flex, m_switch = m.tolist()
                 presses = detect_press(m_switch, t_s)
                 before = self.switching.selected
-                if presses and mode == "adaptive" and p_last is not None:
+                if auto_due >= 0:
+                    if not presses:  # a press in this very step overrides the arm
+                        self.switching.selected = auto_due
+                        res.auto_switches += 1
+                        rec.write(
+                            topics.EVENTS,
+                            messages.event(
+                                step, "note", text=f"{AUTO_SWITCH} {catalogue.JOINTS[auto_due]}"
+                            ),
+                            log_ns,
+                            log_ns,
+                        )
+                    auto_due = -1
+                if presses and adaptive and p_last is not None:
                     if prev_activity[before] == 1.0:
                         # switching away from a joint still moving ends its movement
                         self.switching.set_order(switching_order(p_last, before))
@@ -261,10 +284,24 @@ class RigLoop:
                     p = self.learner.step(norm, activity)
                     order = switching_order(p, sel)
                     # the order is recomputed at the end of each movement, as in the paper
-                    if mode == "adaptive" and prev_activity[sel] == 1.0 and activity[sel] == 0.0:
+                    if adaptive and prev_activity[sel] == 1.0 and activity[sel] == 0.0:
                         self.switching.set_order(order)
+                        armed = auto is not None
+                        dwell_joint, dwell_count = -1, 0
                     p_last = p
                     gamma = self.learner.config.gamma
+                    if armed:
+                        if presses or v != 0.0:
+                            armed = False  # the user switched or moved: no autonomous switch
+                        else:
+                            lead = order[0]
+                            if p[lead] * (1.0 - gamma) >= auto.threshold:  # type: ignore[union-attr]
+                                dwell_count = dwell_count + 1 if lead == dwell_joint else 1
+                                dwell_joint = lead
+                            else:
+                                dwell_joint, dwell_count = -1, 0
+                            if dwell_count >= dwell_steps:
+                                auto_due, armed = lead, False
                     rec.write(
                         topics.PREDICTIONS,
                         messages.predictions(step, p, p * (1.0 - gamma), order, sel),
@@ -316,7 +353,7 @@ class RigLoop:
                         presses,
                         switched,
                         velocity,
-                        mode,
+                        wire_mode,
                         (period, lateness, compute, res.overruns),
                     ),
                     log_ns,
@@ -422,6 +459,10 @@ class RigLoop:
                 topics.EVENTS, messages.event(step, kind, ball, text), log_ns, log_ns
             )
 
+
+AUTO_SWITCH = "autonomous switch to"
+"""Text of the note event the loop records when the arm selects a joint itself, followed by
+the joint's name (``"autonomous switch to wrist"``)."""
 
 _LOW = np.array([s.low for s in catalogue.SIGNALS])
 _HIGH = np.array([s.high for s in catalogue.SIGNALS])

@@ -258,8 +258,8 @@ def record_trial(
     serialized message, log time), e.g. a live rerun view.
     """
     check_rig(config, rig)
-    if config.switching == "adaptive" and learner is None:
-        raise ConfigError("adaptive switching needs a learner")
+    if config.switching != "fixed" and learner is None:
+        raise ConfigError(f"{config.switching} switching needs a learner")
     if rig.is_default() and on_display is None:
         return record_sim_trial(
             config, path, force=force, learner=learner, on_step=on_step, observer=observer

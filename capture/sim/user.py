@@ -80,6 +80,12 @@ class UserConfig:
     list_error_chance: float = 0.15  # per switch: one press too many (x variability)
     familiarity_half_switches: float = 60.0  # changed-list switches that halve both costs
     switches_per_earlier_trial: float = 20.0  # changed-list switches seen per earlier trial
+    # autonomous switching: the arm selecting a joint itself, seen on the display
+    auto_reaction_s: float = 0.25  # from seeing the arm's choice to acting on it
+    # a null subject for studies: 1 times every switch by the expert order's distance to the
+    # joint, whatever list is shown (no reading cost or error either), so a better list
+    # cannot save them time; 0 (default) reads the list shown
+    order_blind: float = 0.0
     # fatigue: 0 (fresh) to 1; slows movements and reactions, shifts the EMG (see sim/emg)
     fatigue_per_trial: float = 0.03  # fatigue carried into each later trial of a session
     fatigue_per_min: float = 0.02  # fatigue gained per minute of a trial
@@ -135,6 +141,8 @@ class SimUser:
         self._planned_list: tuple[int, ...] = ()  # the list (up to rotation) presses were
         self._spacing_s = 0.0  # planned on, and their spacing
         self._press_strength = config.press_activation
+        self._plan_shown: tuple[int, ...] = ()  # the display when the presses were planned
+        self._presses_made = 0  # of the presses planned on it
 
     # -- state of the person ------------------------------------------------------------
     @property
@@ -235,9 +243,13 @@ class SimUser:
             if t_s >= self.until_s:
                 self._next(t_s, pos, selected, in_force)
         if self.phase == "switch":
+            if not self._presses_made and self._plan_shown and selected != self._plan_shown[0]:
+                # the user has not pressed, yet the display moved: the arm selected a joint
+                self._seen_auto_switch(t_s, selected, in_force)
             if self.press_times and t_s >= self.press_times[0]:
                 self._recount_presses(t_s, in_force)
             if self.press_times and t_s >= self.press_times[0]:
+                self._presses_made += 1
                 self.press_end_s = self.press_times.pop(0) + c.press_s
                 weak = self._chance(c.weak_press_chance)
                 self._press_strength = 0.15 if weak else c.press_activation
@@ -275,12 +287,17 @@ class SimUser:
         c = self.cfg
         assert self.movement is not None
         n = in_force.index(self.movement.joint)
+        blind = c.order_blind >= 0.5
+        # the order-blind subject's pace follows the expert order's distance, not the list's
+        paced = _EXPERT.presses_from(selected, self.movement.joint) if blind else n
         slow = 1.0 + c.fatigue_reaction_gain * self.fatigue
-        total = c.switch_time_s[min(n, 3) - 1] * slow
+        total = c.switch_time_s[min(paced, 3) - 1] * slow
         total *= math.exp(c.switch_time_jitter * self.v * self.rng.standard_normal())
         pre = c.pre_press_s * slow * (0.5 if again else 1.0)
         shown = _cyclic(in_force)
-        if not again and self._last_seen_list is not None and shown != self._last_seen_list:
+        self._plan_shown, self._presses_made = tuple(in_force), 0
+        changed = self._last_seen_list is not None and shown != self._last_seen_list
+        if not again and changed and not blind:
             unfamiliar = 1.0 - self.familiarity
             self._changed_switches += 1
             pre += c.list_reaction_s * unfamiliar
@@ -314,8 +331,31 @@ class SimUser:
         n = in_force.index(self.movement.joint)
         self._planned_list = _cyclic(in_force)
         self._last_seen_list = self._planned_list
+        self._plan_shown, self._presses_made = tuple(in_force), 0
         self.press_times = [t_s + k * self._spacing_s for k in range(n)]
-        self.start_move_s = (self.press_times[-1] + c.press_s if n else t_s) + c.post_press_s
+        self._keep_pace((self.press_times[-1] + c.press_s if n else t_s) + c.post_press_s)
+
+    def _keep_pace(self, start_move_s: float) -> None:
+        """Set when the movement starts; the order-blind subject never starts it sooner than
+        first planned (a list that changed, or the arm's choice, cannot speed them up)."""
+        if self.cfg.order_blind >= 0.5:
+            start_move_s = max(start_move_s, self.start_move_s)
+        self.start_move_s = start_move_s
+
+    def _seen_auto_switch(self, t_s: float, selected: int, in_force: tuple[int, ...]) -> None:
+        """The display shows a joint the user's presses did not select (autonomous
+        switching): after a short reaction, move it if it is the one wanted, else press on
+        from it through the list shown."""
+        c = self.cfg
+        assert self.movement is not None
+        react = c.auto_reaction_s * (1.0 + c.fatigue_reaction_gain * self.fatigue)
+        start = max(t_s, self.press_end_s)
+        n = in_force.index(self.movement.joint)
+        self._plan_shown, self._presses_made = tuple(in_force), 0
+        self._planned_list = self._last_seen_list = _cyclic(in_force)
+        self.press_times = [start + react + k * c.min_press_spacing_s for k in range(n)]
+        last = self.press_times[-1] + c.press_s if n else start + react
+        self._keep_pace(last + (c.post_press_s if n else 0.0))
 
     def _drive(self, t_s: float, pos: np.ndarray) -> np.ndarray:
         c = self.cfg
@@ -363,6 +403,22 @@ class SimUser:
         elif self._chance(c.correction_chance):
             self.correction_due = True
         self.until_s = t_s + pause
+
+
+class _ExpertOrder:
+    """Distances in the expert order (what the order-blind subject paces switches by)."""
+
+    def __init__(self) -> None:
+        from ...schemas.catalogue import EXPERT_ORDER, JOINTS
+
+        self.order = tuple(JOINTS.index(j) for j in EXPERT_ORDER)
+
+    def presses_from(self, current: int, joint: int) -> int:
+        d = (self.order.index(joint) - self.order.index(current)) % len(self.order)
+        return d or len(self.order) - 1
+
+
+_EXPERT = _ExpertOrder()
 
 
 def _cyclic(order: tuple[int, ...]) -> tuple[int, ...]:
