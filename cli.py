@@ -149,11 +149,28 @@ def _rig_options(f: Any) -> Any:
         ),
         click.option(
             "--switching",
-            type=click.Choice(["fixed", "adaptive"]),
+            type=click.Choice(["fixed", "adaptive", "autonomous"]),
             default="fixed",
             show_default=True,
             help="'fixed' walks --order; 'adaptive' offers joints in the order the online "
-            "learner predicts, recomputed at the end of each movement.",
+            "learner predicts, recomputed at the end of each movement; 'autonomous' is "
+            "adaptive and also selects the leading joint itself when its prediction is "
+            "confident (see --auto-threshold, --auto-dwell-s); switch presses override it.",
+        ),
+        click.option(
+            "--auto-threshold",
+            type=_Finite(0.0, 1.0),
+            default=None,
+            help="Autonomous switching: the normalised prediction p(1-gamma) of the leading "
+            "joint at or above which the arm may select it (default: 0.15).",
+        ),
+        click.option(
+            "--auto-dwell-s",
+            type=_Finite(0.0, 60.0),
+            default=None,
+            help="Autonomous switching: seconds after a movement ends that the same joint must "
+            "lead above the threshold, with no press and no movement, before it is selected "
+            "(default: 0.2).",
         ),
         click.option(
             "--learn/--no-learn",
@@ -211,6 +228,8 @@ def _on_rig(rig: str, o: dict[str, Any]) -> bool:
         or o["emg"] != "sim"
         or o["force_sensor"] not in (None, "sim")
         or o["switching"] != "fixed"
+        or o["auto_threshold"] is not None
+        or o["auto_dwell_s"] is not None
         or bool(o["learn"])
         or o["state_in"] is not None
         or bool(o["servo_faults"])
@@ -257,16 +276,23 @@ def _record_on_rig(
     o: dict[str, Any],
     rerun_mode: str | None = None,
 ) -> None:
-    from .capture.config import RecordConfig
+    from .capture.config import AutonomousConfig, RecordConfig
     from .capture.rig import RigConfig, record_trials
     from .capture.session import STOP
     from .learn import Horde, LearnError
 
     if rig == "mtt":
         realtime = True
-    learn = o["learn"] if o["learn"] is not None else o["switching"] == "adaptive"
-    if o["switching"] == "adaptive" and not learn:
-        raise click.UsageError("--switching adaptive needs the online learner (drop --no-learn)")
+    learn = o["learn"] if o["learn"] is not None else o["switching"] != "fixed"
+    if o["switching"] != "fixed" and not learn:
+        raise click.UsageError(
+            f"--switching {o['switching']} needs the online learner (drop --no-learn)"
+        )
+    base = AutonomousConfig()
+    auto = AutonomousConfig(
+        base.threshold if o["auto_threshold"] is None else o["auto_threshold"],
+        base.dwell_s if o["auto_dwell_s"] is None else o["auto_dwell_s"],
+    )
     force_sensor = o["force_sensor"] or ("sim" if rig == "sim" else "none")
     rig_cfg = RigConfig(
         servo_port=o["servo_port"],
@@ -299,6 +325,7 @@ def _record_on_rig(
             order=order_t,
             realtime=realtime,
             switching=o["switching"],
+            autonomous=auto,
             fsync_interval_s=0.0 if realtime else 1.0,
         )
         for i in range(trials)
@@ -1062,6 +1089,151 @@ def reproduce(
         click.echo(md)
         click.echo(f"spread: {out / 'seeds.md'}")
     click.echo(f"reproduce took {time.perf_counter() - t0:.1f} s")
+
+
+def _thresholds(text: str | None) -> tuple[float, ...]:
+    if not text:
+        return ()
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise click.BadParameter(
+            f"{text!r} is not a comma-separated list of numbers", param_hint="--sweep-threshold"
+        ) from None
+    if any(not (0.0 <= v <= 1.0) for v in values):
+        raise click.BadParameter("thresholds lie in [0, 1]", param_hint="--sweep-threshold")
+    return values
+
+
+@main.command()
+@click.option(
+    "--subjects",
+    "n_subjects",
+    type=click.IntRange(1, 999),
+    default=10,
+    show_default=True,
+    help="Simulated subjects (a seeded population, as `record --subjects`).",
+)
+@click.option(
+    "--trials",
+    type=click.IntRange(1, 240),
+    default=5,
+    show_default=True,
+    help="Trials per condition block.",
+)
+@click.option(
+    "--familiarisation",
+    type=click.IntRange(0, 999),
+    default=5,
+    show_default=True,
+    help="Fixed-order trials each subject records before the blocks (not in the outcomes; "
+    "they pretrain the learner of adaptive_pretrained and autonomous).",
+)
+@click.option(
+    "--seed", type=_SEED, default=1, show_default=True, help="Seed of population and rig."
+)
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="Directory for OUT/<subject>/<condition>/trial-NN.mcap, report.json, report.md "
+    "and the figures.",
+)
+@click.option(
+    "--duration",
+    "duration_s",
+    type=_Finite(0.02, 86400.0),
+    default=None,
+    help="End each trial after this many seconds of rig time, even if balls remain.",
+)
+@click.option(
+    "--auto-threshold",
+    type=_Finite(0.0, 1.0),
+    default=None,
+    help="Threshold of autonomous switching (default: 0.15; see `record --help`).",
+)
+@click.option(
+    "--auto-dwell-s",
+    type=_Finite(0.0, 60.0),
+    default=None,
+    help="Dwell of autonomous switching in seconds (default: 0.2).",
+)
+@click.option(
+    "--sweep-threshold",
+    "sweep",
+    default=None,
+    metavar="T1,T2,...",
+    help="Also record each subject's autonomous block at these thresholds and report the "
+    "trade-off between time saved and wrong switches (table and sweep.png).",
+)
+@click.option(
+    "--jobs",
+    type=click.IntRange(1, 64),
+    default=None,
+    help="Subjects recorded in parallel (default: one per core).",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the report's tables as JSON.")
+@click.option("--force", is_flag=True, help="Overwrite an existing study in OUT.")
+def study(
+    n_subjects: int,
+    trials: int,
+    familiarisation: int,
+    seed: int,
+    out_dir: Path,
+    duration_s: float | None,
+    auto_threshold: float | None,
+    auto_dwell_s: float | None,
+    sweep: str | None,
+    jobs: int | None,
+    as_json: bool,
+    force: bool,
+) -> None:
+    """A closed-loop crossover study of switching on simulated subjects.
+
+    Each subject records a familiarisation block under the expert order, then a block of
+    TRIALS trials under each condition (fixed, adaptive_fresh, adaptive_pretrained,
+    autonomous) in a counterbalanced order; outcomes are measured from the recordings and
+    compared to fixed per subject (bootstrap interval, sign-flip test, Hedges' g).
+
+    \b
+    Examples:
+      dynswitch study --subjects 10 --trials 5 --seed 1 --out study/
+      dynswitch study --subjects 10 --trials 5 --sweep-threshold 0.1,0.15,0.2,0.3 --out sweep/
+    """
+    from .analysis import crossover
+    from .capture.config import AutonomousConfig
+
+    base = AutonomousConfig()
+    auto = AutonomousConfig(
+        base.threshold if auto_threshold is None else auto_threshold,
+        base.dwell_s if auto_dwell_s is None else auto_dwell_s,
+    )
+    cfg = crossover.StudyConfig(
+        subjects=n_subjects,
+        trials=trials,
+        seed=seed,
+        familiarisation=familiarisation,
+        duration_s=duration_s,
+        autonomous=auto,
+        sweep=_thresholds(sweep),
+    )
+    n_blocks = len(crossover.CONDITIONS) + len(cfg.sweep)
+    total = n_subjects * (familiarisation + n_blocks * trials)
+    with click.progressbar(length=total, label="study", file=sys.stderr) as bar:
+        rep = crossover.run_study(
+            cfg,
+            out_dir,
+            force=force,
+            jobs=jobs or min(os.cpu_count() or 1, n_subjects),
+            on_subject=bar.update,
+        )
+    if as_json:
+        keys = ("conditions", "paired", "paired_by_outcome", "autonomous_switches", "sweep")
+        click.echo(json.dumps({k: rep[k] for k in keys}, indent=2, sort_keys=True))
+    else:
+        click.echo(crossover.markdown(rep))
+        click.echo(f"report: {out_dir / 'report.md'}")
 
 
 @main.command()

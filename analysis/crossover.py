@@ -1,0 +1,492 @@
+"""``dynswitch study``: what adaptive and autonomous switching save simulated subjects in
+closed loop, as a crossover study (Edwards et al. 2016 ran it with people).
+
+Design. Each subject of a seeded population (:func:`capture.sim.subjects.population`)
+first records a familiarisation block under the fixed expert order with the learner running
+online (not in the outcomes); then one block of T trials under each condition:
+
+- ``fixed``: the expert order, no learner;
+- ``adaptive_fresh``: adaptive switching, a fresh learner carried across the block;
+- ``adaptive_pretrained``: adaptive switching, starting from the familiarisation learner;
+- ``autonomous``: autonomous switching, also starting from the familiarisation learner (the
+  arm should only act on confident predictions, which a fresh learner does not have).
+
+Block order follows a balanced Latin square (Williams design for 4 conditions: each
+condition in each position once, and each condition after each other once), subject k on row
+k mod 4. Trial numbers run on across blocks, so fatigue and familiarity carry over as in one
+real session. Every trial is an ordinary recording, ``OUT/<subject>/<condition>/trial-NN.mcap``.
+
+Outcomes are measured from those recordings by the code ``evaluate`` and the calibration use
+(:func:`analysis.calibration.trial_cases`); statistics are in :mod:`analysis.paired`.
+
+Execution: :func:`run_subject` records one subject's whole session from a picklable
+:class:`SubjectPlan`; :func:`run_study` maps it over subjects with a process pool by default,
+or with any ``map``-like callable (a cluster executor).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..capture.config import AutonomousConfig, RecordConfig
+from ..capture.loop import AUTO_SWITCH
+from ..capture.session import record_sim_trial, trial_path
+from ..capture.sim.subjects import Subject, population
+from ..capture.sim.user import UserConfig
+from ..capture.sim.world import SimConfig
+from ..schemas import topics
+from ..schemas.catalogue import JOINTS
+from ..schemas.errors import ConfigError, RecordingError
+from . import calibration
+from .paired import bootstrap_mean_ci, paired
+
+CONDITIONS = ("fixed", "adaptive_fresh", "adaptive_pretrained", "autonomous")
+OUTCOMES = ("task_time_s", "switching_time_s", "presses_per_switch", "one_press_share")
+FAMILIARISATION = "familiarisation"
+LATIN_SQUARE = ((0, 1, 3, 2), (1, 2, 0, 3), (2, 3, 1, 0), (3, 0, 2, 1))
+"""Williams design for four conditions: rows are block orders (indices into CONDITIONS)."""
+STEP_S = topics.STEP_NS / 1e9
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """One study. ``familiarisation`` trials precede the blocks; ``duration_s`` ends every
+    trial early (None: all five balls); ``sweep`` lists extra autonomous thresholds."""
+
+    subjects: int = 10
+    trials: int = 5
+    seed: int = 1
+    familiarisation: int = 5
+    duration_s: float | None = None
+    autonomous: AutonomousConfig = dataclasses.field(default_factory=AutonomousConfig)
+    sweep: tuple[float, ...] = ()
+    order_blind: bool = False  # every subject a null subject who ignores the list shown
+    resamples: int = 2000
+
+    def __post_init__(self) -> None:
+        if self.subjects < 1 or self.trials < 1 or self.familiarisation < 0:
+            raise ConfigError("a study has at least one subject and one trial per block")
+        last = self.familiarisation + len(CONDITIONS) * self.trials
+        if last > 999:
+            raise ConfigError(f"a session of {last} trials: trial numbers stop at 999")
+        if any(not 0.0 <= t <= 1.0 for t in self.sweep):
+            raise ConfigError("sweep thresholds lie in [0, 1]")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class SubjectPlan:
+    """Everything one subject's session needs (picklable: it crosses process boundaries)."""
+
+    subject: Subject
+    index: int  # 0-based position in the population: its Latin-square row
+    config: StudyConfig
+    out_dir: str
+    force: bool = False
+
+    @property
+    def blocks(self) -> tuple[str, ...]:
+        return block_order(self.index)
+
+
+def block_order(index: int) -> tuple[str, ...]:
+    """The conditions in the order subject ``index`` (0-based) performs them."""
+    return tuple(CONDITIONS[i] for i in LATIN_SQUARE[index % len(LATIN_SQUARE)])
+
+
+def sweep_name(threshold: float) -> str:
+    """Directory of one sweep level's autonomous block: ``autonomous-t0.100``."""
+    return f"autonomous-t{threshold:.3f}"
+
+
+def _configs(plan: SubjectPlan) -> Iterator[tuple[str, RecordConfig, Path]]:
+    """Every trial of a subject's session: (block, config, path), in the order recorded."""
+    c = plan.config
+    s = plan.subject
+    user = dataclasses.replace(s.user, order_blind=1.0) if c.order_blind else s.user
+    sim = dataclasses.replace(SimConfig(), user=user, subject_seed=s.seed)
+    base = RecordConfig(
+        seed=c.seed,
+        subject=s.name,
+        session=f"study-{c.seed}",
+        duration_s=c.duration_s,
+        sim=sim,
+        autonomous=c.autonomous,
+    )
+    where = Path(plan.out_dir) / s.name
+    for k in range(c.familiarisation):
+        cfg = dataclasses.replace(base, trial=k + 1)
+        yield FAMILIARISATION, cfg, trial_path(where / FAMILIARISATION, k + 1)
+    first: dict[str, int] = {}
+    for b, cond in enumerate(plan.blocks):
+        first[cond] = c.familiarisation + b * c.trials + 1
+        mode = {"fixed": "fixed", "autonomous": "autonomous"}.get(cond, "adaptive")
+        for k in range(c.trials):
+            n = first[cond] + k
+            cfg = dataclasses.replace(base, trial=n, switching=mode)
+            yield cond, cfg, trial_path(where / cond, n)
+    for t in c.sweep:
+        auto = dataclasses.replace(c.autonomous, threshold=t)
+        for k in range(c.trials):
+            # the autonomous block again at another threshold: the same trials, the same
+            # learner to start from (a counterfactual of the block, not a later one)
+            n = first["autonomous"] + k
+            cfg = dataclasses.replace(base, trial=n, switching="autonomous", autonomous=auto)
+            yield sweep_name(t), cfg, trial_path(where / sweep_name(t), n)
+
+
+def outputs(plans: Iterable[SubjectPlan]) -> list[Path]:
+    """Every recording a study writes."""
+    return [p for plan in plans for _, _, p in _configs(plan)]
+
+
+def run_subject(plan: SubjectPlan) -> list[dict[str, Any]]:
+    """Record one subject's whole session; returns one row per trial: block, trial, path and
+    the outcomes measured from the recording."""
+    from ..learn import Horde
+
+    fam = Horde()
+    learners: dict[str, Any] = {}
+    rows = []
+    for block, cfg, path in _configs(plan):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if block == FAMILIARISATION:
+            learner = fam
+        elif block == "fixed":
+            learner = None
+        else:
+            if block not in learners:
+                learners[block] = Horde() if block == "adaptive_fresh" else fam.copy()
+            learner = learners[block]
+        record_sim_trial(cfg, path, force=plan.force, learner=learner, stop=None)
+        row = {"subject": plan.subject.name, "condition": block, "trial": cfg.trial}
+        row["path"] = str(path)
+        row.update(measure_trial(path))
+        rows.append(row)
+    return rows
+
+
+def measure_trial(path: str | Path) -> dict[str, Any]:
+    """The study's outcomes of one recording, measured from it alone.
+
+    - ``task_time_s``: trial start to trial end event (log times);
+    - ``switching_time_s``: the sum over switching cases of the time from the end of one
+      movement to the start of the next (the calibration's gaps);
+    - ``presses_per_switch``: switch presses detected from a case's decision point to the
+      start of its next movement, per case;
+    - ``one_press_share``: share of cases reached with at most one press (an autonomous
+      switch that was right needs none);
+    - ``auto_switches``; ``wrong_auto_switches``: those after which the user's next
+      movement was of another joint; ``recovered``: wrong ones after which the user pressed
+      to that joint (the next movement followed presses).
+    """
+    from ..replay.recording import load
+
+    t = load(path)
+    times = {kind: ns for ns, _, kind, _, _ in t.events if kind in ("trial_start", "trial_end")}
+    if "trial_start" not in times or "trial_end" not in times:
+        raise RecordingError(f"{path}: no trial start and end events")
+    tc = calibration.trial_cases(t.activity, t.velocity, t.order_in_force, t.duration_s)
+    gaps = [(s - c.decision) * STEP_S for c, s in zip(tc.cases, tc.next_start, strict=True)]
+    cum = np.concatenate(([0], np.cumsum(t.presses)))
+    presses = [
+        int(cum[s + 1] - cum[c.decision + 1]) for c, s in zip(tc.cases, tc.next_start, strict=True)
+    ]
+    from ..analysis import switching as sw
+
+    moves, _ = sw.user_movements(t.activity, t.velocity)
+    auto = [
+        (step, JOINTS.index(text.removeprefix(AUTO_SWITCH).strip()))
+        for _, step, kind, _, text in t.events
+        if kind == "note" and text.startswith(AUTO_SWITCH)
+    ]
+    wrong = recovered = 0
+    for step, joint in auto:
+        nxt = next((m for m in moves if m.start > step), None)
+        if nxt is None or nxt.joint == joint:
+            continue
+        wrong += 1
+        if cum[nxt.start + 1] - cum[step + 1] > 0:
+            recovered += 1
+    n = len(gaps)
+    return {
+        "task_time_s": round((times["trial_end"] - times["trial_start"]) / 1e9, 6),
+        "switching_time_s": round(float(sum(gaps)), 6),
+        "presses_per_switch": round(sum(presses) / n, 6) if n else None,
+        "one_press_share": round(sum(p <= 1 for p in presses) / n, 6) if n else None,
+        "switching_cases": n,
+        "auto_switches": len(auto),
+        "wrong_auto_switches": wrong,
+        "recovered": recovered,
+    }
+
+
+def plans(config: StudyConfig, out_dir: str | Path, force: bool = False) -> list[SubjectPlan]:
+    return [
+        SubjectPlan(s, k, config, str(out_dir), force)
+        for k, s in enumerate(population(config.subjects, config.seed))
+    ]
+
+
+def _pool_map(jobs: int) -> Callable[..., Iterator[Any]]:
+    def run(fn: Callable[[SubjectPlan], Any], items: list[SubjectPlan]) -> Iterator[Any]:
+        if jobs <= 1 or len(items) <= 1:
+            yield from map(fn, items)
+            return
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+        with ProcessPoolExecutor(jobs, mp_context=mp.get_context(method)) as pool:
+            yield from pool.map(fn, items)
+
+    return run
+
+
+def run_study(
+    config: StudyConfig,
+    out_dir: str | Path,
+    force: bool = False,
+    jobs: int = 1,
+    mapper: Callable[..., Iterable[Any]] | None = None,
+    on_subject: Callable[[int], None] | None = None,
+) -> dict[str, Any]:
+    """Record the study to ``out_dir`` and write report.json, report.md and the figures.
+
+    ``mapper(run_subject, plans)`` runs the subjects (default: ``jobs`` local processes);
+    ``on_subject`` is called with the number of trials of each subject as it finishes.
+    Returns the report. Nothing is overwritten without ``force``.
+    """
+    out = Path(out_dir)
+    ps = plans(config, out, force)
+    files = outputs(ps) + [out / "report.json", out / "report.md"]
+    if not force:
+        existing = [p for p in files if p.exists()]
+        if existing:
+            raise RecordingError(f"{existing[0]} exists; use --force to overwrite")
+    out.mkdir(parents=True, exist_ok=True)
+    run = mapper or _pool_map(jobs)
+    rows: list[dict[str, Any]] = []
+    for subject_rows in run(run_subject, ps):
+        rows.extend(subject_rows)
+        if on_subject is not None:
+            on_subject(len(subject_rows))
+    rep = summarise(config, rows, out, [p.blocks for p in ps])
+    write_report(rep, out)
+    return rep
+
+
+def _subject_means(rows: list[dict[str, Any]], block: str, key: str) -> dict[str, float]:
+    by: dict[str, list[float]] = {}
+    for r in rows:
+        if r["condition"] == block and r[key] is not None:
+            by.setdefault(r["subject"], []).append(float(r[key]))
+    return {s: float(np.mean(v)) for s, v in sorted(by.items())}
+
+
+def summarise(
+    config: StudyConfig, rows: list[dict[str, Any]], out: Path, orders: list[tuple[str, ...]]
+) -> dict[str, Any]:
+    """The report: per-condition outcome means (subject means, bootstrap over subjects),
+    paired differences from ``fixed``, per-subject lines, learning curves, every trial."""
+    seed = config.seed
+    conditions = {}
+    for cond in CONDITIONS:
+        block = {}
+        for key in OUTCOMES:
+            v = np.array(list(_subject_means(rows, cond, key).values()))
+            block[key] = {
+                "mean": round(float(v.mean()), 6) if v.size else None,
+                "ci95": [_round(x) for x in bootstrap_mean_ci(v, config.resamples, seed)],
+            }
+        conditions[cond] = block
+
+    def differences(block: str, key: str) -> tuple[list[str], np.ndarray]:
+        base = _subject_means(rows, "fixed", key)
+        other = _subject_means(rows, block, key)
+        names = [s for s in base if s in other]
+        return names, np.array([other[s] - base[s] for s in names])
+
+    paired_task = {}
+    paired_all: dict[str, dict[str, Any]] = {}
+    for cond in CONDITIONS[1:]:
+        paired_task[cond] = paired(differences(cond, "task_time_s")[1], seed, config.resamples)
+        paired_all[cond] = {
+            key: paired(differences(cond, key)[1], seed, config.resamples) for key in OUTCOMES
+        }
+    subjects = []
+    for k, name in enumerate(sorted({r["subject"] for r in rows})):
+        line: dict[str, Any] = {"subject": name, "block_order": list(orders[k])}
+        for key in ("task_time_s", "switching_time_s"):
+            line[key] = {c: _round(_subject_means(rows, c, key).get(name)) for c in CONDITIONS}
+        subjects.append(line)
+    curve = {}
+    for cond in CONDITIONS:
+        by_pos: dict[int, list[float]] = {}
+        for r in rows:
+            if r["condition"] == cond:
+                pos = _block_position(r, rows)
+                by_pos.setdefault(pos, []).append(r["task_time_s"])
+        curve[cond] = [round(float(np.mean(by_pos[p])), 6) for p in sorted(by_pos)]
+    auto = _auto_summary([r for r in rows if r["condition"] == "autonomous"])
+    sweep = []
+    for t in config.sweep:
+        name = sweep_name(t)
+        _, d = differences(name, "task_time_s")
+        level = _auto_summary([r for r in rows if r["condition"] == name])
+        sweep.append({"threshold": t, "task_time_saved_s": paired(-d, seed), **level})
+    trials = [
+        {
+            "subject": r["subject"],
+            "condition": r["condition"],
+            "trial": r["trial"],
+            "path": Path(r["path"]).relative_to(out).as_posix(),
+            "task_time_s": r["task_time_s"],
+            "switching_time_s": r["switching_time_s"],
+            "presses_per_switch": r["presses_per_switch"],
+        }
+        for r in rows
+        if r["condition"] in CONDITIONS
+    ]
+    return {
+        "conditions": conditions,
+        "paired": paired_task,
+        "trials": trials,
+        "paired_by_outcome": paired_all,
+        "subjects": subjects,
+        "learning_curve_task_time_s": curve,
+        "autonomous_switches": auto,
+        "sweep": sweep,
+        "config": config.to_dict(),
+        "statistics": (
+            "subject means over each block's trials; 95% bootstrap intervals over subjects; "
+            "paired differences condition - fixed per subject; two-sided sign-flip "
+            "permutation p (exact for n <= 16); Hedges' g = (1 - 3/(4(n-1)-1)) mean(d)/sd(d)"
+        ),
+    }
+
+
+def _block_position(row: dict[str, Any], rows: list[dict[str, Any]]) -> int:
+    first = min(
+        r["trial"]
+        for r in rows
+        if r["subject"] == row["subject"] and r["condition"] == row["condition"]
+    )
+    return int(row["trial"] - first)
+
+
+def _auto_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    n = len(rows) or 1
+    total = sum(r["auto_switches"] for r in rows)
+    wrong = sum(r["wrong_auto_switches"] for r in rows)
+    return {
+        "auto_switches_per_trial": round(total / n, 6),
+        "wrong_auto_switches_per_trial": round(wrong / n, 6),
+        "wrong_share": round(wrong / total, 6) if total else None,
+        "recovered": sum(r["recovered"] for r in rows),
+        "wrong": wrong,
+    }
+
+
+def _round(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else round(float(x), 6)
+
+
+def write_report(rep: dict[str, Any], out: Path) -> None:
+    """report.json, report.md and the figures into ``out``."""
+    from ..outputs import write_atomic
+    from . import study_figures
+
+    write_atomic(out / "report.json", (json.dumps(rep, indent=2, sort_keys=True) + "\n").encode())
+    write_atomic(out / "report.md", markdown(rep).encode())
+    study_figures.draw_all(rep, out)
+
+
+def _ci(block: dict[str, Any], fmt: str = "{:.2f}") -> str:
+    if block.get("mean") is None:
+        return "n/a"
+    lo, hi = block["ci95"]
+    return f"{fmt.format(block['mean'])} [{fmt.format(lo)}, {fmt.format(hi)}]"
+
+
+def markdown(rep: dict[str, Any]) -> str:
+    """report.md: the tables a reader checks first."""
+    c = rep["config"]
+    lines = [
+        "# Closed-loop switching study",
+        "",
+        f"{c['subjects']} simulated subjects (population seed {c['seed']}), "
+        f"{c['familiarisation']} familiarisation trials, then {c['trials']} trials per "
+        "condition in counterbalanced blocks (Williams Latin square). Values: mean over "
+        "subjects of each subject's block mean, 95% bootstrap interval over subjects.",
+        "",
+        "| condition | task time (s) | switching time (s) | presses per switch | one-press share |",
+        "|---|---|---|---|---|",
+    ]
+    for cond, b in rep["conditions"].items():
+        cells = [_ci(b[k], "{:.3f}" if k == "one_press_share" else "{:.2f}") for k in OUTCOMES]
+        lines.append(f"| {cond} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "Paired differences from `fixed` (condition - fixed, per subject): mean [95% CI], "
+        "Hedges' g, sign-flip permutation p.",
+        "",
+        "| condition | outcome | difference | g | p |",
+        "|---|---|---|---|---|",
+    ]
+    for cond, by in rep["paired_by_outcome"].items():
+        for key in ("task_time_s", "switching_time_s", "presses_per_switch"):
+            p = by[key]
+            g = "n/a" if p["hedges_g"] is None else f"{p['hedges_g']:.2f}"
+            pv = "n/a" if p["p"] is None else f"{p['p']:.4f}"
+            lines.append(f"| {cond} | {key} | {_ci(p)} | {g} | {pv} |")
+    a = rep["autonomous_switches"]
+    lines += [
+        "",
+        f"Autonomous switches: {a['auto_switches_per_trial']:.1f} per trial, "
+        f"{a['wrong_auto_switches_per_trial']:.1f} wrong per trial "
+        f"({a['wrong']} wrong, {a['recovered']} of them recovered by presses).",
+        "",
+        "Per subject (task time, s):",
+        "",
+        "| subject | block order | " + " | ".join(CONDITIONS) + " |",
+        "|---|---|" + "---|" * len(CONDITIONS),
+    ]
+    for s in rep["subjects"]:
+        vals = " | ".join(
+            "n/a" if s["task_time_s"][k] is None else f"{s['task_time_s'][k]:.1f}"
+            for k in CONDITIONS
+        )
+        lines.append(f"| {s['subject']} | {', '.join(s['block_order'])} | {vals} |")
+    if rep["sweep"]:
+        lines += [
+            "",
+            "Autonomous threshold sweep (task time saved against fixed, s; wrong switches):",
+            "",
+            "| threshold | time saved | auto switches / trial | wrong / trial | wrong share |",
+            "|---|---|---|---|---|",
+        ]
+        for lv in rep["sweep"]:
+            ws = "n/a" if lv["wrong_share"] is None else f"{lv['wrong_share']:.2f}"
+            lines.append(
+                f"| {lv['threshold']:.3f} | {_ci(lv['task_time_saved_s'])} | "
+                f"{lv['auto_switches_per_trial']:.1f} | "
+                f"{lv['wrong_auto_switches_per_trial']:.1f} | {ws} |"
+            )
+    lines += ["", rep["statistics"], ""]
+    return "\n".join(lines)
+
+
+def null_user() -> UserConfig:
+    """The default subject made order-blind (the study's null condition)."""
+    return dataclasses.replace(UserConfig(), order_blind=1.0)

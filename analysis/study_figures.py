@@ -1,0 +1,104 @@
+"""The figures of ``dynswitch study`` from its report (matplotlib, no screen needed):
+task time by trial per condition, switching time per condition, the per-subject paired plot,
+and the autonomous threshold sweep."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..outputs import replacing
+from .figures import _plt
+
+COLOURS = {
+    "fixed": "tab:red",
+    "adaptive_fresh": "tab:cyan",
+    "adaptive_pretrained": "tab:blue",
+    "autonomous": "tab:green",
+}
+FIGURES = ("task_time_by_trial.png", "switching_time.png", "paired.png")
+
+
+def _save(fig: Any, path: Path) -> None:
+    with replacing(path) as tmp:
+        fig.savefig(tmp, format="png", metadata={"Software": None})
+
+
+def task_time_by_trial(rep: dict[str, Any], path: Path) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+    for cond, curve in rep["learning_curve_task_time_s"].items():
+        x = np.arange(1, len(curve) + 1)
+        ax.plot(x, curve, marker="o", label=cond, color=COLOURS.get(cond))
+    ax.set_xlabel("trial within the block")
+    ax.set_ylabel("task time (s), mean over subjects")
+    ax.set_title("Task time by trial")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+
+
+def switching_time(rep: dict[str, Any], path: Path) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+    names = list(rep["conditions"])
+    means = [rep["conditions"][c]["switching_time_s"]["mean"] or 0.0 for c in names]
+    cis = [rep["conditions"][c]["switching_time_s"]["ci95"] for c in names]
+    err = np.array(
+        [[m - (ci[0] if ci[0] is not None else m), (ci[1] if ci[1] is not None else m) - m]
+         for m, ci in zip(means, cis, strict=True)]
+    ).T  # fmt: skip
+    ax.bar(names, means, yerr=err, capsize=4, color=[COLOURS.get(c) for c in names])
+    ax.set_ylabel("time switching per trial (s)")
+    ax.set_title("Switching time per condition (95% CI over subjects)")
+    ax.tick_params(axis="x", labelsize=8)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+
+
+def paired_plot(rep: dict[str, Any], path: Path) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+    names = list(rep["conditions"])
+    for s in rep["subjects"]:
+        y = [s["task_time_s"][c] for c in names]
+        ax.plot(range(len(names)), y, color="grey", alpha=0.6, marker=".")
+    means = [rep["conditions"][c]["task_time_s"]["mean"] for c in names]
+    ax.plot(range(len(names)), means, color="black", marker="o", linewidth=2, label="mean")
+    ax.set_xticks(range(len(names)), names, fontsize=8)
+    ax.set_ylabel("task time (s), subject's block mean")
+    ax.set_title("Per subject, paired across conditions")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+
+
+def sweep(rep: dict[str, Any], path: Path) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+    levels = rep["sweep"]
+    x = [lv["wrong_auto_switches_per_trial"] for lv in levels]
+    y = [lv["task_time_saved_s"]["mean"] or 0.0 for lv in levels]
+    ax.plot(x, y, marker="o", color="tab:green")
+    for lv, xi, yi in zip(levels, x, y, strict=True):
+        ax.annotate(f"{lv['threshold']:.2f}", (xi, yi), fontsize=8)
+    ax.axhline(0.0, color="grey", linewidth=0.8)
+    ax.set_xlabel("wrong autonomous switches per trial")
+    ax.set_ylabel("task time saved against fixed (s)")
+    ax.set_title("Autonomous switching: threshold trade-off")
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+
+
+def draw_all(rep: dict[str, Any], out: Path) -> None:
+    task_time_by_trial(rep, out / FIGURES[0])
+    switching_time(rep, out / FIGURES[1])
+    paired_plot(rep, out / FIGURES[2])
+    if rep["sweep"]:
+        sweep(rep, out / "sweep.png")
