@@ -248,3 +248,15 @@ def test_a_subject_who_ignores_the_list_gains_nothing(tmp_path):
     fixed = np.mean(ratios["fixed"])
     for cond in ("adaptive_fresh", "adaptive_pretrained", "autonomous"):
         assert np.mean(ratios[cond]) > fixed - 0.05, (cond, np.mean(ratios[cond]), fixed)
+
+
+def test_record_switching_autonomous_from_the_command_line(tmp_path):
+    args = ["record", "--switching", "autonomous", "--auto-threshold", "0", "--auto-dwell-s", "0.1"]
+    r = CliRunner().invoke(main, [*args, "--duration", "15", "--out", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    t = load(tmp_path / "trial-01.mcap")
+    assert t.metadata["dynswitch"]["switching"] == "autonomous"
+    assert t.config["autonomous"] == {"threshold": 0.0, "dwell_s": 0.1}
+    assert any(k == "note" and x.startswith(AUTO_SWITCH) for _, _, k, _, x in t.events)
+    r = CliRunner().invoke(main, [*args, "--no-learn", "--out", str(tmp_path / "n")])
+    assert r.exit_code == 2 and "needs the online learner" in r.output
