@@ -40,12 +40,12 @@ from ..capture.config import AutonomousConfig, RecordConfig
 from ..capture.loop import AUTO_SWITCH
 from ..capture.session import record_sim_trial, trial_path
 from ..capture.sim.subjects import Subject, population
-from ..capture.sim.user import UserConfig
 from ..capture.sim.world import SimConfig
 from ..schemas import topics
 from ..schemas.catalogue import JOINTS
 from ..schemas.errors import ConfigError, RecordingError
 from . import calibration
+from . import switching as sw
 from .paired import bootstrap_mean_ci, paired
 
 CONDITIONS = ("fixed", "adaptive_fresh", "adaptive_pretrained", "autonomous")
@@ -202,8 +202,6 @@ def measure_trial(path: str | Path) -> dict[str, Any]:
     presses = [
         int(cum[s + 1] - cum[c.decision + 1]) for c, s in zip(tc.cases, tc.next_start, strict=True)
     ]
-    from ..analysis import switching as sw
-
     moves, _ = sw.user_movements(t.activity, t.velocity)
     auto = [
         (step, JOINTS.index(text.removeprefix(AUTO_SWITCH).strip()))
@@ -485,8 +483,3 @@ def markdown(rep: dict[str, Any]) -> str:
             )
     lines += ["", rep["statistics"], ""]
     return "\n".join(lines)
-
-
-def null_user() -> UserConfig:
-    """The default subject made order-blind (the study's null condition)."""
-    return dataclasses.replace(UserConfig(), order_blind=1.0)
