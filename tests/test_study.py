@@ -38,7 +38,7 @@ def test_hedges_g_of_paired_differences_by_hand():
 def test_sign_flip_p_is_exact_for_small_n():
     # all positive: only the all-plus and all-minus patterns reach |mean| 2.5 -> 2/16
     assert paired.sign_flip_p(np.array([1.0, 2.0, 3.0, 4.0])) == pytest.approx(2 / 16)
-    # (1, -1, 2): |mean| 2/3 is reached by (+,-,+), (-,+,-), (+,+,+)?  count by brute force
+    # (1, -1, 2): the share of the 8 sign patterns reaching |mean| 2/3, counted by brute force
     d = np.array([1.0, -1.0, 2.0])
     pats = list(itertools.product((1, -1), repeat=3))
     want = sum(abs(np.dot(s, d)) / 3 >= abs(d.mean()) - 1e-12 for s in pats) / len(pats)
