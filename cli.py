@@ -1224,14 +1224,25 @@ def study(
     )
     n_blocks = len(crossover.CONDITIONS) + len(cfg.sweep)
     total = n_subjects * (familiarisation + n_blocks * trials)
-    with click.progressbar(length=total, label="study", file=sys.stderr) as bar:
-        rep = crossover.run_study(
-            cfg,
-            out_dir,
-            force=force,
-            jobs=jobs or min(os.cpu_count() or 1, n_subjects),
-            on_subject=bar.update,
-        )
+    from .capture.session import STOP
+
+    with (
+        click.progressbar(length=total, label="study (trials)", file=sys.stderr) as bar,
+        _stop_on_signals(STOP),
+    ):
+        try:
+            rep = crossover.run_study(
+                cfg,
+                out_dir,
+                force=force,
+                jobs=jobs or min(os.cpu_count() or 1, n_subjects),
+                on_trial=lambda: bar.update(1),
+                stop=STOP,
+            )
+        except DynswitchError as e:
+            if STOP.is_set():  # a signal: say how far the study got, then exit 128 + signal
+                click.echo(f"\n{e}", err=True)
+            raise
     if as_json:
         keys = ("conditions", "paired", "paired_by_outcome", "autonomous_switches", "sweep")
         click.echo(json.dumps({k: rep[k] for k in keys}, indent=2, sort_keys=True))

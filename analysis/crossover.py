@@ -150,15 +150,24 @@ def outputs(plans: Iterable[SubjectPlan]) -> list[Path]:
     return [p for plan in plans for _, _, p in _configs(plan)]
 
 
+# set in each worker process (or for an in-process run) by the mapper: an event that asks the
+# subject's session to stop after the step in progress, and a sink for one tick per trial
+_STOP: Any = None
+_TICK: Callable[[], None] | None = None
+
+
 def run_subject(plan: SubjectPlan) -> list[dict[str, Any]]:
     """Record one subject's whole session; returns one row per trial: block, trial, path and
-    the outcomes measured from the recording."""
+    the outcomes measured from the recording. When asked to stop, the trial in progress is
+    finished (a whole file) and the session ends there."""
     from ..learn import Horde
 
     fam = Horde()
     learners: dict[str, Any] = {}
     rows = []
     for block, cfg, path in _configs(plan):
+        if _STOP is not None and _STOP.is_set():
+            break
         path.parent.mkdir(parents=True, exist_ok=True)
         if block == FAMILIARISATION:
             learner = fam
@@ -168,11 +177,13 @@ def run_subject(plan: SubjectPlan) -> list[dict[str, Any]]:
             if block not in learners:
                 learners[block] = Horde() if block == "adaptive_fresh" else fam.copy()
             learner = learners[block]
-        record_sim_trial(cfg, path, force=plan.force, learner=learner, stop=None)
+        record_sim_trial(cfg, path, force=plan.force, learner=learner, stop=_STOP)
         row = {"subject": plan.subject.name, "condition": block, "trial": cfg.trial}
         row["path"] = str(path)
         row.update(measure_trial(path))
         rows.append(row)
+        if _TICK is not None:
+            _TICK()
     return rows
 
 
@@ -236,17 +247,59 @@ def plans(config: StudyConfig, out_dir: str | Path, force: bool = False) -> list
     ]
 
 
-def _pool_map(jobs: int) -> Callable[..., Iterator[Any]]:
+def _worker_init(stop: Any, ticks: Any) -> None:
+    import signal
+
+    global _STOP, _TICK
+    # the parent decides when to stop; a worker finishes the trial it has begun
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    _STOP = stop
+    _TICK = lambda: ticks.put(1)  # noqa: E731 - one tick per trial to the parent's bar
+
+
+def _pool_map(
+    jobs: int, stop: Any = None, on_trial: Callable[[], None] | None = None
+) -> Callable[..., Iterator[Any]]:
+    """The local executor: ``jobs`` processes, one subject's session each at a time.
+
+    ``stop`` (a threading.Event of the parent, e.g. set by SIGINT) is passed on to the
+    workers, which finish the trial in progress and stop; ``on_trial`` ticks as each trial
+    of any subject is done."""
+
     def run(fn: Callable[[SubjectPlan], Any], items: list[SubjectPlan]) -> Iterator[Any]:
+        global _STOP, _TICK
         if jobs <= 1 or len(items) <= 1:
-            yield from map(fn, items)
+            _STOP, _TICK = stop, on_trial
+            try:
+                yield from map(fn, items)
+            finally:
+                _STOP = _TICK = None
             return
         import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-        method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
-        with ProcessPoolExecutor(jobs, mp_context=mp.get_context(method)) as pool:
-            yield from pool.map(fn, items)
+        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+        asked, ticks = ctx.Event(), ctx.SimpleQueue()
+        with ProcessPoolExecutor(
+            jobs, mp_context=ctx, initializer=_worker_init, initargs=(asked, ticks)
+        ) as pool:
+            futures = [pool.submit(fn, item) for item in items]
+            pending = set(futures)
+            while pending:
+                _, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                if stop is not None and stop.is_set():
+                    asked.set()
+                while not ticks.empty():
+                    ticks.get()
+                    if on_trial is not None:
+                        on_trial()
+            while not ticks.empty():
+                ticks.get()
+                if on_trial is not None:
+                    on_trial()
+            for f in futures:
+                yield f.result()
 
     return run
 
@@ -258,12 +311,17 @@ def run_study(
     jobs: int = 1,
     mapper: Callable[..., Iterable[Any]] | None = None,
     on_subject: Callable[[int], None] | None = None,
+    on_trial: Callable[[], None] | None = None,
+    stop: Any = None,
 ) -> dict[str, Any]:
     """Record the study to ``out_dir`` and write report.json, report.md and the figures.
 
     ``mapper(run_subject, plans)`` runs the subjects (default: ``jobs`` local processes);
-    ``on_subject`` is called with the number of trials of each subject as it finishes.
-    Returns the report. Nothing is overwritten without ``force``.
+    ``on_subject`` is called with the number of trials of each subject as it finishes, and
+    ``on_trial`` (with the default executor) as each trial is done. ``stop`` (an event)
+    ends the study after the trials in progress, which are finished whole; the report is
+    then not written and :class:`RecordingError` says how far it got. Returns the report.
+    Nothing is overwritten without ``force``.
     """
     out = Path(out_dir)
     ps = plans(config, out, force)
@@ -273,12 +331,17 @@ def run_study(
         if existing:
             raise RecordingError(f"{existing[0]} exists; use --force to overwrite")
     out.mkdir(parents=True, exist_ok=True)
-    run = mapper or _pool_map(jobs)
+    run = mapper or _pool_map(jobs, stop, on_trial)
     rows: list[dict[str, Any]] = []
     for subject_rows in run(run_subject, ps):
         rows.extend(subject_rows)
         if on_subject is not None:
             on_subject(len(subject_rows))
+    if stop is not None and stop.is_set():
+        raise RecordingError(
+            f"stopped: {len(rows)} of {len(outputs(ps))} trials recorded in {out}; "
+            "no report was written (rerun with --force to record the study again)"
+        )
     rep = summarise(config, rows, out, [p.blocks for p in ps])
     write_report(rep, out)
     return rep

@@ -260,3 +260,28 @@ def test_record_switching_autonomous_from_the_command_line(tmp_path):
     assert any(k == "note" and x.startswith(AUTO_SWITCH) for _, _, k, _, x in t.events)
     r = CliRunner().invoke(main, [*args, "--no-learn", "--out", str(tmp_path / "n")])
     assert r.exit_code == 2 and "needs the online learner" in r.output
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_a_stopped_study_finishes_its_trials_and_writes_no_report(tmp_path, jobs):
+    import threading
+
+    from dynswitch.replay.scan import scan
+    from dynswitch.schemas.errors import RecordingError
+
+    cfg = crossover.StudyConfig(subjects=2, trials=1, familiarisation=1, seed=3, duration_s=4.0)
+    stop = threading.Event()
+    ticks = []
+
+    def on_trial():
+        ticks.append(1)
+        stop.set()  # as SIGINT would, once the first trial is done
+
+    out = tmp_path / "stopped"
+    with pytest.raises(RecordingError, match=r"stopped: \d+ of 10 trials recorded"):
+        crossover.run_study(cfg, out, jobs=jobs, on_trial=on_trial, stop=stop)
+    assert not (out / "report.json").exists()
+    files = sorted(out.rglob("*.mcap"))
+    assert 1 <= len(files) < 10 and len(ticks) >= 1
+    for f in files:  # every trial begun was finished whole
+        assert not scan(f).damaged, f
