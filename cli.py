@@ -88,6 +88,28 @@ def _stop_on_signals(event: Any) -> Any:
             sys.exit(128 + caught[0])
 
 
+_duration_opt = click.option(
+    "--duration",
+    "duration_s",
+    type=_Finite(0.02, 86400.0),
+    default=None,
+    help="End each trial after this many seconds of rig time, even if balls remain.",
+)
+_auto_threshold_opt = click.option(
+    "--auto-threshold",
+    type=_Finite(0.0, 1.0),
+    default=None,
+    help="Autonomous switching: the normalised prediction p(1-gamma) of the leading joint at "
+    "or above which the arm may select it (default: 0.15).",
+)
+_auto_dwell_opt = click.option(
+    "--auto-dwell-s",
+    type=_Finite(0.0, 60.0),
+    default=None,
+    help="Autonomous switching: seconds after a movement ends that the same joint must lead "
+    "above the threshold, with no press and no movement, before it is selected (default: 0.2).",
+)
+
 _rerun_opt = click.option(
     "--rerun",
     "rerun_mode",
@@ -157,21 +179,8 @@ def _rig_options(f: Any) -> Any:
             "adaptive and also selects the leading joint itself when its prediction is "
             "confident (see --auto-threshold, --auto-dwell-s); switch presses override it.",
         ),
-        click.option(
-            "--auto-threshold",
-            type=_Finite(0.0, 1.0),
-            default=None,
-            help="Autonomous switching: the normalised prediction p(1-gamma) of the leading "
-            "joint at or above which the arm may select it (default: 0.15).",
-        ),
-        click.option(
-            "--auto-dwell-s",
-            type=_Finite(0.0, 60.0),
-            default=None,
-            help="Autonomous switching: seconds after a movement ends that the same joint must "
-            "lead above the threshold, with no press and no movement, before it is selected "
-            "(default: 0.2).",
-        ),
+        _auto_threshold_opt,
+        _auto_dwell_opt,
         click.option(
             "--learn/--no-learn",
             default=None,
@@ -428,13 +437,7 @@ def _record_on_rig(
     help="Fixed switching list the user walks with the switch channel.",
 )
 @click.option("--realtime", is_flag=True, help="Pace the loop at 50 Hz on the wall clock.")
-@click.option(
-    "--duration",
-    "duration_s",
-    type=_Finite(0.02, 86400.0),
-    default=None,
-    help="End each trial after this many seconds of rig time, even if balls remain.",
-)
+@_duration_opt
 @click.option(
     "--subject",
     default="sim-subject",
@@ -1144,25 +1147,9 @@ def _thresholds(text: str | None) -> tuple[float, ...]:
     help="Directory for OUT/<subject>/<condition>/trial-NN.mcap, report.json, report.md "
     "and the figures.",
 )
-@click.option(
-    "--duration",
-    "duration_s",
-    type=_Finite(0.02, 86400.0),
-    default=None,
-    help="End each trial after this many seconds of rig time, even if balls remain.",
-)
-@click.option(
-    "--auto-threshold",
-    type=_Finite(0.0, 1.0),
-    default=None,
-    help="Threshold of autonomous switching (default: 0.15; see `record --help`).",
-)
-@click.option(
-    "--auto-dwell-s",
-    type=_Finite(0.0, 60.0),
-    default=None,
-    help="Dwell of autonomous switching in seconds (default: 0.2).",
-)
+@_duration_opt
+@_auto_threshold_opt
+@_auto_dwell_opt
 @click.option(
     "--sweep-threshold",
     "sweep",
