@@ -35,7 +35,7 @@ from dynswitch.capture.recorder import Recorder
 from dynswitch.replay.info import describe
 from dynswitch.replay.recording import load, load_predictions
 from dynswitch.replay.recover import recover
-from dynswitch.replay.scan import scan
+from dynswitch.replay.scan import read_messages, scan
 from dynswitch.schemas import topics
 from dynswitch.schemas.errors import DynswitchError
 
@@ -125,7 +125,7 @@ def message_set(p: Path) -> set[tuple]:
     res = scan(p)
     return {
         (res.topic_of(m.channel_id), m.log_time, m.publish_time, m.sequence, m.data)
-        for m in res.messages
+        for m in read_messages(res)
     }
 
 

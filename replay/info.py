@@ -25,12 +25,11 @@ def _rate_hz(log_times: np.ndarray) -> float | None:
 def describe(path: str | Path) -> dict[str, Any]:
     """A JSON-ready description of one recording (see README, `dynswitch info --json`).
 
-    Reads through a compact scan (an index of typed arrays, the payloads read again chunk by
+    Reads through the scan's index (typed arrays, the payloads read again chunk by
     chunk), so its memory follows the file's size, not its number of messages."""
-    res = scan(path, compact=True)
+    res = scan(path)
     by_topic = validate(res, required=())
     index = res.index
-    assert index is not None
     chan = np.frombuffer(index.channel, dtype=np.uint16) if len(index) else np.zeros(0, np.uint16)
     log_t = np.frombuffer(index.log_time, dtype=np.uint64) if len(index) else np.zeros(0, np.uint64)
     counts: dict[int, int] = {}

@@ -231,7 +231,7 @@ def _check_decoded(res: ScanResult, what: str, nbytes: int) -> None:
 
 @dataclass
 class _Plan:
-    """One topic of a compact scan: its messages in decoding order (log time, then sequence
+    """One topic of a scan: its messages in decoding order (log time, then sequence
     for a recording; log time alone for a predictions file; file order on ties)."""
 
     files: np.ndarray  # file-order indices of its messages, in decoding order
@@ -240,7 +240,7 @@ class _Plan:
 
 
 class _Index:
-    """A compact scan's index as numpy arrays, and what it takes to find one message again."""
+    """A scan's index as numpy arrays, and what it takes to find one message again."""
 
     def __init__(self, res: ScanResult) -> None:
         idx = res.index
@@ -307,7 +307,7 @@ def load(path: str | Path, required: tuple[str, ...] = REQUIRED_TOPICS) -> Trial
     the chunks are read and decoded again one at a time straight into them. Memory is the
     scan's (the file, while it is proven), then the index (about 40 bytes a message), the
     arrays (about 1.4 kB a step) and one chunk."""
-    res = scan(path, compact=True)
+    res = scan(path)
     by_topic = validate(res, required)
     index = _Index(res)
     warnings = list(res.problems)
@@ -603,7 +603,7 @@ def load_predictions(path: str | Path) -> PredictionTrack:
     """Decode the /learn/predictions topic of a file (from `dynswitch replay` or the rig).
 
     Like :func:`load`, from an index of the messages into arrays allocated once."""
-    res = scan(path, compact=True)
+    res = scan(path)
     by_topic = validate(res, required=(topics.PREDICTIONS,))
     index = _Index(res)
     plan = index.plan(by_topic[topics.PREDICTIONS], by_sequence=False)

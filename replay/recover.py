@@ -65,8 +65,7 @@ def recover(src: str | Path, dst: str | Path, force: bool = False) -> RecoverRep
         raise RecordingError(f"{dst} exists; use --force to overwrite it")
     if dst.resolve() == src.resolve():
         raise RecordingError("the output must be a new file; the damaged one is kept as it is")
-    # a compact scan: an index of typed arrays, the payloads read again chunk by chunk
-    res = scan(src, compact=True)
+    res = scan(src)
     if not res.channels:
         raise ReadError(f"{src}: nothing to recover (no channel records could be read)")
     rep = RecoverReport(source=str(src), output=str(dst), was_complete=not res.damaged)
@@ -124,7 +123,6 @@ def _in_log_time_order(res: ScanResult) -> Iterator[tuple[int, int, int, int, me
     the payloads alone are held (never more than the scanner's content bound) and put in
     order."""
     index = res.index
-    assert index is not None
     n = len(index)
     if n == 0:
         return

@@ -93,7 +93,7 @@ class RawMessage:
 
 
 class MessageIndex:
-    """What a compact scan keeps of each message, in file order: channel, log time, sequence
+    """What a scan keeps of each message, in file order: channel, log time, sequence
     and payload size, as typed arrays (22 bytes a message) rather than an object each; the
     payloads stay in the file and are read and decoded again, source by source, by
     :func:`iter_payloads`. A source is a chunk or a lone message record; its length and CRC
@@ -134,7 +134,6 @@ class ScanResult:
     schemas: dict[int, Schema] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
-    messages: list[RawMessage] = field(default_factory=list)
     chunks: int = 0
     bad_chunks: int = 0
     complete: bool = False  # the footer was reached
@@ -144,8 +143,8 @@ class ScanResult:
     problems: list[str] = field(default_factory=list)
     lost_ns: list[tuple[int | None, int | None]] = field(default_factory=list)
     """Log-time ranges (first, last ns; None: unknown, open) whose messages may be lost."""
-    index: MessageIndex | None = None
-    """With ``scan(..., compact=True)``: the messages, indexed instead of held in ``messages``."""
+    index: MessageIndex = field(default_factory=lambda: MessageIndex())
+    """The messages kept, as an index; :func:`iter_records` reads them again."""
 
     @property
     def damaged(self) -> bool:
@@ -255,13 +254,13 @@ class _Chunk:
     indexed: Counter | None = field(default_factory=Counter)  # entries in its indexes
 
 
-def scan(path: str | Path, compact: bool = False) -> ScanResult:
+def scan(path: str | Path) -> ScanResult:
     """Read all records of ``path``. Raises ReadError when it is not an MCAP file at all or
     expands beyond any plausible recording; every lesser damage is in ``problems``.
 
-    ``compact``: keep no object per message but a :class:`MessageIndex`, from which
-    :func:`iter_payloads` reads and yields the payloads again chunk by chunk. Every check and
-    every decision is the same either way.
+    No object is kept per message but a :class:`MessageIndex` (22 bytes a message), from
+    which :func:`iter_records` and :func:`iter_payloads` read the messages again, chunk by
+    chunk, each chunk checked against what the scan proved.
 
     Records are walked with ``struct`` over the file's bytes rather than through the mcap
     library's stream reader: message and message-index records are the bulk of a recording
@@ -273,8 +272,6 @@ def scan(path: str | Path, compact: bool = False) -> ScanResult:
     buf = read_regular(p)
     n = len(buf)
     res = ScanResult(path=p, size=n)
-    if compact:
-        res.index = MessageIndex()
     if n == 0:
         raise ReadError(f"{p}: empty file, not an MCAP recording")
     if buf[: len(MAGIC)] != MAGIC:
@@ -439,11 +436,7 @@ class _Walker:
                     f"(log time {log_t} ns): dynswitch writes none, so it cannot be validated"
                 )
                 return
-            data = bytes(body[_MSG_HEAD.size :])
-            if res.index is not None:
-                self._add_compact(pos, [(cid, log_t, seq, len(data))])
-                return
-            self._add([RawMessage(cid, log_t, pub_t, seq, data)])
+            self._add_rows(pos, [(cid, log_t, seq, len(body) - _MSG_HEAD.size)])
         elif opcode in (OP_SCHEMA, OP_CHANNEL, OP_METADATA, OP_HEADER):
             _read_meta_record(opcode, bytes(body), res)
             if opcode == OP_HEADER:
@@ -462,42 +455,20 @@ class _Walker:
             ) from None
         self.content += len(raw)
         probe = ScanResult(path=res.path, size=res.size)
-        if res.index is not None:
-            self._chunk_compact(pos, body, t0, t1, raw, probe)
-            return
-        try:
-            _chunk_records(memoryview(raw), probe)
-        except _ERRORS as e:
-            raise _ChunkDamage(_why(e), t0, t1) from None
-        res.schemas.update(probe.schemas)
-        res.channels.update(probe.channels)
-        msgs = probe.messages
-        late = [m for m in msgs if m.log_time > MAX_LOG_TIME_NS]
-        if late:
-            msgs = [m for m in msgs if m.log_time <= MAX_LOG_TIME_NS]
-            res.problems.append(
-                f"left out {len(late)} messages of the chunk at byte {pos} stamped after "
-                f"2^63 ns (the year 2262): not a rig clock"
-            )
-            res.lost_ns.append((min(m.log_time for m in late), None))
-        counts = Counter(m.channel_id for m in probe.messages)
-        self.last = self.chunks[pos] = _Chunk(pos, 9 + len(body), t0, t1, counts)
-        self.counts.update(counts)
-        self._add(msgs)
+        self._chunk_messages(pos, body, t0, t1, raw, probe)
 
-    def _chunk_compact(
+    def _chunk_messages(
         self, pos: int, body: memoryview, t0: int, t1: int, raw: bytes, probe: ScanResult
     ) -> None:
-        """:meth:`_chunk` for a compact scan: the same checks and decisions, but the chunk's
-        messages go to the index (at most as many as the file may still hold are kept while
-        the chunk is walked, so that a chunk of tiny messages cannot exhaust memory before it
-        is refused)."""
+        """The messages of a chunk whose CRC and size were proven, into the index (at most as
+        many as the file may still hold are kept while the chunk is walked, so that a chunk
+        of tiny messages cannot exhaust memory before it is refused)."""
         res = self.res
         room = max_messages(res.size) - self.kept + 1
         cols = MessageIndex()
         counts: Counter = Counter()
         try:
-            late, late_min = _chunk_records_compact(memoryview(raw), probe, cols, counts, room)
+            late, late_min = _chunk_records(memoryview(raw), probe, cols, counts, room)
         except _ERRORS as e:
             raise _ChunkDamage(_why(e), t0, t1) from None
         res.schemas.update(probe.schemas)
@@ -515,7 +486,7 @@ class _Walker:
             self._count(kept)
         self._add_columns(pos, cols)
 
-    def _add_compact(self, pos: int, rows: list[tuple[int, int, int, int]]) -> None:
+    def _add_rows(self, pos: int, rows: list[tuple[int, int, int, int]]) -> None:
         cols = MessageIndex()
         for cid, log_t, seq, size in rows:
             cols.channel.append(cid)
@@ -552,14 +523,6 @@ class _Walker:
     def _times(self, lo: int, hi: int) -> None:
         self.t_min = lo if self.t_min is None else min(self.t_min, lo)
         self.t_max = hi if self.t_max is None else max(self.t_max, hi)
-
-    def _add(self, msgs: list[RawMessage]) -> None:
-        if not msgs:
-            return
-        res = self.res
-        res.messages.extend(msgs)
-        self._count(len(msgs))
-        self._times(min(m.log_time for m in msgs), max(m.log_time for m in msgs))
 
     def _message_index(self, pos: int, body: memoryview) -> None:
         cid, records_len = _U16_U32.unpack_from(body, 0)
@@ -788,35 +751,13 @@ def _decompress(compression: str, data: memoryview, usize: int) -> bytes:
     raise ValueError(f"unsupported compression {compression!r}")
 
 
-def _chunk_records(body: memoryview, res: ScanResult) -> None:
-    """Messages, schemas and channels of a chunk's uncompressed records into ``res``."""
-    pos = 0
-    n = len(body)
-    add = res.messages.append
-    unpack_head = _OP_LEN.unpack_from
-    unpack_msg = _MSG_HEAD.unpack_from
-    while pos < n:
-        opcode, length = unpack_head(body, pos)
-        start = pos + 9
-        end = start + length
-        if end > n:
-            raise ValueError("a record runs past the end of its chunk")
-        if opcode == OP_MESSAGE:
-            cid, seq, log_t, pub_t = unpack_msg(body, start)
-            add(RawMessage(cid, log_t, pub_t, seq, bytes(body[start + 22 : end])))
-        elif opcode in (OP_SCHEMA, OP_CHANNEL):
-            _read_meta_record(opcode, bytes(body[start:end]), res)
-        else:
-            raise ValueError(f"a record with opcode 0x{opcode:02x} inside a chunk")
-        pos = end
-
-
-def _chunk_records_compact(
+def _chunk_records(
     body: memoryview, res: ScanResult, cols: MessageIndex, counts: Counter, room: int
 ) -> tuple[int, int | None]:
-    """:func:`_chunk_records` into ``cols``: at most ``room`` messages are kept (all are
-    counted per channel in ``counts``), and those stamped after :data:`MAX_LOG_TIME_NS` are
-    left out. Returns how many were left out and the earliest log time among them."""
+    """The records of a chunk's uncompressed body: messages into ``cols`` (at most ``room``
+    are kept, all are counted per channel in ``counts``, and those stamped after
+    :data:`MAX_LOG_TIME_NS` are left out), schemas and channels into ``res``. Returns how
+    many were left out and the earliest log time among them."""
     pos = 0
     n = len(body)
     late, late_min = 0, None
@@ -848,8 +789,14 @@ def _chunk_records_compact(
     return late, late_min
 
 
+def read_messages(res: ScanResult) -> list[RawMessage]:
+    """Every message the scan kept, whole, in the order of its index (file order). For checks
+    and small files: it holds one object per message, which the readers never do."""
+    return [RawMessage(c, t, p, q, bytes(d)) for c, q, t, p, d in iter_records(res)]
+
+
 def iter_records(res: ScanResult) -> Iterator[tuple[int, int, int, int, memoryview]]:
-    """(channel id, sequence, log time, publish time, payload) of every message of a compact
+    """(channel id, sequence, log time, publish time, payload) of every message of a
     scan, in the order of its index, one source at a time (see :func:`iter_payloads`)."""
     with Rereader(res) as again:
         for s in range(len(res.index.source_at)):
@@ -857,7 +804,7 @@ def iter_records(res: ScanResult) -> Iterator[tuple[int, int, int, int, memoryvi
 
 
 def iter_payloads(res: ScanResult) -> Iterator[tuple[int, memoryview]]:
-    """(channel id, payload) of every message of a compact scan, in the order of its index,
+    """(channel id, payload) of every message of a scan, in the order of its index,
     read and decoded again one source at a time: at most one chunk is held."""
     with Rereader(res) as again:
         for s in range(len(res.index.source_at)):
@@ -865,7 +812,7 @@ def iter_payloads(res: ScanResult) -> Iterator[tuple[int, memoryview]]:
 
 
 class Rereader:
-    """The sources of a compact scan, read again from the file: each must be, byte for byte
+    """The sources of a scan, read again from the file: each must be, byte for byte
     (length and CRC-32), what the scan proved, or the file changed while it was read."""
 
     def __init__(self, res: ScanResult) -> None:

@@ -129,7 +129,7 @@ def test_a_flipped_byte_in_a_chunk_skips_that_chunk_only(short_trial, tmp_path):
     p.write_bytes(bytes(buf))
     res = scan(p)
     assert res.damaged
-    lost = len(whole.messages) - len(res.messages)
+    lost = len(whole.index) - len(res.index)
     assert 0 <= lost <= 260  # at most one chunk: one second of 4 topics, plus events
     d = describe(p)
     assert d["damaged"] and d["problems"]

@@ -248,14 +248,14 @@ def test_a_message_outside_any_chunk_is_left_out_of_every_reader(tmp_path):
     assert tr.steps == 60 and extra not in tr.log_time_ns
     rep = recover(p, tmp_path / "fixed.mcap")
     assert not rep.was_complete
-    assert extra not in {m.log_time for m in scan(tmp_path / "fixed.mcap").messages}
+    assert extra not in set(scan(tmp_path / "fixed.mcap").index.log_time)
 
 
 def test_a_chunk_with_a_record_that_is_not_a_message_is_damage(tmp_path):
     records = _message(1, T0, b"") + struct.pack("<BQ", 0x00, 0)
     p = _with_chunks(tmp_path / "zero.mcap", [_chunk(records)])
     res = scan(p)
-    assert res.bad_chunks == 1 and not res.messages
+    assert res.bad_chunks == 1 and not len(res.index)
     assert any("opcode 0x00 inside a chunk" in q for q in res.problems)
 
 
@@ -277,7 +277,7 @@ def test_changed_metadata_is_damage_and_said_to_be_unverified(small, tmp_path):
 def test_a_whole_file_is_proven_whole(small):
     res = scan(small)
     assert not res.damaged and res.problems == [] and res.complete
-    assert len(res.messages) == _summary(small).statistics.message_count
+    assert len(res.index) == _summary(small).statistics.message_count
 
 
 # -- 2. the property: exactly the original, or damage reported ------------------------------
@@ -403,7 +403,7 @@ def test_recover_with_a_message_at_log_time_zero_does_not_hang(tmp_path):
     p = _ours(tmp_path / "zero.mcap", first + _step_rows(20, step0=1))
     r = _cli(["recover", p, tmp_path / "fixed.mcap"])
     assert r.returncode == 0, r.stderr
-    times = sorted(m.log_time for m in scan(tmp_path / "fixed.mcap").messages)
+    times = sorted(scan(tmp_path / "fixed.mcap").index.log_time)
     assert times[0] == 0 and times[-1] == T0 + 19 * topics.STEP_NS and len(times) == 41
 
 
@@ -661,7 +661,7 @@ def test_the_most_tiny_messages_a_file_may_hold_are_refused_within_the_bound(tmp
     size = 8 * MB
     n = max_messages(size)
     p = _tiny_signals_file(tmp_path / "tiny.mcap", n, size)
-    assert len(scan(p).messages) == n  # the scanner admits them
+    assert len(scan(p).index) == n  # the scanner admits them
     base, peak, (kind, text) = _load_peak(p)
     assert kind == "refused" and "\n" not in text
     assert f"refused: its {n:,} steps would decode into" in text

@@ -2,7 +2,7 @@
 give exactly what the loader that held every message as an object gave.
 
 The previous decoder is kept here, as it was, as the slow reference: it reads the scanner's
-messages (``scan`` without ``compact``) and parses each topic with the protobuf runtime. Every
+messages whole (``read_messages``) and parses each topic with the protobuf runtime. Every
 array (dtype, shape and bytes, NaN included), every event, warning and refusal must be the
 same on genuine recordings and on files made to reach every branch.
 """
@@ -35,7 +35,7 @@ from dynswitch.replay.recording import (
     servo_rows,
     validate,
 )
-from dynswitch.replay.scan import scan
+from dynswitch.replay.scan import read_messages, scan
 from dynswitch.schemas import catalogue, topics
 from dynswitch.schemas.errors import ReadError
 from dynswitch.schemas.registry import file_descriptor_set
@@ -59,7 +59,7 @@ def reference_load(path, required=REQUIRED_TOPICS) -> Trial:
     res = scan(path)
     by_topic = validate(res, required)
     per_topic: dict[int, list] = {cid: [] for cid in by_topic.values()}
-    for m in res.messages:
+    for m in read_messages(res):
         lst = per_topic.get(m.channel_id)
         if lst is not None:
             lst.append(m)
@@ -218,7 +218,7 @@ def reference_predictions(path) -> PredictionTrack:
     res = scan(path)
     by_topic = validate(res, required=(topics.PREDICTIONS,))
     cid = by_topic[topics.PREDICTIONS]
-    msgs = sorted((m for m in res.messages if m.channel_id == cid), key=lambda m: m.log_time)
+    msgs = sorted((m for m in read_messages(res) if m.channel_id == cid), key=lambda m: m.log_time)
     rows = parse_messages(res.path, topics.PREDICTIONS, msgs)
     n = len(rows)
 
@@ -522,8 +522,8 @@ def test_a_file_changed_after_its_scan_is_refused(tmp_path, monkeypatch):
     p = _write(tmp_path / "r.mcap", _every_branch(n=100, seed=6))
     real = rec.scan
 
-    def scan_then_change(path, compact=False):
-        res = real(path, compact=compact)
+    def scan_then_change(path):
+        res = real(path)
         b = bytearray(Path(path).read_bytes())
         at = res.index.source_at[1] + 40
         struct.pack_into("<B", b, at, b[at] ^ 0x01)
