@@ -474,12 +474,7 @@ def test_devices_fifos_and_sockets_are_refused_without_blocking(tmp_path):
             )
 
 
-# -- 5. bombs: memory proportional to plausible content --------------------------------------
-
-BOMB_SCRIPT = """
-import json, resource, sys, time
-resource.setrlimit(resource.RLIMIT_AS, (4 << 30, 4 << 30))
-def peak_mb():
+PEAK_MB = """def peak_mb():
     # VmHWM is this process's own peak (ru_maxrss would count the parent's at fork)
     try:
         for line in open("/proc/self/status"):
@@ -488,7 +483,16 @@ def peak_mb():
     except OSError:
         pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-from dynswitch.replay.info import describe
+"""
+"""The peak memory of a reader's own process, as every memory test's script measures it."""
+
+
+# -- 5. bombs: memory proportional to plausible content --------------------------------------
+
+BOMB_SCRIPT = """
+import json, resource, sys, time
+resource.setrlimit(resource.RLIMIT_AS, (4 << 30, 4 << 30))
+{PEAK_MB}from dynswitch.replay.info import describe
 from dynswitch.replay import recording
 from dynswitch.replay.recording import load, load_predictions, max_decoded_bytes
 from dynswitch.replay.recover import recover
@@ -512,6 +516,7 @@ for path in sys.argv[2:]:
 out["maxrss_mb"] = peak_mb()
 print(json.dumps(out))
 """
+BOMB_SCRIPT = BOMB_SCRIPT.replace("{PEAK_MB}", PEAK_MB)
 
 
 def _run_bombs(tmp_path, paths, timeout=60):
@@ -584,12 +589,7 @@ LOAD_SCRIPT = """
 import json, logging, resource, sys
 logging.disable(logging.WARNING)
 resource.setrlimit(resource.RLIMIT_AS, (4 << 30, 4 << 30))
-def peak_mb():
-    # VmHWM is this process's own peak (ru_maxrss would count the parent's at fork)
-    for line in open("/proc/self/status"):
-        if line.startswith("VmHWM:"):
-            return int(line.split()[1]) / 1024
-from dynswitch.replay.recording import load, load_predictions
+{PEAK_MB}from dynswitch.replay.recording import load, load_predictions
 from dynswitch.schemas.errors import DynswitchError
 fn = {"load": load, "predictions": load_predictions}[sys.argv[1]]
 base = peak_mb()
@@ -600,6 +600,7 @@ except DynswitchError as e:
     out = ["refused", str(e)]
 print(json.dumps({"base_mb": base, "peak_mb": peak_mb(), "outcome": out}))
 """
+LOAD_SCRIPT = LOAD_SCRIPT.replace("{PEAK_MB}", PEAK_MB)
 
 
 def _load_peak(path, reader="load"):
@@ -712,16 +713,7 @@ import numpy as np
 import zstandard
 T0 = 1_600_000_000_000_000_000
 resource.setrlimit(resource.RLIMIT_AS, (4 << 30, 4 << 30))
-def peak_mb():
-    # VmHWM is this process's own peak (ru_maxrss would count the parent's at fork)
-    try:
-        for line in open("/proc/self/status"):
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-from dynswitch.replay.info import describe
+{PEAK_MB}from dynswitch.replay.info import describe
 from dynswitch.replay import recording
 from dynswitch.replay.recording import load, load_predictions, max_decoded_bytes
 from dynswitch.replay.recover import recover
@@ -789,6 +781,7 @@ while time.monotonic() < deadline:
 rss = peak_mb()
 print(json.dumps({"inputs": n, "tracebacks": tracebacks, "slowest_s": slowest, "maxrss_mb": rss}))
 """
+FUZZ_SCRIPT = FUZZ_SCRIPT.replace("{PEAK_MB}", PEAK_MB)
 
 
 def test_fuzz_every_reader_in_a_process_bounded_in_time_and_memory(small, tmp_path):
