@@ -25,6 +25,7 @@ from ..schemas.errors import DynswitchError
 from . import switching as sw
 from .views import (
     APPLICATION_ID,
+    PREDICTION_TOP_LIVE,
     SERVE_LINGER_S,
     Decision,
     RrdWriter,
@@ -390,16 +391,22 @@ class _LiveTrial:
         self.last_event_ns: int | None = None
         self.blocks: dict[int, int] | None = None
 
-    def _connect(self) -> Sender:
+    def _connect(self, predictions: bool = False) -> Sender:
+        """The sender (and the viewer's layout), made with the first batch: a trial with
+        predictions gets joint views :data:`PREDICTION_TOP_LIVE` high (its predictions are not
+        known in advance), one without them 1, as a view of its file. A live trial's length is
+        not known either: its plots query all of it, without a fixed time axis."""
         if self.sender is None:
+            top = PREDICTION_TOP_LIVE if predictions else 1.0
+            bp = blueprint(self.channels, top=top)
             hosted = self.view.host is not None
             if self.sink.kind == "save":
                 assert self.sink.path is not None
-                self.file = RrdWriter(self.sink.path, blueprint(self.channels))
+                self.file = RrdWriter(self.sink.path, bp)
                 self.rec = self.file.rec
             else:
-                self.rec = open_stream(self.sink, blueprint(self.channels), hosted=hosted)
-            self.sender = Sender(self.rec, self.channels, self.name)
+                self.rec = open_stream(self.sink, bp, hosted=hosted)
+            self.sender = Sender(self.rec, self.channels, self.name, top=top)
             if self.trial is not None:
                 send_properties(self.rec, self.trial)
         return self.sender
@@ -543,7 +550,7 @@ class _LiveTrial:
                 b.decisions += [_live_decision(c) for c in cases]
         if b is None:
             return
-        self._connect().send(b)
+        self._connect(predictions=b.normalised is not None).send(b)
 
 
 def _row(a: np.ndarray | None, i: int) -> np.ndarray | None:

@@ -95,6 +95,10 @@ def activity_path(joint: str) -> str:
     return f"joints/{joint}/activity"
 
 
+def shading_path(joint: str) -> str:
+    return f"joints/{joint}/shading"
+
+
 def prediction_path(joint: str) -> str:
     return f"joints/{joint}/prediction"
 
@@ -127,7 +131,7 @@ EMG_LOG = "events/emg"
 
 def entity_paths(channels: tuple[str, ...], predictions: bool = True) -> list[str]:
     """Every entity a view of a trial with these EMG ``channels`` can hold, sorted."""
-    out = [activity_path(j) for j in JOINTS]
+    out = [activity_path(j) for j in JOINTS] + [shading_path(j) for j in JOINTS]
     out += [SELECTED, ORDER_IN_FORCE, FORCE, TASK_LOG, SWITCH_LOG, DECISION_LOG, EMG_LOG]
     if predictions:
         out += [prediction_path(j) for j in JOINTS] + [decision_path(j) for j in JOINTS]
@@ -311,18 +315,68 @@ def _decision(
 # The layout
 
 
-def blueprint(channels: tuple[str, ...]) -> rrb.Blueprint:
+TABS = ("switching", "EMG", "servos and force")
+"""The blueprint's tabs, in order."""
+PREDICTION_TOP_LIVE = 0.5
+"""Height of the joint views' activity shading in a live view, whose predictions are not
+known in advance (p_j (1 - gamma) of the paper's learner stays below it on our trials)."""
+
+
+def prediction_top(normalised: np.ndarray | None) -> float:
+    """The height the joint views give their panel (as the paper's Fig. 5 scales the
+    predictions to it): the largest normalised prediction of the trial, over every joint,
+    rounded up to 0.05; 1 without predictions."""
+    if normalised is None:
+        return 1.0
+    v = np.asarray(normalised, dtype=np.float64)
+    v = v[np.isfinite(v)]
+    if v.size == 0 or float(v.max()) <= 0.0:
+        return 1.0
+    return float(min(1.0, np.ceil(float(v.max()) / 0.05 - 1e-9) * 0.05))
+
+
+def blueprint(
+    channels: tuple[str, ...],
+    duration_s: float | None = None,
+    top: float = 1.0,
+    active_tab: int | str = 0,
+    collapse_panels: bool = False,
+) -> rrb.Blueprint:
     """The default layout: tab "switching" (the four joint views of Fig. 5, the selected
     joint and switching orders as states, the event log), tab "EMG" (raw and MAV per channel)
     and tab "servos and force" (one view per servo quantity, all joints, and the grip force).
+
+    Every plot queries the whole trial; with ``duration_s`` (a view of a file) each shows
+    0..duration at open, not a window around the time cursor. ``top`` is the joint views'
+    height: the activity shading is drawn at it, the predictions under it (see
+    :func:`prediction_top`). ``active_tab`` (index or name of :data:`TABS`) is the tab shown
+    at open; ``collapse_panels`` hides the viewer's side and time panels.
     """
     import rerun.blueprint as rrb
 
+    everything = rrb.VisibleTimeRange(
+        TIME,
+        start=rrb.TimeRangeBoundary.infinite(),
+        end=rrb.TimeRangeBoundary.infinite(),
+    )
+    axis = None
+    if duration_s is not None and duration_s > 0:
+        axis = rrb.TimeAxis(
+            view_range=rrb.TimeRange(
+                start=rrb.TimeRangeBoundary.absolute(seconds=0.0),
+                end=rrb.TimeRangeBoundary.absolute(seconds=float(duration_s)),
+            )
+        )
+
+    def series(**kw: Any) -> rrb.TimeSeriesView:
+        return rrb.TimeSeriesView(time_ranges=everything, axis_x=axis, **kw)
+
     joint_views = [
-        rrb.TimeSeriesView(
+        series(
             origin=f"joints/{j}",
-            name=f"{j}: prediction p(1-gamma) over activity",
-            axis_y=rrb.ScalarAxis(range=(-0.05, 1.1)),
+            contents=["$origin/shading", "$origin/prediction", "$origin/decision"],
+            name=f"{j}: p(1-gamma) (line), activity r_j (shading), decision points (markers)",
+            axis_y=rrb.ScalarAxis(range=(-0.04 * top, 1.08 * top)),
             plot_legend=rrb.PlotLegend(visible=False),
         )
         for j in FIG5_JOINTS
@@ -331,31 +385,36 @@ def blueprint(channels: tuple[str, ...]) -> rrb.Blueprint:
         origin="/",
         contents=[SELECTED, ORDER_IN_FORCE, LEARNED_ORDER],
         name="selected joint and switching orders",
+        time_ranges=everything,
+        time_view=axis,
     )
     events = rrb.TextLogView(origin="events", name="events")
     switching = rrb.Horizontal(
         rrb.Vertical(*joint_views, states, row_shares=[1, 1, 1, 1, 0.9]),
         events,
         column_shares=[3, 1],
-        name="switching",
+        name=TABS[0],
     )
     emg = rrb.Vertical(
-        *[
-            rrb.TimeSeriesView(origin=f"emg/{c}", name=f"EMG {c} (V): raw and MAV")
-            for c in channels
-        ],
-        name="EMG",
+        *[series(origin=f"emg/{c}", name=f"EMG {c} (V): raw and MAV") for c in channels],
+        name=TABS[1],
     )
     servos = rrb.Grid(
-        *[rrb.TimeSeriesView(origin=f"servos/{q}", name=t) for q, t in SERVO_QUANTITIES.items()],
-        rrb.TimeSeriesView(origin="force", name="grip force (V)"),
+        *[series(origin=f"servos/{q}", name=t) for q, t in SERVO_QUANTITIES.items()],
+        series(origin="force", name="grip force (V)"),
         grid_columns=2,
-        name="servos and force",
+        name=TABS[2],
     )
+    if isinstance(active_tab, str):
+        if active_tab not in TABS:
+            raise DynswitchError(f"no tab {active_tab!r}; the tabs are {', '.join(TABS)}")
+        active_tab = TABS.index(active_tab)
     return rrb.Blueprint(
-        rrb.Tabs(switching, emg, servos, active_tab=0),
-        rrb.TimePanel(timeline=TIME),
-        collapse_panels=False,
+        rrb.Tabs(switching, emg, servos, active_tab=active_tab),
+        rrb.TimePanel(
+            timeline=TIME, play_state="paused", state="collapsed" if collapse_panels else None
+        ),
+        collapse_panels=collapse_panels,
     )
 
 
@@ -366,10 +425,13 @@ def blueprint(channels: tuple[str, ...]) -> rrb.Blueprint:
 class Sender:
     """Sends batches of one trial to a recording stream; remembers what state changes need."""
 
-    def __init__(self, rec: rr.RecordingStream, channels: tuple[str, ...], name: str) -> None:
+    def __init__(
+        self, rec: rr.RecordingStream, channels: tuple[str, ...], name: str, top: float = 1.0
+    ) -> None:
         import rerun as rr
 
         self.rr = rr
+        self.top = float(top)
         self.rec = rec
         self.channels = channels
         self._last: dict[str, np.ndarray] = {}
@@ -382,10 +444,14 @@ class Sender:
             c = COLOURS[j]
             self._static(
                 activity_path(j),
+                rr.SeriesLines(colors=[c], names=f"{j} activity", interpolation_mode="StepAfter"),
+            )
+            self._static(
+                shading_path(j),
                 rr.SeriesLines(
-                    colors=[(*c, 110)],
-                    widths=3.0,
-                    names=f"{j} activity",
+                    colors=[(*c, 90)],
+                    widths=6.0,
+                    names=f"{j} activity (shading)",
                     interpolation_mode="StepAfter",
                 ),
             )
@@ -481,6 +547,7 @@ class Sender:
         t, s = b.time_ns, b.step
         for j, name in enumerate(JOINTS):
             self._scalars(activity_path(name), t, s, b.activity[:, j])
+            self._scalars(shading_path(name), t, s, b.activity[:, j] * self.top)
             if b.normalised is not None:
                 self._scalars(prediction_path(name), t, s, b.normalised[:, j])
         self._scalars(FORCE, t, s, b.raw[:, _FORCE])
@@ -739,6 +806,13 @@ def _normalise(
     return P * (1.0 - gamma), switching_orders(P, trial.selected.astype(np.int64))
 
 
+def trial_span_s(trial: Trial) -> float:
+    """Seconds from the trial's first step to the end of its last, on the ``time`` timeline."""
+    if trial.steps == 0:
+        return 0.0
+    return float(trial.log_time_ns[-1] - trial.log_time_ns[0] + topics.STEP_NS) / 1e9
+
+
 def send_trial(
     trial: Trial,
     sink: Sink | str,
@@ -759,7 +833,8 @@ def send_trial(
     if (normalised is None) != (offered is None):
         raise DynswitchError("predictions need both their normalised values and their orders")
     batch = batch_from_trial(trial, normalised, offered, merge_steps=merge_steps)
-    bp = blueprint(trial.emg_channels)
+    top = prediction_top(normalised)
+    bp = blueprint(trial.emg_channels, duration_s=trial_span_s(trial), top=top)
     result = ViewResult(
         trial=trial.name,
         steps=batch.steps,
@@ -769,7 +844,7 @@ def send_trial(
     )
     if sink.kind != "save":
         rec = open_stream(sink, bp, hosted=False)
-        sender = Sender(rec, trial.emg_channels, trial.name)
+        sender = Sender(rec, trial.emg_channels, trial.name, top=top)
         send_properties(rec, trial)
         sender.send(batch)
         rec.flush()
@@ -783,7 +858,7 @@ def send_trial(
     with replacing(out) as tmp:
         writer = RrdWriter(tmp, bp, shown_as=out)
         try:
-            sender = Sender(writer.rec, trial.emg_channels, trial.name)
+            sender = Sender(writer.rec, trial.emg_channels, trial.name, top=top)
             send_properties(writer.rec, trial)
             sender.send(batch)
         finally:

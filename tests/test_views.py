@@ -270,6 +270,81 @@ def test_view_blueprint_lays_out_fig5_and_the_rig(viewed):
     assert [views.SELECTED, views.ORDER_IN_FORCE, views.LEARNED_ORDER] in bp["queries"]
 
 
+def blueprint_components(path: Path) -> dict[str, dict[str, list]]:
+    """The blueprint store as entity path -> component -> value (first row)."""
+    reader = rr_chunk.RrdReader(path)
+    (store,) = reader.blueprints()
+    out: dict[str, dict[str, list]] = {}
+    for ch in reader.stream(store=store):
+        rb = ch.to_record_batch()
+        d = out.setdefault(ch.entity_path.lstrip("/"), {})
+        for c in rb.column_names:
+            if ":" in c:
+                d[c] = rb.column(c).to_pylist()[0]
+    return out
+
+
+def _plots(comps: dict[str, dict[str, list]]) -> dict[str, tuple[str, str]]:
+    """view entity -> (class, origin) of every time series and state timeline view."""
+    out = {}
+    for e, d in comps.items():
+        cls = d.get("ViewBlueprint:class_identifier")
+        if cls and cls[0] in ("TimeSeries", "StateTimeline"):
+            out[e] = (cls[0], d["ViewBlueprint:space_origin"][0])
+    return out
+
+
+def test_view_shows_the_whole_trial_at_open(short_trial, viewed):
+    """Every plot queries all of the trial and its time axis spans the trial (40 s), not a
+    window of -20 s..+30 s around the time cursor."""
+    _, _, path = viewed
+    comps = blueprint_components(path)
+    plots = _plots(comps)
+    assert len(plots) == 4 + 3 + 5 + 1 + 1
+    for e in plots:
+        ranges = comps[f"{e}/VisibleTimeRanges"]["VisibleTimeRanges:ranges"]
+        assert ranges == [{"timeline": "time", "range": {"start": None, "end": None}}]
+        assert comps[f"{e}/TimeAxis"]["TimeAxis:view_range"] == [
+            {"start": 0, "end": 40_000_000_000}
+        ]
+    assert comps["time_panel"]["TimePanelBlueprint:timeline"] == ["time"]
+
+
+def test_joint_views_scale_to_the_predictions(short_trial, predictions, viewed):
+    """The joint views are as high as the trial's largest prediction p_j (1 - gamma), and
+    the activity shading is drawn at that height, as the paper's Fig. 5 scales them."""
+    _, data, path = viewed
+    trial = load(short_trial)
+    norm, _ = views.align_predictions(trial, load_predictions(predictions))
+    peak = float(np.nanmax(norm))
+    top = views.prediction_top(norm)
+    assert peak <= top < peak + 0.05 + 1e-12
+    assert top < 0.8  # the predictions would fill a fifth of a 0..1 panel
+    comps = blueprint_components(path)
+    joint_views = [e for e, (_, o) in _plots(comps).items() if o.startswith("joints/")]
+    assert len(joint_views) == 4
+    for e in joint_views:
+        assert comps[f"{e}/ScalarAxis"]["ScalarAxis:range"] == [
+            pytest.approx([-0.04 * top, 1.08 * top])
+        ]
+    for j, name in enumerate(JOINTS):
+        shade = data[views.shading_path(name)]["value"]
+        assert np.array_equal(shade, trial.activity[:, j] * top)
+        assert np.array_equal(data[views.activity_path(name)]["value"], trial.activity[:, j])
+    assert views.prediction_top(None) == 1.0
+    assert views.prediction_top(np.full((3, 4), np.nan)) == 1.0
+    assert views.prediction_top(np.array([[0.1, 0.2, 0.2001, 0.0]])) == pytest.approx(0.25)
+
+
+def test_blueprint_opens_on_the_tab_asked_for():
+    for k, name in enumerate(views.TABS):
+        for tab in (k, name):
+            bp = views.blueprint(("a", "b"), active_tab=tab)
+            assert bp.root_container.active_tab == k
+    with pytest.raises(DynswitchError, match="no tab 'nope'"):
+        views.blueprint(("a",), active_tab="nope")
+
+
 def test_decision_tracker_finds_the_offline_cases(short_trial):
     trial = load(short_trial)
     rng = np.random.default_rng(5)
