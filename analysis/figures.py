@@ -40,30 +40,81 @@ ROW_COLOURS = {
 }
 
 
-def fig4(summary: dict, path: Path) -> None:
-    """Horizontal bars: share of cases whose next joint each order ranked first, with the
-    bootstrap 95% interval as whiskers and the number of cases in each label."""
+RANK_SHADES = (1.0, 0.55, 0.3)
+"""Opacity of the 1st, 2nd and 3rd rank segments of a Fig. 4 bar."""
+
+
+def draw_fig4(summary: dict):  # noqa: ANN201 - a matplotlib Figure
+    """Fig. 4 as the paper draws it: per order, one bar of the switching cases split into
+    the share whose next joint it ranked 1st, 2nd and 3rd, each share in percent on its
+    segment; the 95% interval of the 1st-rank share as a whisker and the number of cases n
+    in each order's label."""
     plt = _plt()
     keys = [k for k in ROW_LABELS if k in summary]
-    fig, ax = plt.subplots(figsize=(7, 0.42 * len(keys) + 1.3), dpi=120)
+    fig, ax = plt.subplots(figsize=(8, 0.46 * len(keys) + 1.6), dpi=120)
     y = np.arange(len(keys))[::-1]
     for yi, key in zip(y, keys, strict=True):
         row = summary[key]
-        v = row["first_rank_pct"] or 0.0
+        counts = np.asarray(row.get("rank_counts") or [0, 0, 0], dtype=float)
+        n = counts.sum()
+        shares = 100.0 * counts / n if n else np.zeros(3)
         colour = ROW_COLOURS.get(key, "tab:gray")
-        ax.barh(yi, v, height=0.65, color=colour)
+        left = 0.0
+        for rank, (share, alpha) in enumerate(zip(shares, RANK_SHADES, strict=True), start=1):
+            ax.barh(yi, share, left=left, height=0.68, color=colour, alpha=alpha, lw=0)
+            if share >= 4.5:  # room for the label inside the segment
+                ax.text(
+                    left + share / 2,
+                    yi - 0.07,
+                    f"{share:.1f}%",
+                    fontsize=7,
+                    ha="center",
+                    va="center",
+                    color="white" if rank == 1 else "black",
+                )
+            left += share
         lo_hi = row.get("first_rank_pct_ci95")
+        v = shares[0]
         if lo_hi is not None:
             ax.errorbar(
-                v, yi, xerr=[[v - lo_hi[0]], [lo_hi[1] - v]], fmt="none", ecolor="black", capsize=3
+                v,
+                yi + 0.24,
+                xerr=[[max(v - lo_hi[0], 0)], [max(lo_hi[1] - v, 0)]],
+                fmt="none",
+                ecolor="black",
+                capsize=2.5,
+                lw=0.9,
             )
-        ax.text(min(v, 100) + 1.0, yi + 0.22, f"{v:.1f}%", fontsize=7, va="center")
-    labels = [f"{ROW_LABELS[k]} (n={summary[k]['switching_cases']})" for k in keys]
-    ax.set_yticks(y, labels, fontsize=8)
-    ax.set_xlim(0, 105)
-    ax.set_xlabel("next joint ranked first, % of switching cases (95% CI over trials)")
-    ax.set_title("Fig. 4: next joint ranked first at the end of each movement", fontsize=10)
+    labels = [f"{ROW_LABELS[k]}\n(n = {summary[k]['switching_cases']} cases)" for k in keys]
+    ax.set_yticks(y, labels, fontsize=7.5)
+    ax.set_xlim(0, 100)
+    ax.set_xlabel(
+        "share of switching cases whose next joint was ranked 1st / 2nd / 3rd (%); "
+        "whisker: 95% CI of the 1st",
+        fontsize=8,
+    )
+    handles = [plt.Rectangle((0, 0), 1, 1, color="tab:gray", alpha=a, lw=0) for a in RANK_SHADES]
+    ax.legend(
+        handles,
+        ["ranked 1st", "2nd", "3rd"],
+        ncols=3,
+        fontsize=7.5,
+        frameon=False,
+        loc="lower center",
+        bbox_to_anchor=(0.5, 1.0),
+    )
+    ax.set_title("Fig. 4: rank of the next joint at the end of each movement", fontsize=10, pad=18)
     fig.tight_layout()
+    return fig
+
+
+def fig4(summary: dict, path: Path) -> None:
+    """:func:`draw_fig4`, written as a PNG to ``path``."""
+    _save(draw_fig4(summary), path)
+
+
+def _save(fig, path: Path) -> None:  # noqa: ANN001 - a matplotlib Figure
+    plt = _plt()
     fig.savefig(path, format="png", metadata={"Software": None})
     plt.close(fig)
 
@@ -109,6 +160,73 @@ def sensitivity(levels: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def draw_fig5(
+    activity: np.ndarray,
+    normalised_predictions: np.ndarray,
+    decisions: list[tuple[int, int]],
+    start: int = 0,
+    length: int = 1500,
+    title: str = "",
+):  # noqa: ANN201 - a matplotlib Figure
+    """Shaded activity r_j and the time-normalised predictions p_j (1 - gamma), per joint.
+
+    ``decisions`` are (step, joint ranked first) at the end of each movement; arrows mark
+    the dominant prediction there. As in the paper, the panels are scaled to the predictions
+    (all four share the y axis, up to the window's largest prediction) and the shading is
+    drawn at that height.
+    """
+    plt = _plt()
+    stop = min(start + length, activity.shape[0])
+    t = np.arange(start, stop)
+    window = np.asarray(normalised_predictions[start:stop], dtype=float)
+    finite = window[np.isfinite(window)]
+    top = float(np.ceil(max(float(finite.max()) if finite.size else 0.0, 0.05) / 0.05) * 0.05)
+    top = min(top, 1.0)
+    fig, axes = plt.subplots(4, 1, figsize=(10, 6.8), dpi=110, sharex=True, sharey=True)
+    order = ["elbow", "shoulder", "wrist", "hand"]
+    for ax, name in zip(axes, order, strict=True):
+        j = JOINTS.index(name)
+        c = COLOURS[name]
+        ax.fill_between(t, activity[start:stop, j] * top, step="mid", color=c, alpha=0.18, lw=0)
+        ax.plot(t, normalised_predictions[start:stop, j], color=c, lw=1.3)
+        for step, first in decisions:
+            if start <= step < stop and first == j:
+                y = normalised_predictions[step, j]
+                # from above, or from below where the panel's top leaves no room
+                tail = y + 0.3 * top if y + 0.3 * top <= 1.06 * top else y - 0.3 * top
+                ax.annotate(
+                    "",
+                    xy=(step, y),
+                    xytext=(step, tail),
+                    arrowprops={"arrowstyle": "->", "color": c},
+                )
+        ax.set_ylim(-0.04 * top, 1.08 * top)
+        ax.set_ylabel(name)
+    axes[-1].set_xlabel("time step (20 ms)")
+    fig.supylabel("normalised prediction p_j (1 - gamma)", fontsize=9)
+    handles = [
+        plt.Line2D([], [], color="tab:gray", lw=1.3),
+        plt.Rectangle((0, 0), 1, 1, color="tab:gray", alpha=0.25, lw=0),
+        plt.Line2D([], [], color="tab:gray", marker=r"$\downarrow$", ls="none", markersize=9),
+    ]
+    fig.legend(
+        handles,
+        [
+            "prediction p_j (1 - gamma)",
+            "activity r_j (joint j moving)",
+            "decision point: a movement ended, arrow on the joint ranked first",
+        ],
+        loc="upper center",
+        ncols=3,
+        fontsize=8,
+        frameon=False,
+        bbox_to_anchor=(0.5, 0.955),
+    )
+    fig.suptitle(title or "Fig. 5: predictions (lines) against joint activity (shaded)")
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
+    return fig
+
+
 def fig5(
     activity: np.ndarray,
     normalised_predictions: np.ndarray,
@@ -118,50 +236,51 @@ def fig5(
     length: int = 1500,
     title: str = "",
 ) -> None:
-    """Filled activity r_j and the time-normalised predictions p_j (1 - gamma), per joint.
+    """:func:`draw_fig5`, written as a PNG to ``path``."""
+    _save(draw_fig5(activity, normalised_predictions, decisions, start, length, title), path)
 
-    ``decisions`` are (step, joint ranked first) at the end of each movement; arrows mark
-    the dominant prediction there.
-    """
+
+def draw_fig7(error_by_pass: list[float], by_fold: list[list[float]] | None = None):  # noqa: ANN201 - a matplotlib Figure
+    """Mean absolute normalised error on the test trials after each pass: the mean over the
+    folds (markers and line) and, with ``by_fold`` (one list of errors per fold), each
+    fold's curve and the range across folds (shaded)."""
     plt = _plt()
-    stop = min(start + length, activity.shape[0])
-    t = np.arange(start, stop)
-    fig, axes = plt.subplots(4, 1, figsize=(10, 6.4), dpi=110, sharex=True)
-    order = ["elbow", "shoulder", "wrist", "hand"]
-    for ax, name in zip(axes, order, strict=True):
-        j = JOINTS.index(name)
-        c = COLOURS[name]
-        ax.fill_between(t, activity[start:stop, j], step="mid", color=c, alpha=0.18, lw=0)
-        ax.plot(t, normalised_predictions[start:stop, j], color=c, lw=1.3)
-        for step, first in decisions:
-            if start <= step < stop and first == j:
-                y = normalised_predictions[step, j]
-                ax.annotate(
-                    "",
-                    xy=(step, y),
-                    xytext=(step, y + 0.35),
-                    arrowprops={"arrowstyle": "->", "color": c},
-                )
-        ax.set_ylim(-0.05, 1.1)
-        ax.set_ylabel(name)
-    axes[-1].set_xlabel("time step (20 ms)")
-    axes[0].set_title(title or "Fig. 5: predictions (lines) against joint activity (filled)")
-    fig.tight_layout()
-    fig.savefig(path, format="png", metadata={"Software": None})
-    plt.close(fig)
-
-
-def fig7(error_by_pass: list[float], path: Path) -> None:
-    """Mean absolute normalised error on the test trials after each pass."""
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(5, 3.2), dpi=120)
+    fig, ax = plt.subplots(figsize=(5.4, 3.4), dpi=120)
     passes = np.arange(1, len(error_by_pass) + 1)
-    ax.plot(passes, error_by_pass, "o-", color="tab:blue")
+    highest = max(error_by_pass, default=0.0)
+    if by_fold:
+        E = np.array(by_fold, dtype=float)
+        ax.fill_between(
+            passes,
+            E.min(axis=0),
+            E.max(axis=0),
+            color="tab:blue",
+            alpha=0.15,
+            lw=0,
+            label=f"range over the {len(by_fold)} folds",
+        )
+        for k, row in enumerate(E):
+            ax.plot(
+                passes,
+                row,
+                color="tab:blue",
+                alpha=0.35,
+                lw=0.7,
+                label="one fold" if k == 0 else None,
+            )
+        highest = max(highest, float(E.max()))
+    ax.plot(passes, error_by_pass, "o-", color="tab:blue", label="mean over the folds")
     ax.set_xticks(passes)
+    ax.set_xlim(0.7, len(error_by_pass) + 0.3)
     ax.set_xlabel("passes over the training trials")
     ax.set_ylabel("mean |normalised error|")
-    ax.set_title("Fig. 7: prediction error by pass")
-    ax.set_ylim(bottom=0)
+    ax.set_title("Fig. 7: prediction error on the test trials by pass", fontsize=10)
+    ax.set_ylim(0, highest * 1.15 if highest > 0 else 1.0)
+    ax.legend(fontsize=7.5, frameon=False, loc="lower left")
     fig.tight_layout()
-    fig.savefig(path, format="png", metadata={"Software": None})
-    plt.close(fig)
+    return fig
+
+
+def fig7(error_by_pass: list[float], path: Path, by_fold: list[list[float]] | None = None) -> None:
+    """:func:`draw_fig7`, written as a PNG to ``path``."""
+    _save(draw_fig7(error_by_pass, by_fold), path)

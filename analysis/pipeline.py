@@ -138,7 +138,7 @@ def evaluate(
             title=f"Fig. 5: held-out {files[i0].name} after {cfg.passes} passes",
         )
     with replacing(out_dir / "fig7.png") as tmp:
-        figures.fig7(rep["error_by_pass"], tmp)
+        figures.fig7(rep["error_by_pass"], tmp, by_fold=[f.errors for f in folds])
     # the same held-out trial and predictions as a rerun recording, every signal beside them
     views.write_evaluation_view(
         trials[i0], P, learner.gamma, out_dir / "fig5.rrd", merge_steps=cfg.merge_steps
