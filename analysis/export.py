@@ -1,15 +1,26 @@
-"""`dynswitch export`: recordings as Parquet tables (polars), units in the file metadata.
+"""`dynswitch export`: recordings as Parquet tables, typed as analysts expect.
 
 One directory per recording, one table per topic: ``signals``, ``servos`` (one row per servo
 per step), ``emg`` (one row per sample), ``control``, ``events`` and, where a learner ran or a
-predictions file is given, ``predictions``. Each Parquet file's key-value metadata holds
-``units`` (column -> unit, JSON) and ``source`` (the recording's name).
+predictions file is given, ``predictions``.
+
+Types: every table's ``log_time`` is ``Datetime("ns", "UTC")`` (the rig's step clock; the
+exact nanoseconds of the recording) and ``time`` is a ``Duration("ns")`` since the trial's
+first step; joints are ``Enum(["shoulder", "elbow", "wrist", "hand"])`` (switching orders a
+list of them), which Arrow readers see as an ordered dictionary.
+
+Units: each column's unit is in its Arrow field metadata under ``unit``
+(``pyarrow.parquet.read_table(f).schema.field(name).metadata[b"unit"]``), and all of them as
+JSON under ``units`` in the file's key-value metadata, with ``source`` (the recording's name):
+``json.loads(polars.read_parquet_metadata(f)["units"])[name]``; pyarrow shows both in
+``read_table(f).schema.metadata`` too.
 """
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import polars as pl
@@ -21,18 +32,68 @@ from ..schemas import catalogue, topics
 from ..schemas.errors import RecordingError
 from .provenance import check_predictions_for
 
+if TYPE_CHECKING:
+    import pyarrow as pa
+
 TABLES = ("signals", "servos", "emg", "control", "events", "predictions")
+JOINT = pl.Enum(list(catalogue.JOINTS))
+"""The joints as a polars type, in the catalogue's order."""
+TIME_UNITS = {
+    "log_time": "ns, UTC (the rig's step clock)",
+    "time": "ns since the trial's first step",
+}
+
+
+def times(log_time_ns: np.ndarray, t0_ns: int) -> dict[str, pl.Series]:
+    """``log_time`` (Datetime ns UTC) and ``time`` (Duration ns since ``t0_ns``)."""
+    t = np.asarray(log_time_ns, dtype=np.int64)
+    return {
+        "log_time": pl.Series("log_time", t, dtype=pl.Int64).cast(pl.Datetime("ns", "UTC")),
+        "time": pl.Series("time", t - np.int64(t0_ns), dtype=pl.Int64).cast(pl.Duration("ns")),
+    }
+
+
+def _joints(codes: np.ndarray) -> pl.Series:
+    names = [catalogue.JOINTS[j] if 0 <= j < len(catalogue.JOINTS) else None for j in codes]
+    return pl.Series(names, dtype=JOINT)
+
+
+def _orders(rows: np.ndarray) -> pl.Series:
+    out = [[catalogue.JOINTS[j] for j in row if j >= 0] for row in rows]
+    return pl.Series(out, dtype=pl.List(JOINT))
+
+
+def arrow_table(df: pl.DataFrame, units: dict[str, str], source: str) -> pa.Table:
+    """The frame as an Arrow table with each column's unit in its field metadata
+    (``unit``) and the units (JSON) and ``source`` in the schema's metadata."""
+    import pyarrow as pa
+
+    unknown = set(units) - set(df.columns)
+    if unknown:
+        raise ValueError(f"units for columns the table does not have: {sorted(unknown)}")
+    table = df.to_arrow()
+    fields = []
+    for f in table.schema:
+        if f.name in units:
+            f = f.with_metadata({**(f.metadata or {}), b"unit": units[f.name].encode()})
+        fields.append(f)
+    meta = {"units": json.dumps(units, sort_keys=True), "source": source}
+    return pa.Table.from_arrays(table.columns, schema=pa.schema(fields, metadata=meta))
 
 
 def _write(df: pl.DataFrame, path: Path, units: dict[str, str], source: str) -> None:
+    """Write ``df`` as Parquet (zstd): polars makes the Arrow data, pyarrow writes it with
+    its schema, so that the field and schema metadata reach every reader (polars drops the
+    schema's metadata of a table with an Enum column)."""
+    import pyarrow.parquet as pq
+
+    table = arrow_table(df, units, source)
     with replacing(path) as tmp:
         try:
-            df.write_parquet(
-                tmp, metadata={"units": json.dumps(units, sort_keys=True), "source": source}
-            )
-        except pl.exceptions.PolarsError as e:
-            # polars reports a failed write (a full disk) as its own error, not an OSError
-            reason = str(e).splitlines()[0].rsplit("IO error: ", 1)[-1]
+            pq.write_table(table, tmp, compression="zstd")
+        except OSError as e:
+            # pyarrow's message: "... Detail: [errno 28] No space left on device"
+            reason = e.strerror or str(e).rsplit("] ", 1)[-1] or type(e).__name__
             raise RecordingError(f"cannot write {path}: {reason}") from None
 
 
@@ -44,12 +105,15 @@ def export_trial(
     output_dir(out_dir)
     src = trial.name
     written = []
-    base = {"log_time_ns": trial.log_time_ns, "step": trial.step}
-    units = {"log_time_ns": "ns since the Unix epoch", "step": "50 Hz step"}
+    t0 = int(trial.log_time_ns[0]) if trial.steps else 0
+    base = {**times(trial.log_time_ns, t0), "step": trial.step}
+    units = {**TIME_UNITS, "step": "50 Hz step"}
+    joint_unit = "joint (Enum: shoulder, elbow, wrist, hand)"
+    order_unit = "joints, the one offered first leftmost"
 
     cols = dict(base)
     cols["valid"] = trial.valid
-    u = dict(units)
+    u = {**units, "valid": "bool (every signal of the step valid)"}
     for k, s in enumerate(catalogue.SIGNALS):
         cols[s.name] = trial.raw[:, k]
         u[s.name] = s.unit
@@ -70,9 +134,9 @@ def export_trial(
         load_ = np.vectorize(ax12.decode_signed, otypes=[np.int64])(regs[:, :, 2].ravel())
         df = pl.DataFrame(
             {
-                "log_time_ns": np.repeat(trial.log_time_ns, 4),
+                **times(np.repeat(trial.log_time_ns, 4), t0),
                 "step": np.repeat(trial.step, 4),
-                "joint": [catalogue.JOINTS[j] for j in joint],
+                "joint": _joints(joint),
                 "present_position": regs[:, :, 0].ravel(),
                 "position_rad": (regs[:, :, 0].ravel() - ax12.CENTRE) * ax12.RAD_PER_UNIT,
                 "present_speed": speed,
@@ -91,6 +155,7 @@ def export_trial(
             p,
             {
                 **units,
+                "joint": joint_unit,
                 "present_position": "ax12_unit (0.29 deg)",
                 "position_rad": "rad",
                 "present_speed": "ax12_speed_unit (0.111 rpm), signed",
@@ -98,7 +163,9 @@ def export_trial(
                 "present_load": "ax12_load_unit (0.1 % of max torque), signed",
                 "voltage_v": "V",
                 "temperature_c": "degC",
+                "moving": "bool (register 46)",
                 "error_bits": "AX-12 status error byte",
+                "ok": "bool (the servo answered)",
             },
             src,
         )
@@ -112,7 +179,7 @@ def export_trial(
             trial.emg_block_time_ns[:, None]
             + np.round(np.arange(per) * 1e9 / trial.emg_rate_hz).astype(np.int64)[None, :]
         ).ravel()
-        cols = {"sample_index": index, "time_ns": t}
+        cols = {"sample_index": index, **times(t, t0)}
         for c, name in enumerate(trial.emg_channels):
             cols[name] = trial.emg[c]
         p = out_dir / "emg.parquet"
@@ -121,7 +188,8 @@ def export_trial(
             p,
             {
                 "sample_index": f"sample at {trial.emg_rate_hz:g} Hz",
-                "time_ns": "ns since the Unix epoch (block time + sample offset)",
+                "log_time": "ns, UTC (the block's log time + the sample's offset in it)",
+                "time": TIME_UNITS["time"],
                 **{n: "V at the DAQ input" for n in trial.emg_channels},
             },
             src,
@@ -131,10 +199,8 @@ def export_trial(
     df = pl.DataFrame(
         {
             **base,
-            "selected_joint": [catalogue.JOINTS[j] if j >= 0 else None for j in trial.selected],
-            "switching_order": [
-                [catalogue.JOINTS[j] for j in row if j >= 0] for row in trial.order_in_force
-            ],
+            "selected_joint": _joints(trial.selected),
+            "switching_order": _orders(trial.order_in_force),
             "switch_presses": trial.presses,
             **{
                 f"{n}_velocity_cmd_rad_s": trial.velocity[:, j]
@@ -150,7 +216,11 @@ def export_trial(
         p,
         {
             **units,
+            "selected_joint": joint_unit + ", null for none",
+            "switching_order": order_unit + " (the selected joint)",
+            "switch_presses": "presses detected in the step",
             "lateness_ns": "ns",
+            "overruns": "steps",
             **{f"{n}_velocity_cmd_rad_s": "rad/s" for n in catalogue.JOINTS},
         },
         src,
@@ -160,22 +230,20 @@ def export_trial(
     ev = trial.events
     df = pl.DataFrame(
         {
-            "log_time_ns": [e[0] for e in ev],
-            "step": [e[1] for e in ev],
-            "kind": [e[2] for e in ev],
-            "ball": [e[3] for e in ev],
-            "text": [e[4] for e in ev],
-        },
-        schema={
-            "log_time_ns": pl.Int64,
-            "step": pl.Int64,
-            "kind": pl.String,
-            "ball": pl.Int64,
-            "text": pl.String,
-        },
+            **times(np.array([e[0] for e in ev], dtype=np.int64), t0),
+            "step": pl.Series([e[1] for e in ev], dtype=pl.Int64),
+            "kind": pl.Series([e[2] for e in ev], dtype=pl.String),
+            "ball": pl.Series([e[3] for e in ev], dtype=pl.Int64),
+            "text": pl.Series([e[4] for e in ev], dtype=pl.String),
+        }
     )
     p = out_dir / "events.parquet"
-    _write(df, p, {"log_time_ns": units["log_time_ns"]}, src)
+    _write(
+        df,
+        p,
+        {**units, "kind": "event kind", "ball": "ball number (0: none)", "text": "text"},
+        src,
+    )
     written.append(p)
 
     if predictions is not None:
@@ -186,20 +254,23 @@ def export_trial(
         )
         check_predictions_for(trial.path, pr)
         keep = np.isin(pr.log_time_ns, trial.log_time_ns)
-        cols = {"log_time_ns": pr.log_time_ns[keep], "step": pr.step[keep]}
+        cols = {**times(pr.log_time_ns[keep], t0), "step": pr.step[keep]}
         for j, n in enumerate(catalogue.JOINTS):
             cols[f"{n}_prediction"] = pr.prediction[keep, j]
             cols[f"{n}_normalised"] = pr.normalised[keep, j]
-        cols["switching_order"] = [
-            [catalogue.JOINTS[j] for j in row if j >= 0] for row in pr.order[keep]
-        ]
+        cols["switching_order"] = _orders(pr.order[keep])
         p = out_dir / "predictions.parquet"
         _write(
             pl.DataFrame(cols),
             p,
             {
-                "log_time_ns": units["log_time_ns"],
-                **{f"{n}_normalised": "p (1 - gamma)" for n in catalogue.JOINTS},
+                **units,
+                **{
+                    f"{n}_prediction": "1 (predicted discounted sum of future activity r_j)"
+                    for n in catalogue.JOINTS
+                },
+                **{f"{n}_normalised": "1: p (1 - gamma)" for n in catalogue.JOINTS},
+                "switching_order": order_unit + " (the learner's order)",
             },
             src,
         )
