@@ -784,6 +784,13 @@ def replay(
     show_default=True,
     help="Port of the viewer (--spawn) or the server (--serve).",
 )
+@click.option(
+    "--tab",
+    type=click.Choice(["switching", "EMG", "servos and force"]),
+    default="switching",
+    show_default=True,
+    help="The tab of the layout shown when the view is opened.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print what was sent as JSON.")
 @click.option("--force", is_flag=True, help="Overwrite an existing .rrd.")
 def view(
@@ -794,6 +801,7 @@ def view(
     serve: bool,
     host: str,
     port: int,
+    tab: str,
     as_json: bool,
     force: bool,
 ) -> None:
@@ -803,7 +811,8 @@ def view(
     decision points marked (the paper's Fig. 5); the selected joint and the switching orders
     over time; switch presses, decisions and task events as a log; raw 2 kHz EMG and MAV per
     channel; servo position, velocity, load, temperature and voltage; grip force. Timelines
-    `time` (since the trial's first step) and `step`.
+    `time` (since the trial's first step) and `step`; the whole trial is shown at open,
+    the joint views scaled to the trial's largest prediction.
 
     PREDICTIONS is a file from `dynswitch replay`; without it, predictions recorded on the
     rig are used if the recording has them.
@@ -825,7 +834,12 @@ def view(
         sink = Sink("save", path=save_path or recording.with_suffix(".rrd"))
     with click.progressbar(length=2, label="building view", file=sys.stderr) as bar:
         res = view_files(
-            recording, predictions, sink, force=force, on_stage=lambda stage: bar.update(1)
+            recording,
+            predictions,
+            sink,
+            force=force,
+            on_stage=lambda stage: bar.update(1),
+            tab=tab,
         )
     where = str(res.path) if res.path is not None else res.url or "viewer"
     if as_json:

@@ -820,6 +820,8 @@ def send_trial(
     offered: np.ndarray | None = None,
     force: bool = False,
     merge_steps: int = sw.DEFAULT_MERGE_STEPS,
+    tab: int | str = 0,
+    collapse_panels: bool = False,
 ) -> ViewResult:
     """Build the view of a decoded trial and send it to ``sink``.
 
@@ -827,14 +829,20 @@ def send_trial(
     ``offered`` (T, 4) the learner's order at each step (both or neither). A saved view is
     written (by an :class:`RrdWriter`) to a temporary file and renamed when complete, so an
     existing file is either kept or replaced whole; spawned and served views stay connected
-    until ``close()``.
+    until ``close()``. ``tab`` and ``collapse_panels`` go to :func:`blueprint`.
     """
     sink = parse_sink(sink) if isinstance(sink, str) else sink
     if (normalised is None) != (offered is None):
         raise DynswitchError("predictions need both their normalised values and their orders")
     batch = batch_from_trial(trial, normalised, offered, merge_steps=merge_steps)
     top = prediction_top(normalised)
-    bp = blueprint(trial.emg_channels, duration_s=trial_span_s(trial), top=top)
+    bp = blueprint(
+        trial.emg_channels,
+        duration_s=trial_span_s(trial),
+        top=top,
+        active_tab=tab,
+        collapse_panels=collapse_panels,
+    )
     result = ViewResult(
         trial=trial.name,
         steps=batch.steps,
@@ -884,10 +892,13 @@ def view_files(
     sink: Sink | str | None = None,
     force: bool = False,
     on_stage: Callable[[str], None] | None = None,
+    tab: int | str = 0,
+    collapse_panels: bool = False,
 ) -> ViewResult:
     """`dynswitch view`: a recording and, optionally, a predictions file to ``sink`` (by
     default saved beside the recording as ``.rrd``). Without a predictions file, the
-    recording's own /learn/predictions (from a learner on the rig) are used when present."""
+    recording's own /learn/predictions (from a learner on the rig) are used when present.
+    ``tab`` and ``collapse_panels`` go to :func:`blueprint`."""
     recording = Path(recording)
     if sink is None:
         sink = Sink("save", path=recording.with_suffix(".rrd"))
@@ -906,7 +917,9 @@ def view_files(
     if on_stage:
         on_stage("loaded")
     norm, offered = (None, None) if track is None else align_predictions(trial, track)
-    res = send_trial(trial, sink, norm, offered, force=force)
+    res = send_trial(
+        trial, sink, norm, offered, force=force, tab=tab, collapse_panels=collapse_panels
+    )
     if on_stage:
         on_stage("sent")
     return res
