@@ -58,11 +58,17 @@ def missing() -> str | None:
     return None
 
 
+SCREEN = (2 * WINDOW[0] + 240, WINDOW[1] + 200)
+"""The virtual screen: the pointer starts at its centre, which then lies right of a window
+of up to :data:`WINDOW` placed at the top left, so that no plot is hovered (a hovered
+plot draws a tooltip and a thicker line)."""
+
+
 class Xvfb:
     """A private virtual X server on a display it picks itself (``-displayfd``: no race with
     other servers for a number), stopped on exit."""
 
-    def __init__(self, size: tuple[int, int] = (1920, 1080), wait_s: float = 30.0) -> None:
+    def __init__(self, size: tuple[int, int] = SCREEN, wait_s: float = 30.0) -> None:
         self.size = size
         self.wait_s = wait_s
         self.display: str | None = None
