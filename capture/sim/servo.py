@@ -7,24 +7,30 @@ its angle limits or at an obstacle, feels gravity and grip load, heats slowly un
 reads back with sensor noise and register quantisation. The simulated rig and the Protocol 1.0
 bus emulator both drive these objects, so the bus driver can be tested against the same
 physics the rig simulation uses.
+
+The state of a set of servos lives in the arrays of one :class:`ServoBank` (a servo made on
+its own has a bank of one); the physics and the register reads are compiled kernels over
+the bank, so the simulated rig steps and reads its four servos in one call each, and a
+:class:`SimServo` is a view of one row (``tests/servo_reference.py`` keeps the same physics
+written out in Python, one servo at a time, and the tests hold the two to the same values).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from .. import ax12
-from .noise import NormalStream
 
 POS_UNITS_PER_SPEED_UNIT = ax12.RPM_PER_SPEED_UNIT * 6.0 / ax12.DEG_PER_UNIT  # (units/s) / unit
 _MAX_SPEED = ax12.MAX_SPEED_UNITS
 _RAD_PER_UNIT = ax12.RAD_PER_UNIT
 _DIRECTION_BIT = ax12.DIRECTION_BIT
-_cos = math.cos
-_copysign = math.copysign
+NOISE_BLOCK = 4096  # standard normals drawn from the generator at a time, per servo
 
 
 @dataclass(frozen=True)
@@ -47,94 +53,265 @@ class ServoParams:
     compliance_margin: int = 1  # registers 26/27: no drive within this many units of goal
 
 
-class SimServo:
-    """One simulated AX-12. ``registers`` are ints as the bus would return them."""
+# columns of a bank's float state, integer state and parameters
+POSITION, VELOCITY, LOAD, TEMPERATURE, VOLTAGE, EXTRA_LOAD, BLOCK_ABOVE, BLOCK_BELOW = range(8)
+GOAL, SPEED, TORQUE_ENABLED, CW_LIMIT, CCW_LIMIT, TORQUE_LIMIT, PAYLOAD = range(7)
+_PARAMS = ("lag_s", "gravity_load", "gravity_zero", "payload_load", "friction_load",
+           "heat_c_per_s", "cool_per_s", "position_noise", "speed_noise", "load_noise",
+           "compliance_margin")  # fmt: skip
+(_LAG, _GRAVITY, _GRAVITY_ZERO, _PAYLOAD_LOAD, _FRICTION, _HEAT, _COOL, _POS_NOISE,
+ _SPEED_NOISE, _LOAD_NOISE, _MARGIN) = range(len(_PARAMS))  # fmt: skip
+
+
+@njit(
+    "void(float64[:, ::1], int64[:, ::1], float64[:, ::1], float64, float64, float64, int64,"
+    " int64)",
+    cache=True,
+)
+def _step(f, r, p, dt_s, ambient_c, supply_v, lo, hi):  # noqa: ANN001, ANN202
+    """Advance servos ``lo .. hi-1`` by ``dt_s``; a ``supply_v`` that is not NaN is their
+    voltage first. A NaN obstacle is none. Every operation is the one of
+    ``tests/servo_reference.py``, in its order (no reassociation, no fused multiply-add)."""
+    for j in range(lo, hi):
+        if not math.isnan(supply_v):
+            f[j, VOLTAGE] = supply_v
+        position = f[j, POSITION]
+        cw = r[j, CW_LIMIT]
+        ccw = r[j, CCW_LIMIT]
+        goal = r[j, GOAL]
+        goal = cw if cw > goal else goal
+        goal = ccw if ccw < goal else goal
+        err = goal - position
+        torque = r[j, TORQUE_ENABLED] != 0
+        v_cmd = 0.0
+        if torque:
+            speed = r[j, SPEED] if r[j, SPEED] > 0 else _MAX_SPEED
+            v_max = speed * POS_UNITS_PER_SPEED_UNIT
+            mag = abs(err)
+            if mag > p[j, _MARGIN] + 0.5:
+                mag *= 12.0
+                v_cmd = math.copysign(mag if mag < v_max else v_max, err)
+        a = dt_s / p[j, _LAG]
+        a = 1.0 if 1.0 < a else a
+        v_prev = velocity = f[j, VELOCITY]
+        velocity += (v_cmd - velocity) * a
+        new = position + velocity * dt_s
+        lo_f, hi_f = float(cw), float(ccw)
+        above, below = f[j, BLOCK_ABOVE], f[j, BLOCK_BELOW]
+        if not math.isnan(above) and above < hi_f:
+            hi_f = above
+        if not math.isnan(below) and below > lo_f:
+            lo_f = below
+        if new > hi_f:
+            m = hi_f if hi_f < position else position
+            new, velocity = (m if m > hi_f else hi_f), 0.0
+        elif new < lo_f:
+            m = lo_f if lo_f > position else position
+            new, velocity = (m if m < lo_f else lo_f), 0.0
+        f[j, POSITION] = new
+        f[j, VELOCITY] = velocity
+        accel = (velocity - v_prev) / dt_s
+        angle = (new - p[j, _GRAVITY_ZERO]) * _RAD_PER_UNIT
+        held = p[j, _PAYLOAD_LOAD] if r[j, PAYLOAD] != 0 else 0.0
+        gravity = (p[j, _GRAVITY] + held) * math.cos(angle)
+        speed_units = velocity / POS_UNITS_PER_SPEED_UNIT
+        load = gravity + p[j, _FRICTION] * speed_units / 100.0 + 0.01 * accel + f[j, EXTRA_LOAD]
+        if torque:
+            load = load if load < 1023.0 else 1023.0
+            load = load if load > -1023.0 else -1023.0
+        else:
+            load = 0.0
+        f[j, LOAD] = load
+        frac = abs(load) / 1023.0
+        heat = p[j, _HEAT] * frac * frac + 0.002 * abs(speed_units) / 100.0
+        temp = f[j, TEMPERATURE]
+        f[j, TEMPERATURE] = temp + dt_s * (heat - p[j, _COOL] * (temp - ambient_c))
+
+
+@njit(
+    "int64(float64[:, ::1], int64[:, ::1], float64[:, ::1], float64[:, ::1], int64[::1],"
+    " int64[::1], int64, int64, int64[:, ::1])",
+    cache=True,
+)
+def _read(f, r, p, noise, taken, drawn, lo, hi, out):  # noqa: ANN001, ANN202
+    """Registers 36-46 of servos ``lo .. hi-1`` into ``out[j]`` (position, speed, load,
+    voltage, temperature, moving), three noise draws each from the servo's ring. Returns -1,
+    reading nothing, when a servo has fewer than three draws left (refill, then read)."""
+    ring = noise.shape[1]
+    for j in range(lo, hi):
+        if drawn[j] - taken[j] < 3:
+            return -1
+    for j in range(lo, hi):
+        k = taken[j]
+        n0 = noise[j, k % ring]
+        n1 = noise[j, (k + 1) % ring]
+        n2 = noise[j, (k + 2) % ring]
+        taken[j] = k + 3
+        velocity = f[j, VELOCITY]
+        pos = np.int64(np.rint(f[j, POSITION] + p[j, _POS_NOISE] * n0))
+        pos = 0 if pos < 0 else (1023 if pos > 1023 else pos)
+        speed = np.int64(np.rint(velocity / POS_UNITS_PER_SPEED_UNIT + p[j, _SPEED_NOISE] * n1))
+        speed = min(speed, 1023) if speed >= 0 else min(-speed, 1023) | _DIRECTION_BIT
+        load = np.int64(np.rint(f[j, LOAD] + p[j, _LOAD_NOISE] * n2))
+        load = min(load, 1023) if load >= 0 else min(-load, 1023) | _DIRECTION_BIT
+        out[j, 0] = pos
+        out[j, 1] = speed
+        out[j, 2] = load
+        out[j, 3] = np.int64(np.rint(f[j, VOLTAGE] * 10.0))
+        out[j, 4] = np.int64(np.rint(f[j, TEMPERATURE]))
+        out[j, 5] = 1 if abs(velocity) > 6.0 else 0
+    return 0
+
+
+class ServoBank:
+    """The state of several simulated servos in arrays, stepped and read by compiled kernels.
+
+    ``f`` holds the true floats (columns ``POSITION`` .. ``BLOCK_BELOW``; NaN: no obstacle),
+    ``r`` the integer registers (``GOAL`` .. ``PAYLOAD``). Each servo draws its sensor noise
+    from ``rng`` in blocks of :data:`NOISE_BLOCK` standard normals, a block when its last
+    one runs out, so a bank of servos read in turn takes the generator's numbers in the
+    order separate servos reading it would.
+    """
 
     def __init__(
-        self, params: ServoParams, position: float, temperature_c: float, rng: np.random.Generator
+        self,
+        params: Sequence[ServoParams],
+        positions: Sequence[float],
+        temperatures_c: Sequence[float],
+        rng: np.random.Generator,
+    ) -> None:
+        n = len(params)
+        self.rng = rng
+        self.f = np.zeros((n, 8))
+        self.r = np.zeros((n, 7), dtype=np.int64)
+        self.p = np.array([[float(getattr(q, k)) for k in _PARAMS] for q in params])
+        self.p = self.p.reshape(n, len(_PARAMS))
+        for j, (q, x, t) in enumerate(zip(params, positions, temperatures_c, strict=True)):
+            self.f[j, POSITION] = float(x)
+            self.f[j, TEMPERATURE] = float(t)
+            self.f[j, VOLTAGE] = 12.0
+            self.f[j, BLOCK_ABOVE] = self.f[j, BLOCK_BELOW] = math.nan
+            self.r[j, GOAL] = int(round(x))
+            self.r[j, TORQUE_ENABLED] = 1
+            self.r[j, CW_LIMIT] = q.cw_limit
+            self.r[j, CCW_LIMIT] = q.ccw_limit
+            self.r[j, TORQUE_LIMIT] = 1023
+        self.noise = np.zeros((n, 2 * NOISE_BLOCK))  # a ring of two blocks per servo
+        self.taken = np.zeros(n, dtype=np.int64)  # draws used, per servo
+        self.drawn = np.zeros(n, dtype=np.int64)  # draws made, per servo
+        self._out = np.zeros((n, 6), dtype=np.int64)
+        self.servos = [SimServo(q, bank=self, index=j) for j, q in enumerate(params)]
+
+    def command(self, goals: Sequence[int], speeds: Sequence[int]) -> None:
+        """Goal positions and moving speeds of every servo, each clipped to 0-1023."""
+        r = self.r
+        for j, (g, v) in enumerate(zip(goals, speeds, strict=True)):
+            r[j, GOAL] = int(1023 if g > 1023 else (0 if g < 0 else g))
+            r[j, SPEED] = int(1023 if v > 1023 else (0 if v < 0 else v))
+
+    def step(self, dt_s: float, ambient_c: float, supply_v: float = math.nan) -> None:
+        """Advance every servo by ``dt_s`` (at ``supply_v`` volts, when given)."""
+        _step(self.f, self.r, self.p, dt_s, ambient_c, supply_v, 0, self.f.shape[0])
+
+    def read(self, lo: int = 0, hi: int | None = None) -> np.ndarray:
+        """Registers 36-46 of servos ``lo .. hi-1`` as read over the bus, (servos, 6) ints:
+        position, speed, load (with the direction bit), voltage (0.1 V), temperature (C),
+        moving. The rows are a buffer the next read overwrites."""
+        hi = self.f.shape[0] if hi is None else hi
+        out = self._out
+        while _read(self.f, self.r, self.p, self.noise, self.taken, self.drawn, lo, hi, out):
+            self._refill(lo, hi)
+        return out[lo:hi]
+
+    def _refill(self, lo: int, hi: int) -> None:
+        """A block of draws into the free half of the ring of each servo short of them, in
+        servo order (as servos reading in turn would draw them)."""
+        for j in range(lo, hi):
+            if self.drawn[j] - self.taken[j] < 3:
+                at = int(self.drawn[j]) % self.noise.shape[1]
+                self.noise[j, at : at + NOISE_BLOCK] = self.rng.standard_normal(NOISE_BLOCK)
+                self.drawn[j] += NOISE_BLOCK
+
+
+def _float_field(column: int, doc: str) -> property:
+    def get(self: SimServo) -> float:
+        return float(self._bank.f[self._index, column])
+
+    def set_(self: SimServo, value: float) -> None:
+        self._bank.f[self._index, column] = value
+
+    return property(get, set_, doc=doc)
+
+
+def _obstacle_field(column: int, doc: str) -> property:
+    def get(self: SimServo) -> float | None:
+        v = float(self._bank.f[self._index, column])
+        return None if math.isnan(v) else v
+
+    def set_(self: SimServo, value: float | None) -> None:
+        self._bank.f[self._index, column] = math.nan if value is None else value
+
+    return property(get, set_, doc=doc)
+
+
+def _int_field(column: int, doc: str, kind: type = int) -> property:
+    def get(self: SimServo) -> int:
+        return kind(int(self._bank.r[self._index, column]))
+
+    def set_(self: SimServo, value: int) -> None:
+        self._bank.r[self._index, column] = int(value)
+
+    return property(get, set_, doc=doc)
+
+
+class SimServo:
+    """One simulated AX-12: a row of a :class:`ServoBank` (its own, unless ``bank`` is
+    given). ``registers`` are ints as the bus would return them."""
+
+    position = _float_field(POSITION, "position units (float, true)")
+    velocity = _float_field(VELOCITY, "position units per second (true)")
+    load = _float_field(LOAD, "signed load units (true)")
+    temperature_c = _float_field(TEMPERATURE, "deg C (true)")
+    voltage_v = _float_field(VOLTAGE, "supply volts")
+    extra_load = _float_field(EXTRA_LOAD, "external load units (grip reaction, collisions)")
+    block_above = _obstacle_field(BLOCK_ABOVE, "obstacle: position cannot exceed this")
+    block_below = _obstacle_field(BLOCK_BELOW, "obstacle: position cannot fall below this")
+    goal_position = _int_field(GOAL, "register 30, position units")
+    moving_speed = _int_field(SPEED, "register 32, speed units (0: the maximum)")
+    torque_enabled = _int_field(TORQUE_ENABLED, "register 24", bool)
+    cw_limit = _int_field(CW_LIMIT, "register 6, position units")
+    ccw_limit = _int_field(CCW_LIMIT, "register 8, position units")
+    torque_limit = _int_field(TORQUE_LIMIT, "register 34")
+    holding_payload = _int_field(PAYLOAD, "a ball is held (the payload's gravity load)", bool)
+
+    def __init__(
+        self,
+        params: ServoParams,
+        position: float = 0.0,
+        temperature_c: float = 25.0,
+        rng: np.random.Generator | None = None,
+        bank: ServoBank | None = None,
+        index: int = 0,
     ) -> None:
         self.params = params
-        self.noise = NormalStream(rng)
-        self.position = float(position)  # position units (float, true)
-        self.velocity = 0.0  # position units per second (true)
-        self.temperature_c = float(temperature_c)
-        self.load = 0.0  # signed load units (true)
-        self.voltage_v = 12.0
-        self.goal_position = int(round(position))
-        self.moving_speed = 0
-        self.torque_enabled = True
-        self.cw_limit = params.cw_limit
-        self.ccw_limit = params.ccw_limit
-        self.torque_limit = 1023
-        self.block_above: float | None = None  # obstacle: position cannot exceed this
-        self.block_below: float | None = None
-        self.extra_load = 0.0  # external load units (grip reaction, collisions)
-        self.holding_payload = False
+        if bank is None:
+            if rng is None:
+                raise ValueError("a servo of its own needs a generator for its sensor noise")
+            bank = ServoBank([params], [position], [temperature_c], rng)
+            bank.servos = [self]
+        self._bank = bank
+        self._index = index
 
     def command(self, goal_position: int, moving_speed: int) -> None:
         """Write goal position (units) and moving speed (units, 1-1023) as the bus would."""
-        # min/max written as comparisons (the same results): four servos, every 20 ms
         g, v = goal_position, moving_speed
         self.goal_position = int(1023 if g > 1023 else (0 if g < 0 else g))
         self.moving_speed = int(1023 if v > 1023 else (0 if v < 0 else v))
 
     def step(self, dt_s: float, ambient_c: float) -> None:
         """Advance the physics by ``dt_s`` seconds."""
-        # locals rather than attribute lookups, and min(a, b) written out as the comparison
-        # it makes (b if b < a else a): four servos step every 20 ms of rig time
-        p = self.params
-        position = self.position
-        cw, ccw = self.cw_limit, self.ccw_limit
-        goal = self.goal_position
-        goal = cw if cw > goal else goal
-        goal = ccw if ccw < goal else goal
-        err = goal - position
-        if self.torque_enabled:
-            speed = self.moving_speed if self.moving_speed > 0 else _MAX_SPEED
-            v_max = speed * POS_UNITS_PER_SPEED_UNIT
-            # the AX-12's own position loop slows the approach over its last few units
-            # and does not act inside its compliance margin
-            mag = abs(err)
-            if mag > p.compliance_margin + 0.5:
-                mag *= 12.0
-                v_cmd = _copysign(mag if mag < v_max else v_max, err)
-            else:
-                v_cmd = 0.0
-        else:
-            v_cmd = 0.0
-        a = dt_s / p.lag_s
-        a = 1.0 if 1.0 < a else a
-        v_prev = velocity = self.velocity
-        velocity += (v_cmd - velocity) * a
-        new = position + velocity * dt_s
-        lo, hi = float(cw), float(ccw)
-        above, below = self.block_above, self.block_below
-        if above is not None and above < hi:
-            hi = above
-        if below is not None and below > lo:
-            lo = below
-        if new > hi:
-            m = hi if hi < position else position
-            new, velocity = (m if m > hi else hi), 0.0
-        elif new < lo:
-            m = lo if lo > position else position
-            new, velocity = (m if m < lo else lo), 0.0
-        self.position = new
-        self.velocity = velocity
-        accel = (velocity - v_prev) / dt_s
-        angle = (new - p.gravity_zero) * _RAD_PER_UNIT
-        gravity = (p.gravity_load + (p.payload_load if self.holding_payload else 0.0)) * _cos(angle)
-        speed_units = velocity / POS_UNITS_PER_SPEED_UNIT
-        load = gravity + p.friction_load * speed_units / 100.0 + 0.01 * accel + self.extra_load
-        if self.torque_enabled:
-            load = load if load < 1023.0 else 1023.0
-            load = load if load > -1023.0 else -1023.0
-        else:
-            load = 0.0
-        self.load = load
-        frac = abs(load) / 1023.0
-        heat = p.heat_c_per_s * frac * frac + 0.002 * abs(speed_units) / 100.0
-        self.temperature_c += dt_s * (heat - p.cool_per_s * (self.temperature_c - ambient_c))
+        b, j = self._bank, self._index
+        _step(b.f, b.r, b.p, dt_s, ambient_c, math.nan, j, j + 1)
 
     @property
     def moving(self) -> bool:
@@ -146,15 +323,6 @@ class SimServo:
 
         Speed and load carry the AX-12 direction bit; voltage is in 0.1 V; temperature in C.
         """
-        p = self.params
-        take = self.noise.take
-        pos = round(self.position + p.position_noise * take())
-        pos = 0 if pos < 0 else (1023 if pos > 1023 else pos)
-        # ax12.encode_signed, inline: magnitude capped at 1023, bit 10 set when negative
-        speed = round(self.velocity / POS_UNITS_PER_SPEED_UNIT + p.speed_noise * take())
-        speed = min(speed, 1023) if speed >= 0 else min(-speed, 1023) | _DIRECTION_BIT
-        load = round(self.load + p.load_noise * take())
-        load = min(load, 1023) if load >= 0 else min(-load, 1023) | _DIRECTION_BIT
-        volt = round(self.voltage_v * 10.0)
-        temp = round(self.temperature_c)
-        return pos, speed, load, volt, temp, 1 if abs(self.velocity) > 6.0 else 0
+        j = self._index
+        pos, speed, load, volt, temp, moving = self._bank.read(j, j + 1)[0].tolist()
+        return pos, speed, load, volt, temp, moving

@@ -19,7 +19,16 @@ from ..devices import DisplayState, EmgBlock, ServoReading
 from ..emg import CHANNELS
 from . import task
 from .emg import EmgSynth, EmgSynthConfig
-from .servo import ServoParams, SimServo
+from .servo import (
+    BLOCK_ABOVE,
+    EXTRA_LOAD,
+    PAYLOAD,
+    POSITION,
+    VELOCITY,
+    ServoBank,
+    ServoParams,
+    SimServo,
+)
 from .user import SimUser, UserConfig
 
 SERVO_IDS = (1, 2, 3, 4)
@@ -70,10 +79,11 @@ class SimWorld:
             round(task.WRIST_NEUTRAL + r_start.uniform(-10, 10)),
             round(task.HAND_OPEN + r_start.uniform(-5, 5)),
         ]
-        self.servos = [
-            SimServo(p, start[i], config.ambient_c + r_start.uniform(8, 16), r_servo)
-            for i, p in enumerate(servo_params())
-        ]
+        temperatures = [config.ambient_c + r_start.uniform(8, 16) for _ in start]
+        # the four servos' state in the arrays of one bank, stepped and read in one call each;
+        # ``servos`` are views of its rows (what the bus emulator drives)
+        self.bank = ServoBank(servo_params(), start, temperatures, r_servo)
+        self.servos: list[SimServo] = self.bank.servos
         self.emg = EmgSynth(config.emg, len(CHANNELS), r_emg)
         self._motion_artefact = config.emg.motion_artefact_v_per_rad_s > 0.0
         full_mav = config.emg.full_activation_rms_v * np.sqrt(2.0 / np.pi)
@@ -86,7 +96,7 @@ class SimWorld:
         self.sample_index = 0
 
     def positions(self) -> np.ndarray:
-        return np.array([s.position for s in self.servos])
+        return self.bank.f[:, POSITION].copy()
 
     def emg_block(self, n_samples: int) -> np.ndarray:
         """The user acts on what they see now; their EMG for the coming step, (3, n) volts."""
@@ -104,41 +114,34 @@ class SimWorld:
             )
         speed = 0.0
         if self._motion_artefact:
-            s0, s1, s2, s3 = self.servos  # sum() of the four, in order, written out
-            speed = (
-                abs(s0.velocity) + abs(s1.velocity) + abs(s2.velocity) + abs(s3.velocity)
-            ) * ax12.RAD_PER_UNIT
+            v0, v1, v2, v3 = self.bank.f[:, VELOCITY].tolist()  # sum() of the four, in order
+            speed = (abs(v0) + abs(v1) + abs(v2) + abs(v3)) * ax12.RAD_PER_UNIT
         return self.emg.block(act, n_samples, speed)
 
     def advance(self, dt_s: float) -> None:
         """Move the world on by one step after the servos have been commanded."""
         cfg = self.config
-        servos = self.servos
-        shoulder, elbow, wrist, hand = servos
-        # the true positions as floats (the values of positions(), without the array)
-        obstacle, self.force_v = self.task.update(
-            shoulder.position,
-            elbow.position,
-            wrist.position,
-            hand.position,
-            cfg.user.slip_chance * max(0.0, cfg.user.variability),
+        f, r = self.bank.f, self.bank.r
+        # the true positions and loads as floats (rows of the bank, one conversion)
+        (shoulder, _, l0, *_), (elbow, _, l1, *_), (wrist, _, l2, *_), (hand, _, l3, *_) = (
+            f.tolist()
         )
-        hand.block_above = obstacle
-        hand.extra_load = 0.0
-        if obstacle is not None and hand.position >= task.HAND_CONTACT:
-            hand.extra_load = 9.0 * (hand.position - task.HAND_CONTACT)
-        held = self.task.state.held is not None
-        elbow.holding_payload = held
-        wrist.holding_payload = held
+        obstacle, self.force_v = self.task.update(
+            shoulder, elbow, wrist, hand, cfg.user.slip_chance * max(0.0, cfg.user.variability)
+        )
+        f[3, BLOCK_ABOVE] = np.nan if obstacle is None else obstacle
+        f[3, EXTRA_LOAD] = 0.0
+        if obstacle is not None and hand >= task.HAND_CONTACT:
+            f[3, EXTRA_LOAD] = 9.0 * (hand - task.HAND_CONTACT)
+        held = 1 if self.task.state.held is not None else 0
+        r[1, PAYLOAD] = held
+        r[2, PAYLOAD] = held
         # sum() of the four, in order, written out (no generator every 20 ms)
-        total = (abs(shoulder.load) + abs(elbow.load) + abs(wrist.load) + abs(hand.load)) / 1023.0
+        total = (abs(l0) + abs(l1) + abs(l2) + abs(l3)) / 1023.0
         supply_v = self.supply_v = (
             cfg.supply_v + cfg.battery_drift_v_per_s * self.t_s - cfg.supply_sag_v * total / 4.0
         )
-        ambient_c = cfg.ambient_c
-        for s in servos:
-            s.voltage_v = supply_v
-            s.step(dt_s, ambient_c)
+        self.bank.step(dt_s, cfg.ambient_c, supply_v)
         self.t_s += dt_s
 
     @property
@@ -162,33 +165,19 @@ class SimServoBus:
             s.torque_enabled = True
 
     def read(self) -> list[ServoReading]:
-        out = []
-        for sid, s in zip(self.ids, self.world.servos, strict=True):
-            pos, speed, load, volt, temp, moving = s.read_state()
-            out.append(
-                _new_tuple(
-                    ServoReading,
-                    (
-                        sid,
-                        pos,
-                        speed,
-                        load,
-                        volt,
-                        temp,
-                        moving == 1,
-                        s.goal_position,
-                        s.moving_speed,
-                        0,
-                        0,
-                        True,
-                    ),
-                )  # fmt: skip
+        bank = self.world.bank
+        state = bank.read().tolist()
+        commanded = bank.r[:, :2].tolist()  # goal position, moving speed
+        return [
+            _new_tuple(ServoReading, (sid, pos, speed, load, volt, temp, moving == 1, goal,
+                                      moving_speed, 0, 0, True))
+            for sid, (pos, speed, load, volt, temp, moving), (goal, moving_speed) in zip(
+                self.ids, state, commanded, strict=True
             )
-        return out
+        ]  # fmt: skip
 
     def command(self, goals: list[int], speeds: list[int]) -> None:
-        for s, g, v in zip(self.world.servos, goals, speeds, strict=True):
-            s.command(g, v)
+        self.world.bank.command(goals, speeds)
 
     def stop(self) -> None:
         for s in self.world.servos:

@@ -1,0 +1,112 @@
+"""The compiled simulation kernels give the values of the Python written out in tests/."""
+
+import math
+
+import numpy as np
+import pytest
+from servo_reference import ReferenceServo
+
+from dynswitch.capture.sim.servo import ServoBank, ServoParams, SimServo
+from dynswitch.capture.sim.world import servo_params
+
+
+def _drive(seed: int, steps: int = 3000) -> list[tuple]:
+    """A random schedule of what the world and the bus do to four servos, step by step:
+    commands (some out of range, some speed 0), obstacles, payload, grip load, supply
+    voltage, torque dropped and restored, angle limits changed, and reads."""
+    rng = np.random.default_rng(seed)
+    plan = []
+    for k in range(steps):
+        goals = rng.integers(-40, 1070, 4).tolist() if rng.random() < 0.1 else None
+        speeds = rng.integers(-5, 1100, 4).tolist() if goals is not None else None
+        above = float(rng.uniform(400, 700)) if rng.random() < 0.3 else None
+        below = float(rng.uniform(200, 500)) if rng.random() < 0.1 else None
+        payload = bool(rng.random() < 0.4)
+        extra = float(rng.normal(0, 60)) if rng.random() < 0.3 else 0.0
+        supply = float(rng.uniform(10.5, 12.5))
+        torque = None if rng.random() > 0.02 else bool(rng.random() < 0.5)
+        limits = None if rng.random() > 0.01 else (int(rng.integers(0, 300)), 1023)
+        dt = 0.02 if k % 97 else float(rng.uniform(0.001, 0.2))
+        plan.append((goals, speeds, above, below, payload, extra, supply, torque, limits, dt))
+    return plan
+
+
+STATE = ("position", "velocity", "load", "temperature_c", "voltage_v", "goal_position",
+         "moving_speed", "torque_enabled", "moving")  # fmt: skip
+
+
+@pytest.mark.parametrize("seed", [0, 1, 7, 123])
+def test_servo_bank_steps_and_reads_as_the_python_reference(seed):
+    params = servo_params()
+    start_rng = np.random.default_rng(seed + 1000)
+    start = [float(round(x)) for x in start_rng.uniform(350, 680, 4)]
+    temps = start_rng.uniform(30, 40, 4).tolist()
+    bank = ServoBank(params, start, temps, np.random.default_rng(seed))
+    ref_rng = np.random.default_rng(seed)  # shared by the four, as in the world
+    ref = [ReferenceServo(p, start[j], temps[j], ref_rng) for j, p in enumerate(params)]
+    reads = 0
+    for goals, speeds, above, below, payload, extra, supply, torque, limits, dt in _drive(seed):
+        if goals is not None:
+            bank.command(goals, speeds)
+            for s, g, v in zip(ref, goals, speeds, strict=True):
+                s.command(g, v)
+        for j, s in enumerate(ref):
+            view = bank.servos[j]
+            for obj in (s, view):
+                obj.block_above = above if j == 3 else None
+                obj.block_below = below if j == 0 else None
+                obj.holding_payload = payload and j in (1, 2)
+                obj.extra_load = extra if j == 3 else 0.0
+                if torque is not None and j == 2:
+                    obj.torque_enabled = torque
+                if limits is not None and j == 1:
+                    obj.cw_limit, obj.ccw_limit = limits
+                obj.voltage_v = supply
+        bank.step(dt, 24.0)
+        for s in ref:
+            s.step(dt, 24.0)
+        got = bank.read().tolist()
+        want = [list(s.read_state()) for s in ref]
+        assert got == want
+        reads += 1
+        for j, s in enumerate(ref):
+            view = bank.servos[j]
+            for name in STATE:
+                a, b = getattr(view, name), getattr(s, name)
+                assert a == b and type(a) is type(b), (seed, reads, j, name)
+    assert reads == 3000
+
+
+def test_supply_voltage_is_set_by_the_bank_step_before_the_physics():
+    params = servo_params()
+    bank = ServoBank(params, [400.0] * 4, [30.0] * 4, np.random.default_rng(3))
+    ref = [ReferenceServo(p, 400.0, 30.0, np.random.default_rng(3)) for p in params]
+    bank.command([700] * 4, [300] * 4)
+    for s in ref:
+        s.command(700, 300)
+    for _ in range(50):
+        bank.step(0.02, 24.0, 11.3)
+        for s in ref:
+            s.voltage_v = 11.3
+            s.step(0.02, 24.0)
+    for j, s in enumerate(ref):
+        assert bank.f[j].tolist()[:5] == [s.position, s.velocity, s.load, s.temperature_c, 11.3]
+
+
+def test_a_servo_of_its_own_reads_one_servo_at_a_time_as_the_reference():
+    p = ServoParams(1, 0, 1023)
+    own = SimServo(p, 512.0, 30.0, np.random.default_rng(5))
+    ref = ReferenceServo(p, 512.0, 30.0, np.random.default_rng(5))
+    for k in range(5000):  # past the first blocks of noise (4096 draws, three a read)
+        if k % 40 == 0:
+            own.command(100 + 7 * k % 900, 50 + k % 400)
+            ref.command(100 + 7 * k % 900, 50 + k % 400)
+        own.step(0.02, 24.0)
+        ref.step(0.02, 24.0)
+        assert own.read_state() == ref.read_state()
+    assert math.isclose(own.temperature_c, ref.temperature_c, rel_tol=0, abs_tol=0)
+
+
+def test_a_servo_of_its_own_needs_a_generator():
+    with pytest.raises(ValueError, match="generator"):
+        SimServo(ServoParams(1, 0, 1023), 512.0, 30.0)
