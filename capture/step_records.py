@@ -17,12 +17,14 @@ runtime).
 
 from __future__ import annotations
 
+import math
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import chain
 
 import numpy as np
+from numba import njit
 
 from ..schemas import common_pb2, control_pb2, emg_pb2, servos_pb2, signals_pb2
 from . import ax12
@@ -40,9 +42,6 @@ _HEADER = struct.Struct("<BQH")  # opcode, record length, channel
 ) = range(15)  # fmt: skip
 _VARINTS = (_STEP, _STATUS, _FIRST, _SPC, _GAP, _PRESSES, _PERIOD, _LATENESS, _COMPUTE, _OVERRUNS)
 _LIMITS = np.array([1 << (7 * k) for k in range(1, 10)], dtype=np.uint64)
-_SHIFTS = np.arange(0, 70, 7, dtype=np.uint64)
-_LOW7 = np.uint64(0x7F)
-_BYTE_INDEX = np.arange(10)
 _ORDER_ENUMS: dict[tuple[int, ...], tuple[int, ...]] = {}
 
 # the 12 values of a ServoReading, reordered to ServoState's fixed32 and bool fields
@@ -94,102 +93,84 @@ class _Row:
         self.slots += [(s, c, at + shift, d, w) for s, c, at, d, w in other.slots]
 
 
-@dataclass(frozen=True)
-class _Fill:
-    """One numpy assignment: values ``source[:, first + i * group_step + j]`` (i < m, j < k)
-    go to the row offset ``at + i * outer + j * inner``."""
-
-    source: str
-    dtype: str | None
-    first: int
-    m: int
-    group_step: int
-    k: int
-    at: int
-    outer: int
-    inner: int
-    width: int  # varint width (bytes)
+# the per-row sources of the slots, in this order in a row's bytes, each as the numpy type
+# its values are kept in; a slot takes the first (little-endian, low) bytes of its source's
+# element, which for every slot is the value the slot's own type holds
+_SOURCES = (
+    ("ints", "<u8"), ("raw", "<f8"), ("norm", "<f8"), ("act", "<f8"), ("servo_i", "<u4"),
+    ("servo_f", "<f8"), ("bus", "<u4"), ("emg", "<f4"), ("rate", "<f8"), ("vel", "<f8"),
+    ("order", "<u8"), ("seq", "<u4"), ("times", "<u8"),
+)  # fmt: skip
+_SOURCE_INDEX = {name: k for k, (name, _) in enumerate(_SOURCES)}
+_SOURCE_SIZE = [np.dtype(d).itemsize for _, d in _SOURCES]
 
 
-def _plan(slots: list[tuple[str, int, int, str | None, int]]) -> list[_Fill]:
-    """Group slots into as few strided assignments as the layout allows."""
-    runs: list[list] = []  # [source, dtype, first col, k, at, inner, width]
-    by_source: dict[tuple[str, str | None, int], list] = {}
-    for s, c, at, d, w in slots:
-        by_source.setdefault((s, d, w), []).append((c, at))
-    for (s, d, w), cols in by_source.items():
-        cols.sort(key=lambda c: c[1])  # in row order: a run is consecutive columns
-        i = 0
-        while i < len(cols):
-            c0, at0 = cols[i]
-            k, inner = 1, 0
-            while i + k < len(cols) and cols[i + k][0] == c0 + k:
-                step = cols[i + k][1] - cols[i + k - 1][1]
-                if d is None or (inner and step != inner):
-                    break  # varints one at a time: each is its own set of byte columns
-                inner = step
-                k += 1
-            runs.append([s, d, c0, k, at0, inner, w])
-            i += k
-    # merge runs that repeat with one column step and one offset step (the four servos)
-    runs.sort(key=lambda r: (r[0], str(r[1]), r[6], r[3], r[5], r[2]))
-    out: list[_Fill] = []
-    i = 0
-    while i < len(runs):
-        s, d, c0, k, at0, inner, w = runs[i]
-        m, dc, da = 1, 0, 0
-        while i + m < len(runs) and d is not None:
-            nxt, prev = runs[i + m], runs[i + m - 1]
-            if nxt[:2] != [s, d] or nxt[3] != k or nxt[5] != inner or nxt[6] != w:
-                break
-            ndc, nda = nxt[2] - prev[2], nxt[4] - prev[4]
-            if ndc < k or (m > 1 and (ndc != dc or nda != da)):
-                break
-            dc, da = ndc, nda
-            m += 1
-        out.append(_Fill(s, d, c0, m, dc, k, at0, da, inner, w))
-        i += m
-    return out
+@njit(
+    "void(uint8[::1], int64[::1], int64[::1], uint8[::1], uint8[:, ::1], int64[:, ::1],"
+    " uint64[:, ::1], int64[:, ::1])",
+    cache=True,
+)
+def _fill_rows(out, starts, rows, template, src, fixed, var, var_slots):  # noqa: ANN001, ANN202
+    """Rows ``rows`` of one layout into ``out`` at ``starts[row]``: the template, then each
+    fixed slot (at, offset in the row's source bytes, bytes) and each varint slot (at,
+    column of ``var``, width in bytes: 7 bits a byte, the high bit on all but the last)."""
+    size = template.shape[0]
+    low7 = np.uint64(0x7F)
+    seven = np.uint64(7)
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        o = starts[r]
+        out[o : o + size] = template
+        for s in range(fixed.shape[0]):
+            at = o + fixed[s, 0]
+            off = fixed[s, 1]
+            for b in range(fixed[s, 2]):
+                out[at + b] = src[r, off + b]
+        for s in range(var_slots.shape[0]):
+            at = o + var_slots[s, 0]
+            v = var[r, var_slots[s, 1]]
+            w = var_slots[s, 2]
+            for b in range(w - 1):
+                out[at + b] = np.uint8((v & low7) | np.uint64(0x80))
+                v = v >> seven
+            out[at + w - 1] = np.uint8(v & low7)
 
 
 class _Layout:
-    """The byte layout of one row (four message records) and the assignments that fill it;
-    ``message_spans`` are (start, end) of each message's data in the row."""
+    """The byte layout of one row (four message records) and its slots; ``message_spans``
+    are (start, end) of each message's data in the row."""
 
     def __init__(self, row: _Row, message_spans: list[tuple[int, int]], record_starts: list[int]):
-        self.template = np.frombuffer(bytes(row.data), dtype=np.uint8)
+        self.template = np.frombuffer(bytes(row.data), dtype=np.uint8).copy()
         self.size = len(row.data)
-        self.fills = _plan(row.slots)
+        self.slots = row.slots
         self.message_spans = message_spans
         self.record_starts = record_starts
+        self.var_slots = np.array(
+            [(at, col, w) for src, col, at, _, w in row.slots if src == "var"], dtype=np.int64
+        ).reshape(-1, 3)
+        self._fixed: dict[tuple[int, ...], np.ndarray] = {}
 
-    def encode(self, sources: dict[str, np.ndarray], n: int) -> np.ndarray:
-        """-> (n, size) uint8: the rows of ``sources`` (each (n, columns))."""
-        buf = np.tile(self.template, n)
-        size = self.size
-        for f in self.fills:
-            src = sources[f.source]
-            if f.dtype is None:  # a varint: its bytes, made for the whole run, (n, 10, 10)
-                view = np.ndarray((n, f.width), np.uint8, buf, f.at, (size, 1))
-                view[:] = src[:, f.first, : f.width]
-                continue
-            itemsize = np.dtype(f.dtype).itemsize
-            if f.m == 1:
-                view = np.ndarray((n, f.k), f.dtype, buf, f.at, (size, f.inner or itemsize))
-                view[:] = src[:, f.first : f.first + f.k]
-            else:
-                view = np.ndarray(
-                    (n, f.m, f.k), f.dtype, buf, f.at, (size, f.outer, f.inner or itemsize)
-                )
-                cols = src[:, f.first : f.first + (f.m - 1) * f.group_step + f.k]
-                strided = np.lib.stride_tricks.as_strided(
-                    cols,
-                    (n, f.m, f.k),
-                    (cols.strides[0], f.group_step * cols.strides[1], cols.strides[1]),
-                    writeable=False,
-                )
-                view[:] = strided
-        return buf.reshape(n, size)
+    def fixed(self, bases: tuple[int, ...]) -> np.ndarray:
+        """(at, offset in the row's source bytes, bytes) of each fixed slot, sources starting
+        at ``bases`` in a row's bytes."""
+        f = self._fixed.get(bases)
+        if f is None:
+            rows: list[list[int]] = []
+            for src, col, at, _, w in sorted(self.slots, key=lambda slot: slot[2]):
+                if src != "var":
+                    k = _SOURCE_INDEX[src]
+                    off = bases[k] + col * _SOURCE_SIZE[k]
+                    if (
+                        rows
+                        and rows[-1][0] + rows[-1][2] == at
+                        and rows[-1][1] + rows[-1][2] == off
+                    ):
+                        rows[-1][2] += w  # adjacent in the row and in the source: one copy
+                    else:
+                        rows.append([at, off, w])
+            f = self._fixed[bases] = np.array(rows, dtype=np.int64).reshape(-1, 3)
+        return f
 
 
 def _signals_row(widths: dict[int, int]) -> _Row:
@@ -495,22 +476,21 @@ class StepRecords:
             "seq": seq,
             "times": ints[:, _N_INTS : _N_INTS + 2],
         }
-        n_emg = int(np.prod(emg_shape))
-        # varint widths and bytes of every row; rows of equal widths share a layout
-        varints = ints[:, _VARINTS]
+        n_emg = math.prod(emg_shape)
+        # every source's values as bytes, one row of them a step
+        parts = [np.ascontiguousarray(sources[name], dtype=d) for name, d in _SOURCES]
+        src = np.concatenate([a.view(np.uint8).reshape(n, -1) for a in parts], axis=1)
+        bases = tuple(np.cumsum([0] + [a.shape[1] * a.itemsize for a in parts[:-1]]).tolist())
+        # varint widths of every row; rows of equal widths share a layout
+        varints = np.ascontiguousarray(ints[:, _VARINTS])
         widths = 1 + np.searchsorted(_LIMITS, varints, side="right")
-        w_max = int(widths.max())
-        var = ((varints[:, :, None] >> _SHIFTS[:w_max]) & _LOW7).astype(np.uint8)
-        var |= (_BYTE_INDEX[:w_max] < (widths - 1)[:, :, None]).view(np.uint8) << 7
-        sources["var"] = var
         if n == 1 or not (widths[1:] != widths[:-1]).any():
             keys, which = widths[:1], np.zeros(n, dtype=np.intp)
         else:  # (a paced loop's timing varies in width from step to step)
             keys, which = np.unique(widths, axis=0, return_inverse=True)
             which = which.reshape(-1)
         layouts: list[_Layout] = []
-        encoded: list[np.ndarray] = []  # the rows of each layout, (rows, size)
-        for u, w_row in enumerate(keys):
+        for w_row in keys:
             w = tuple(w_row.tolist())
             key = (w, n_servos, names, n_emg, n_order)
             layout = self._layouts.get(key)
@@ -523,30 +503,20 @@ class StepRecords:
                     n_emg,
                     n_order,
                 )
-            if len(keys) == 1:
-                part, m = sources, n
-            else:
-                rows_of = np.flatnonzero(which == u)
-                part, m = {k: v[rows_of] for k, v in sources.items()}, len(rows_of)
             layouts.append(layout)
-            encoded.append(layout.encode(part, m))
         row_layouts = [layouts[u] for u in which.tolist()] if len(keys) > 1 else [layouts[0]] * n
         sizes = np.array([lay.size for lay in layouts])[which]
-        starts = np.concatenate(([0], np.cumsum(sizes[:-1])))
+        starts = np.concatenate(([0], np.cumsum(sizes[:-1]))).astype(np.int64)
         record_starts = np.array([lay.record_starts for lay in layouts])[which]
         offsets = starts[:, None] + record_starts
-        if len(keys) == 1:
-            data = encoded[0].tobytes()
-        else:  # the rows back in step order
-            whole = [rows.tobytes() for rows in encoded]
-            taken = [0] * len(keys)
-            pieces = []
-            for u in which.tolist():
-                size = layouts[u].size
-                at = taken[u]
-                pieces.append(whole[u][at : at + size])
-                taken[u] = at + size
-            data = b"".join(pieces)
+        out = np.empty(int(sizes.sum()), dtype=np.uint8)
+        for u, layout in enumerate(layouts):
+            rows = np.arange(n, dtype=np.int64) if len(keys) == 1 else np.flatnonzero(which == u)
+            _fill_rows(
+                out, starts, rows.astype(np.int64), layout.template, src, layout.fixed(bases),
+                varints, layout.var_slots,
+            )  # fmt: skip
+        data = out.tobytes()
         log_times = ints[:, _N_INTS].astype(np.int64)
         self._reset()
         return EncodedSteps(data, log_times, offsets, starts.tolist(), row_layouts)
