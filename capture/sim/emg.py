@@ -225,6 +225,9 @@ class EmgSynth:
         eye = np.eye(n_channels)
         self._weights = np.concatenate((mix, mix, eye, np.ones((n_channels, 1))), axis=1)
         self._coef = np.empty_like(self._weights)
+        self._gain_fatigue = math.nan  # the fatigue self._gain was computed at
+        self._gain = 0.0
+        self._decay: dict[int, float] = {}  # the artefact's decay over a block, by its length
 
     @property
     def fatigue(self) -> float:
@@ -254,13 +257,22 @@ class EmgSynth:
         a0, a1 = max(a0, k * a1), max(a1, k * a0)
         p0, p1, p2 = self._prev
         self._prev = [a0, a1, a2]
-        g = cfg.full_activation_rms_v * (1.0 + cfg.fatigue_amplitude_rise * self.fatigue)
+        fatigue = self.noise.fatigue
+        if fatigue != self._gain_fatigue:  # the gain changes only with the fatigue
+            self._gain = cfg.full_activation_rms_v * (1.0 + cfg.fatigue_amplitude_rise * fatigue)
+            self._gain_fatigue = fatigue
+        g = self._gain
         # artefacts: a press (a rising switch contraction) and fast arm movement jolt the
         # electrodes; each jolt decays with artefact_decay_s
         drive = cfg.motion_artefact_v_per_rad_s * arm_speed_rad_s
         if a2 > p2:
             drive += cfg.press_artefact_v * (a2 - p2)
-        art = self._artefact * math.exp(-n_samples / cfg.sample_rate_hz / cfg.artefact_decay_s)
+        decay = self._decay.get(n_samples)
+        if decay is None:
+            decay = self._decay[n_samples] = math.exp(
+                -n_samples / cfg.sample_rate_hz / cfg.artefact_decay_s
+            )
+        art = self._artefact * decay
         art = self._artefact = drive if drive > art else art
         # volts = mixing @ (envelope * source) + baseline * amplifier noise + artefact, with
         # the envelope prev + (act - prev) * ramp: one (3, 10) @ (10, n) product

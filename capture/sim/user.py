@@ -21,6 +21,7 @@ population); the default is calibrated to the paper's statistics under the exper
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -161,7 +162,7 @@ class SimUser:
         return bool(self.rng.random() < p * self.v)
 
     # -- decisions ----------------------------------------------------------------------
-    def decide(self, pos: np.ndarray) -> Movement | None:
+    def decide(self, pos: Sequence[float]) -> Movement | None:
         """The next movement from the task state and the arm's joint positions."""
         c = self.cfg
         rng = self.rng
@@ -227,16 +228,16 @@ class SimUser:
 
     # -- acting -------------------------------------------------------------------------
     def act(
-        self, t_s: float, pos: np.ndarray, selected: int, in_force: tuple[int, ...]
-    ) -> np.ndarray:
-        """Muscle activations (extensor, flexor, switch) in [0, 1] for the coming step.
+        self, t_s: float, pos: Sequence[float], selected: int, in_force: tuple[int, ...]
+    ) -> list[float]:
+        """Muscle activations [extensor, flexor, switch] in [0, 1] for the coming step.
 
         ``pos`` holds the true joint positions (what the user sees), ``selected`` and
         ``in_force`` what the display shows.
         """
         c = self.cfg
         self.t_s = t_s
-        act = np.zeros(3)
+        act = [0.0, 0.0, 0.0]  # a list: three floats a step need no array
         if self.finished:
             return act
         if self.phase == "pause":
@@ -263,10 +264,12 @@ class SimUser:
                 else:  # a press missed or one too many: read the display again, press on
                     self._plan_presses(t_s, selected, in_force, again=True)
         if self.phase == "move":
-            act[:2] = self._drive(t_s, pos)
+            act[0], act[1] = self._drive(t_s, pos)
         return act
 
-    def _next(self, t_s: float, pos: np.ndarray, selected: int, in_force: tuple[int, ...]) -> None:
+    def _next(
+        self, t_s: float, pos: Sequence[float], selected: int, in_force: tuple[int, ...]
+    ) -> None:
         move = self.decide(pos)
         if move is None:
             self.finished = True
@@ -357,7 +360,7 @@ class SimUser:
         last = self.press_times[-1] + c.press_s if n else start + react
         self._keep_pace(last + (c.post_press_s if n else 0.0))
 
-    def _drive(self, t_s: float, pos: np.ndarray) -> np.ndarray:
+    def _drive(self, t_s: float, pos: Sequence[float]) -> tuple[float, float]:
         c = self.cfg
         m = self.movement
         assert m is not None
@@ -367,7 +370,7 @@ class SimUser:
             done = done or self.task.state.squeeze > 12  # felt the grip
         if done or t_s - self.move_started_s > c.give_up_s:
             self._end_movement(t_s)
-            return np.zeros(2)
+            return 0.0, 0.0
         speed = min(m.speed, c.approach_gain_per_s * abs(err) + 25.0)  # units/s
         rad_s = speed * ax12.RAD_PER_UNIT
         gain = self.control.gain_rad_s_per_v
@@ -375,9 +378,7 @@ class SimUser:
             gain *= self.control.hand_close_gain if err > 0 else self.control.hand_open_gain
         mav_needed = self.control.threshold_v + rad_s / gain
         a = mav_needed / self.full_mav * (1.0 + 0.06 * self.normal.take())
-        out = np.array([0.01, 0.01])
-        out[0 if err > 0 else 1] = a
-        return out
+        return (a, 0.01) if err > 0 else (0.01, a)
 
     def _end_movement(self, t_s: float) -> None:
         c = self.cfg

@@ -100,9 +100,9 @@ class SimWorld:
 
     def emg_block(self, n_samples: int) -> np.ndarray:
         """The user acts on what they see now; their EMG for the coming step, (3, n) volts."""
-        act = self.user.act(
-            self.t_s, self.positions(), self.display.selected, self.display.in_force
-        )
+        # the true positions as floats (what positions() holds, without the array)
+        pos = self.bank.f[:, POSITION].tolist()
+        act = self.user.act(self.t_s, pos, self.display.selected, self.display.in_force)
         # the user's fatigue reaches the muscles: the spectrum falls (from the next noise
         # segment) and the amplitude per unit of drive rises, which the user, watching the
         # arm, makes up for with less drive (so the controller sees the MAV it always did)
