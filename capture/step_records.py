@@ -17,9 +17,10 @@ runtime).
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from itertools import chain
 
@@ -105,22 +106,26 @@ _SOURCE_INDEX = {name: k for k, (name, _) in enumerate(_SOURCES)}
 _SOURCE_SIZE = [np.dtype(d).itemsize for _, d in _SOURCES]
 
 
-@njit(
+_FILL_SIGNATURE = (
     "void(uint8[::1], int64[::1], int64[::1], uint8[::1], uint8[:, ::1], int64[:, ::1],"
-    " uint64[:, ::1], int64[:, ::1])",
-    cache=True,
+    " int64[:, ::1], int64[:, ::1])"
 )
+
+
 def _fill_rows(out, starts, rows, template, src, fixed, var, var_slots):  # noqa: ANN001, ANN202
     """Rows ``rows`` of one layout into ``out`` at ``starts[row]``: the template, then each
     fixed slot (at, offset in the row's source bytes, bytes) and each varint slot (at,
-    column of ``var``, width in bytes: 7 bits a byte, the high bit on all but the last)."""
+    column of ``var``, width in bytes: 7 bits a byte, the high bit on all but the last).
+
+    ``var`` holds the uint64 varint values as int64 (the same bits): a shift by 7 is made
+    logical by clearing the 7 bits an arithmetic shift copies in. (Loops, not slices and
+    unsigned scalars: they take several times as long to compile.)"""
     size = template.shape[0]
-    low7 = np.uint64(0x7F)
-    seven = np.uint64(7)
     for i in range(rows.shape[0]):
         r = rows[i]
         o = starts[r]
-        out[o : o + size] = template
+        for b in range(size):
+            out[o + b] = template[b]
         for s in range(fixed.shape[0]):
             at = o + fixed[s, 0]
             off = fixed[s, 1]
@@ -131,9 +136,15 @@ def _fill_rows(out, starts, rows, template, src, fixed, var, var_slots):  # noqa
             v = var[r, var_slots[s, 1]]
             w = var_slots[s, 2]
             for b in range(w - 1):
-                out[at + b] = np.uint8((v & low7) | np.uint64(0x80))
-                v = v >> seven
-            out[at + w - 1] = np.uint8(v & low7)
+                out[at + b] = (v & 0x7F) | 0x80
+                v = (v >> 7) & 0x01FFFFFFFFFFFFFF
+            out[at + w - 1] = v & 0x7F
+
+
+@functools.cache
+def _fill_kernel() -> Callable[..., None]:
+    """:func:`_fill_rows` compiled (or loaded from numba's cache) at its first use."""
+    return njit(_FILL_SIGNATURE, cache=True)(_fill_rows)
 
 
 class _Layout:
@@ -510,11 +521,12 @@ class StepRecords:
         record_starts = np.array([lay.record_starts for lay in layouts])[which]
         offsets = starts[:, None] + record_starts
         out = np.empty(int(sizes.sum()), dtype=np.uint8)
+        fill = _fill_kernel()
         for u, layout in enumerate(layouts):
             rows = np.arange(n, dtype=np.int64) if len(keys) == 1 else np.flatnonzero(which == u)
-            _fill_rows(
+            fill(
                 out, starts, rows.astype(np.int64), layout.template, src, layout.fixed(bases),
-                varints, layout.var_slots,
+                varints.view(np.int64), layout.var_slots,
             )  # fmt: skip
         data = out.tobytes()
         log_times = ints[:, _N_INTS].astype(np.int64)

@@ -17,8 +17,9 @@ written out in Python, one servo at a time, and the tests hold the two to the sa
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,11 +64,15 @@ _PARAMS = ("lag_s", "gravity_load", "gravity_zero", "payload_load", "friction_lo
  _SPEED_NOISE, _LOAD_NOISE, _MARGIN) = range(len(_PARAMS))  # fmt: skip
 
 
-@njit(
-    "void(float64[:, ::1], int64[:, ::1], float64[:, ::1], float64, float64, float64, int64,"
-    " int64)",
-    cache=True,
+_STEP_SIGNATURE = (
+    "void(float64[:, ::1], int64[:, ::1], float64[:, ::1], float64, float64, float64, int64, int64)"
 )
+_READ_SIGNATURE = (
+    "int64(float64[:, ::1], int64[:, ::1], float64[:, ::1], float64[:, ::1], int64[::1],"
+    " int64[::1], int64, int64, int64[:, ::1])"
+)
+
+
 def _step(f, r, p, dt_s, ambient_c, supply_v, lo, hi):  # noqa: ANN001, ANN202
     """Advance servos ``lo .. hi-1`` by ``dt_s``; a ``supply_v`` that is not NaN is their
     voltage first. A NaN obstacle is none. Every operation is the one of
@@ -128,11 +133,6 @@ def _step(f, r, p, dt_s, ambient_c, supply_v, lo, hi):  # noqa: ANN001, ANN202
         f[j, TEMPERATURE] = temp + dt_s * (heat - p[j, _COOL] * (temp - ambient_c))
 
 
-@njit(
-    "int64(float64[:, ::1], int64[:, ::1], float64[:, ::1], float64[:, ::1], int64[::1],"
-    " int64[::1], int64, int64, int64[:, ::1])",
-    cache=True,
-)
 def _read(f, r, p, noise, taken, drawn, lo, hi, out):  # noqa: ANN001, ANN202
     """Registers 36-46 of servos ``lo .. hi-1`` into ``out[j]`` (position, speed, load,
     voltage, temperature, moving), three noise draws each from the servo's ring. Returns -1,
@@ -161,6 +161,13 @@ def _read(f, r, p, noise, taken, drawn, lo, hi, out):  # noqa: ANN001, ANN202
         out[j, 4] = np.int64(np.rint(f[j, TEMPERATURE]))
         out[j, 5] = 1 if abs(velocity) > 6.0 else 0
     return 0
+
+
+@functools.cache
+def kernels() -> tuple[Callable[..., None], Callable[..., int]]:
+    """The compiled (step, read) kernels: compiled, or loaded from numba's cache, at the
+    first bank made, not at import (what imports the simulator's settings never pays)."""
+    return njit(_STEP_SIGNATURE, cache=True)(_step), njit(_READ_SIGNATURE, cache=True)(_read)
 
 
 class ServoBank:
@@ -200,6 +207,7 @@ class ServoBank:
         self.taken = np.zeros(n, dtype=np.int64)  # draws used, per servo
         self.drawn = np.zeros(n, dtype=np.int64)  # draws made, per servo
         self._out = np.zeros((n, 6), dtype=np.int64)
+        self._step, self._read = kernels()
         self.servos = [SimServo(q, bank=self, index=j) for j, q in enumerate(params)]
 
     def command(self, goals: Sequence[int], speeds: Sequence[int]) -> None:
@@ -211,7 +219,7 @@ class ServoBank:
 
     def step(self, dt_s: float, ambient_c: float, supply_v: float = math.nan) -> None:
         """Advance every servo by ``dt_s`` (at ``supply_v`` volts, when given)."""
-        _step(self.f, self.r, self.p, dt_s, ambient_c, supply_v, 0, self.f.shape[0])
+        self._step(self.f, self.r, self.p, dt_s, ambient_c, supply_v, 0, self.f.shape[0])
 
     def read(self, lo: int = 0, hi: int | None = None) -> np.ndarray:
         """Registers 36-46 of servos ``lo .. hi-1`` as read over the bus, (servos, 6) ints:
@@ -219,7 +227,7 @@ class ServoBank:
         moving. The rows are a buffer the next read overwrites."""
         hi = self.f.shape[0] if hi is None else hi
         out = self._out
-        while _read(self.f, self.r, self.p, self.noise, self.taken, self.drawn, lo, hi, out):
+        while self._read(self.f, self.r, self.p, self.noise, self.taken, self.drawn, lo, hi, out):
             self._refill(lo, hi)
         return out[lo:hi]
 
@@ -311,7 +319,7 @@ class SimServo:
     def step(self, dt_s: float, ambient_c: float) -> None:
         """Advance the physics by ``dt_s`` seconds."""
         b, j = self._bank, self._index
-        _step(b.f, b.r, b.p, dt_s, ambient_c, math.nan, j, j + 1)
+        b._step(b.f, b.r, b.p, dt_s, ambient_c, math.nan, j, j + 1)
 
     @property
     def moving(self) -> bool:
