@@ -28,6 +28,14 @@ class ServoReading(NamedTuple):
     ok: bool = True
 
 
+class ServoReadings(list):
+    """A step's :class:`ServoReading` list with the same values as an (n, 12) int64 array,
+    ``rows`` (fields in order; bools 0 or 1), for a bus that has them as an array anyway:
+    the frame is then built without converting them back."""
+
+    rows: np.ndarray
+
+
 class EmgBlock(NamedTuple):
     """``samples`` (channels, n) volts; ``first_index`` of samples[:, 0]; ``gap`` lost before.
 

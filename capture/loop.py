@@ -203,7 +203,7 @@ class RigLoop:
         # the devices' and recorder's methods, looked up once: the loop runs 50 times a second
         read_emg, detect_press = self.emg.read, self.detector.update
         command, read_servos, read_force = self.bus.command, self.bus.read, self.force.read
-        build_frame, normalise = self.frames.build, catalogue.normalise
+        build_frame = self.frames.build_all
         write_step, bus_status = rec.write_step, self.bus.status
         emg_rate_hz, emg_names = self.emg.sample_rate_hz, tuple(self.emg.channel_names)
         try:
@@ -271,14 +271,13 @@ class RigLoop:
                     self.world.advance(dt_s)
                 readings = read_servos()
                 force_v = read_force()
-                raw, activity = build_frame(readings, force_v, m, sel)
-                norm = normalise(raw)
+                raw, norm, activity, clipped = build_frame(readings, force_v, m, sel)
                 status = 0
                 if not all([r.ok for r in readings]):
                     status |= STATUS_SERVO_FAULT
                 if block.gap:
                     status |= STATUS_EMG_GAP
-                if _any((raw < _LOW) | (raw > _HIGH)):
+                if clipped:  # a raw value outside its signal's range
                     status |= STATUS_CLIPPED
                 valid = status & (STATUS_SERVO_FAULT | STATUS_EMG_GAP) == 0
                 if (
@@ -476,7 +475,3 @@ class RigLoop:
 AUTO_SWITCH = "autonomous switch to"
 """Text of the note event the loop records when the arm selects a joint itself, followed by
 the joint's name (``"autonomous switch to wrist"``)."""
-
-_LOW = np.array([s.low for s in catalogue.SIGNALS])
-_HIGH = np.array([s.high for s in catalogue.SIGNALS])
-_any = np.logical_or.reduce  # ndarray.any without its Python wrapper

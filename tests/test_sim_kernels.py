@@ -4,10 +4,18 @@ import math
 
 import numpy as np
 import pytest
+from frame_reference import ReferenceFrameBuilder
 from servo_reference import ReferenceServo
 
+from dynswitch.capture.config import RecordConfig
+from dynswitch.capture.devices import ServoReading, ServoReadings
+from dynswitch.capture.frame import FrameBuilder
 from dynswitch.capture.sim.servo import ServoBank, ServoParams, SimServo
-from dynswitch.capture.sim.world import servo_params
+from dynswitch.capture.sim.world import SimServoBus, SimWorld, servo_params
+from dynswitch.schemas import catalogue
+
+LOW = np.array([s.low for s in catalogue.SIGNALS])
+HIGH = np.array([s.high for s in catalogue.SIGNALS])
 
 
 def _drive(seed: int, steps: int = 3000) -> list[tuple]:
@@ -65,7 +73,7 @@ def test_servo_bank_steps_and_reads_as_the_python_reference(seed):
         bank.step(dt, 24.0)
         for s in ref:
             s.step(dt, 24.0)
-        got = bank.read().tolist()
+        got = [row[1:7] for row in bank.read().tolist()]
         want = [list(s.read_state()) for s in ref]
         assert got == want
         reads += 1
@@ -110,3 +118,57 @@ def test_a_servo_of_its_own_reads_one_servo_at_a_time_as_the_reference():
 def test_a_servo_of_its_own_needs_a_generator():
     with pytest.raises(ValueError, match="generator"):
         SimServo(ServoParams(1, 0, 1023), 512.0, 30.0)
+
+
+@pytest.mark.parametrize("seed", [0, 3, 11])
+def test_frame_kernel_gives_the_python_frame_normalised_and_clipped(seed):
+    """Random registers (failed reads, the direction bits, values out of range), force
+    and MAVs: the compiled frame gives the reference's
+    raw values, activity and traces, catalogue.normalise's values and the loop's old
+    out-of-range test, value for value."""
+    rng = np.random.default_rng(seed)
+    fb, ref = FrameBuilder(), ReferenceFrameBuilder()
+    for step in range(3000):
+        readings = [
+            ServoReading(
+                j + 1,
+                int(rng.integers(0, 1024)),
+                int(rng.integers(0, 2048)),
+                int(rng.integers(0, 2048)),
+                int(rng.integers(40, 200)),
+                int(rng.integers(0, 100)),
+                bool(rng.random() < 0.5),
+                int(rng.integers(0, 1024)),
+                int(rng.integers(0, 1024)),
+                int(rng.integers(0, 3)),
+                0,
+                bool(step < 3 or rng.random() < 0.9),
+            )  # fmt: skip
+            for j in range(4)
+        ]
+        force = float(rng.uniform(-0.5, 6.0))
+        m = rng.uniform(-0.01, 0.4, 3) if step % 2 else rng.uniform(0, 0.3, 3).tolist()
+        sel = int(rng.integers(0, 4))
+        if rng.random() < 0.5:  # as the simulated bus hands them over: with their array
+            readings = ServoReadings(readings)
+            readings.rows = np.array(readings, dtype=np.int64)
+        raw, norm, act, clipped = fb.build_all(readings, force, m, sel)
+        want_raw, want_act = ref.build(readings, force, m, sel)
+        assert raw.tolist() == want_raw.tolist()
+        assert act.tolist() == want_act.tolist()
+        want_norm = catalogue.normalise(want_raw)
+        assert np.array_equal(norm, want_norm, equal_nan=True)
+        assert clipped == bool(((want_raw < LOW) | (want_raw > HIGH)).any())
+        assert fb.traces.tolist() == ref.traces.tolist()
+
+
+def test_the_simulated_bus_hands_over_its_readings_with_their_array():
+    c = RecordConfig(seed=2)
+    world = SimWorld(c.sim, c.control, 2, 1)
+    bus = SimServoBus(world)
+    for _ in range(50):
+        bus.command([600, 600, 450, 500], [200, 200, 200, 200])
+        world.advance(0.02)
+        readings = bus.read()
+        assert readings.rows.tolist() == [list(r) for r in readings]
+        assert [type(r.moving) for r in readings] == [bool] * 4

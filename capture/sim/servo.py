@@ -134,8 +134,9 @@ def _step(f, r, p, dt_s, ambient_c, supply_v, lo, hi):  # noqa: ANN001, ANN202
 
 
 def _read(f, r, p, noise, taken, drawn, lo, hi, out):  # noqa: ANN001, ANN202
-    """Registers 36-46 of servos ``lo .. hi-1`` into ``out[j]`` (position, speed, load,
-    voltage, temperature, moving), three noise draws each from the servo's ring. Returns -1,
+    """Registers 36-46 of servos ``lo .. hi-1`` into ``out[j, 1:7]`` (position, speed, load,
+    voltage, temperature, moving) and the goal and moving speed into ``out[j, 7:9]`` (the
+    columns of a ServoReading), three noise draws each from the servo's ring. Returns -1,
     reading nothing, when a servo has fewer than three draws left (refill, then read)."""
     ring = noise.shape[1]
     for j in range(lo, hi):
@@ -154,12 +155,14 @@ def _read(f, r, p, noise, taken, drawn, lo, hi, out):  # noqa: ANN001, ANN202
         speed = min(speed, 1023) if speed >= 0 else min(-speed, 1023) | _DIRECTION_BIT
         load = np.int64(np.rint(f[j, LOAD] + p[j, _LOAD_NOISE] * n2))
         load = min(load, 1023) if load >= 0 else min(-load, 1023) | _DIRECTION_BIT
-        out[j, 0] = pos
-        out[j, 1] = speed
-        out[j, 2] = load
-        out[j, 3] = np.int64(np.rint(f[j, VOLTAGE] * 10.0))
-        out[j, 4] = np.int64(np.rint(f[j, TEMPERATURE]))
-        out[j, 5] = 1 if abs(velocity) > 6.0 else 0
+        out[j, 1] = pos
+        out[j, 2] = speed
+        out[j, 3] = load
+        out[j, 4] = np.int64(np.rint(f[j, VOLTAGE] * 10.0))
+        out[j, 5] = np.int64(np.rint(f[j, TEMPERATURE]))
+        out[j, 6] = 1 if abs(velocity) > 6.0 else 0
+        out[j, 7] = r[j, GOAL]
+        out[j, 8] = r[j, SPEED]
     return 0
 
 
@@ -206,7 +209,10 @@ class ServoBank:
         self.noise = np.zeros((n, 2 * NOISE_BLOCK))  # a ring of two blocks per servo
         self.taken = np.zeros(n, dtype=np.int64)  # draws used, per servo
         self.drawn = np.zeros(n, dtype=np.int64)  # draws made, per servo
-        self._out = np.zeros((n, 6), dtype=np.int64)
+        # a ServoReading's columns: id, the registers read, goal, speed, no errors, ok
+        self._out = np.zeros((n, 12), dtype=np.int64)
+        self._out[:, 0] = [q.servo_id for q in params]
+        self._out[:, 11] = 1
         self._step, self._read = kernels()
         self.servos = [SimServo(q, bank=self, index=j) for j, q in enumerate(params)]
 
@@ -222,14 +228,15 @@ class ServoBank:
         self._step(self.f, self.r, self.p, dt_s, ambient_c, supply_v, 0, self.f.shape[0])
 
     def read(self, lo: int = 0, hi: int | None = None) -> np.ndarray:
-        """Registers 36-46 of servos ``lo .. hi-1`` as read over the bus, (servos, 6) ints:
-        position, speed, load (with the direction bit), voltage (0.1 V), temperature (C),
-        moving. The rows are a buffer the next read overwrites."""
+        """Servos ``lo .. hi-1`` as read over the bus, (servos, 12) ints in the fields of a
+        ServoReading: id, position, speed, load (with the direction bit), voltage (0.1 V),
+        temperature (C), moving, goal, moving speed, error bits 0, retries 0, ok 1. A new
+        array each read."""
         hi = self.f.shape[0] if hi is None else hi
         out = self._out
         while self._read(self.f, self.r, self.p, self.noise, self.taken, self.drawn, lo, hi, out):
             self._refill(lo, hi)
-        return out[lo:hi]
+        return out[lo:hi].copy()
 
     def _refill(self, lo: int, hi: int) -> None:
         """A block of draws into the free half of the ring of each servo short of them, in
@@ -332,5 +339,5 @@ class SimServo:
         Speed and load carry the AX-12 direction bit; voltage is in 0.1 V; temperature in C.
         """
         j = self._index
-        pos, speed, load, volt, temp, moving = self._bank.read(j, j + 1)[0].tolist()
+        pos, speed, load, volt, temp, moving = self._bank.read(j, j + 1)[0, 1:7].tolist()
         return pos, speed, load, volt, temp, moving

@@ -15,7 +15,7 @@ import numpy as np
 from ...schemas.catalogue import JOINT_LIMITS, JOINTS
 from .. import ax12
 from ..control import ControlConfig
-from ..devices import DisplayState, EmgBlock, ServoReading
+from ..devices import DisplayState, EmgBlock, ServoReading, ServoReadings
 from ..emg import CHANNELS
 from . import task
 from .emg import EmgSynth, EmgSynthConfig
@@ -165,16 +165,14 @@ class SimServoBus:
             s.torque_enabled = True
 
     def read(self) -> list[ServoReading]:
-        bank = self.world.bank
-        state = bank.read().tolist()
-        commanded = bank.r[:, :2].tolist()  # goal position, moving speed
-        return [
+        rows = self.world.bank.read()  # the fields of a ServoReading, as ints
+        out = ServoReadings(
             _new_tuple(ServoReading, (sid, pos, speed, load, volt, temp, moving == 1, goal,
                                       moving_speed, 0, 0, True))
-            for sid, (pos, speed, load, volt, temp, moving), (goal, moving_speed) in zip(
-                self.ids, state, commanded, strict=True
-            )
-        ]  # fmt: skip
+            for sid, pos, speed, load, volt, temp, moving, goal, moving_speed, *_ in rows.tolist()
+        )  # fmt: skip
+        out.rows = rows
+        return out
 
     def command(self, goals: list[int], speeds: list[int]) -> None:
         self.world.bank.command(goals, speeds)
