@@ -22,7 +22,6 @@ import math
 import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from itertools import chain
 
 import numpy as np
 from numba import njit
@@ -378,7 +377,7 @@ class StepRecords:
         self._cap = 0
         self._ints: list[tuple[int, ...]] = []  # see _N_INTS; then log, publish, bus, list
         self._floats: list[tuple[float, ...]] = []  # commanded velocity (4), EMG rate
-        self._readings: list[ServoReading] = []
+        self._servos = np.empty((0, 0, 12), dtype=np.int64)  # each step's ServoReadings
         self._seq0: tuple[int, int, int, int] = (0, 0, 0, 0)
         self._shape: tuple | None = None
         self._raw = self._norm = self._act = self._emg = np.empty((0, 0))
@@ -410,7 +409,7 @@ class StepRecords:
         elif shape != self._shape:
             return False
         if n == self._cap:
-            self._grow(samples.shape)
+            self._grow(samples.shape, len(readings))
         self._raw[n] = raw
         self._norm[n] = norm
         self._act[n] = activity
@@ -428,14 +427,16 @@ class StepRecords:
             ) + bus + order
         )  # fmt: skip
         self._floats.append((*velocity, rate_hz))
-        self._readings += readings
+        rows = getattr(readings, "rows", None)  # ServoReadings carry them as an array
+        self._servos[n] = readings if rows is None else rows
         self.n = n + 1
         return True
 
-    def _grow(self, emg_shape: tuple[int, ...]) -> None:
+    def _grow(self, emg_shape: tuple[int, ...], n_servos: int) -> None:
         cap = max(64, 2 * self._cap)
         n = self.n
-        raw, norm, act, emg = self._raw, self._norm, self._act, self._emg
+        raw, norm, act, emg, servos = self._raw, self._norm, self._act, self._emg, self._servos
+        self._servos = np.empty((cap, n_servos, 12), dtype=np.int64)
         self._raw = np.empty((cap, 32))
         self._norm = np.empty((cap, 32))
         self._act = np.empty((cap, 4))
@@ -445,6 +446,7 @@ class StepRecords:
             self._norm[:n] = norm[:n]
             self._act[:n] = act[:n]
             self._emg[:n] = emg[:n]
+            self._servos[:n] = servos[:n]
         self._cap = cap
 
     def take(self) -> EncodedSteps | None:
@@ -455,9 +457,7 @@ class StepRecords:
         (emg_shape, n_servos, n_order, names) = self._shape  # type: ignore[misc]
         ints = np.array(self._ints, dtype=np.uint64)
         floats = np.array(self._floats, dtype=np.float64)
-        readings = np.fromiter(
-            chain.from_iterable(self._readings), dtype=np.int64, count=n * n_servos * 12
-        ).reshape(n, n_servos, 12)
+        readings = self._servos[:n]
         servo_i = readings[:, :, _READING_ORDER]
         pos, speed, load = readings[:, :, 1], readings[:, :, 2], readings[:, :, 3]
         speed_s = np.where(speed & 1024, -(speed & 0x3FF), speed & 0x3FF)
