@@ -5,7 +5,12 @@ with one worker (the figure per core) and once with one worker per core, in turn
 repeat, and reports the wall times, the rig time recorded and their ratio (x real time). As a
 baseline measured in the same run it writes the same data volume as raw numpy arrays
 (``np.save`` of the signals, servo registers, EMG and control values of every step), which is
-what recording costs with no simulation, no typed messages and no MCAP.
+what recording costs with no simulation, no typed messages and no MCAP. The one-worker run
+also reports its CPU time (the process's own, which other work on a busy machine inflates
+less than the wall time) as microseconds a step and x real time of CPU.
+
+The first run of a fresh install also compiles the simulator's numba kernels (about a
+second, then cached); run the script twice, or read the later repeats.
 
     python benchmarks/record.py            # a table for people
     python benchmarks/record.py --json     # one JSON object for scripts
@@ -46,15 +51,16 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    walls, walls_one, bases = [], [], []
+    walls, walls_one, cpus_one, bases = [], [], [], []
     steps: list[int] = []
     configs = [RecordConfig(seed=args.seed, trial=i + 1) for i in range(args.trials)]
     for _ in range(args.repeats):
         d = Path(tempfile.mkdtemp())
         try:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             results = record_sim_trials(configs, d / "one", jobs=1)
             walls_one.append(time.perf_counter() - t0)
+            cpus_one.append(time.process_time() - c0)
             t0 = time.perf_counter()
             record_sim_trials(configs, d / "rec", jobs=args.jobs)
             walls.append(time.perf_counter() - t0)
@@ -67,6 +73,7 @@ def main() -> int:
     wall = float(np.median(walls))
     wall_one = float(np.median(walls_one))
     base = float(np.median(bases))
+    cpu_one = float(np.median(cpus_one))
     out = {
         "trials": args.trials,
         "jobs": args.jobs,
@@ -78,6 +85,10 @@ def main() -> int:
         "x_real_time_per_core": round(rig_s / wall_one, 1),
         "x_real_time_per_core_runs": [round(rig_s / w, 1) for w in walls_one],
         "us_per_step_one_worker": round(wall_one / sum(steps) * 1e6, 1),
+        "one_worker_median_cpu_s": round(cpu_one, 3),
+        "cpu_us_per_step_one_worker": round(cpu_one / sum(steps) * 1e6, 1),
+        "x_real_time_per_core_cpu": round(rig_s / cpu_one, 1),
+        "load_average": round(os.getloadavg()[0], 2),
         "raw_numpy_baseline_s": round(base, 3),
         "ratio_to_raw_numpy": round(wall / base, 1),
         "ratio_to_raw_numpy_one_worker": round(wall_one / base, 1),
@@ -92,11 +103,16 @@ def main() -> int:
             f"  one worker: {wall_one:.2f} s  ({rig_s / wall_one:.0f}x real time per core, "
             f"{wall_one / sum(steps) * 1e6:.0f} us a step)"
         )
+        print(
+            f"  one worker's CPU time: {cpu_one:.2f} s  ({rig_s / cpu_one:.0f}x real time per "
+            f"core of CPU, {cpu_one / sum(steps) * 1e6:.0f} us a step)"
+        )
         print(f"  {args.jobs} workers: {wall:.2f} s  ({rig_s / wall:.0f}x real time)")
         print(
             f"  raw numpy writes of the same data: {base:.3f} s  "
             f"(ratios {wall_one / base:.0f}x one worker, {wall / base:.0f}x {args.jobs} workers)"
         )
+        print(f"  load average at the end: {os.getloadavg()[0]:.2f}")
     return 0
 
 

@@ -172,3 +172,20 @@ def test_the_simulated_bus_hands_over_its_readings_with_their_array():
         readings = bus.read()
         assert readings.rows.tolist() == [list(r) for r in readings]
         assert [type(r.moving) for r in readings] == [bool] * 4
+
+
+def test_bank_commands_are_clipped_and_truncated_as_a_servo_of_its_own_does():
+    params = servo_params()
+    bank = ServoBank(params, [500.0] * 4, [30.0] * 4, np.random.default_rng(0))
+    own = [SimServo(p, 500.0, 30.0, np.random.default_rng(0)) for p in params]
+    for goals, speeds in (
+        ([-5, 1024, 512, 3000], [0, -1, 2000, 1023]),
+        ([10.7, 1022.9, -0.5, 1023.5], [99.9, 1.2, 0.0, 5000.0]),
+        ([0, 1023, 1, 1022], [1, 1023, 0, 512]),
+    ):
+        bank.command(goals, speeds)
+        for s, g, v in zip(own, goals, speeds, strict=True):
+            s.command(g, v)
+        assert bank.r[:, :2].tolist() == [[s.goal_position, s.moving_speed] for s in own]
+    with pytest.raises(ValueError, match="each of the 4"):
+        bank.command([1, 2, 3], [1, 2, 3])

@@ -218,10 +218,14 @@ class ServoBank:
 
     def command(self, goals: Sequence[int], speeds: Sequence[int]) -> None:
         """Goal positions and moving speeds of every servo, each clipped to 0-1023."""
-        r = self.r
-        for j, (g, v) in enumerate(zip(goals, speeds, strict=True)):
-            r[j, GOAL] = int(1023 if g > 1023 else (0 if g < 0 else g))
-            r[j, SPEED] = int(1023 if v > 1023 else (0 if v < 0 else v))
+        if len(goals) != len(self.r) or len(speeds) != len(self.r):
+            raise ValueError(f"a goal and a speed for each of the {len(self.r)} servos")
+        if min(goals) < 0 or max(goals) > 1023:
+            goals = [1023 if g > 1023 else (0 if g < 0 else g) for g in goals]
+        if min(speeds) < 0 or max(speeds) > 1023:
+            speeds = [1023 if v > 1023 else (0 if v < 0 else v) for v in speeds]
+        self.r[:, GOAL] = goals  # whole units (a fractional goal is truncated, as int() does)
+        self.r[:, SPEED] = speeds
 
     def step(self, dt_s: float, ambient_c: float, supply_v: float = math.nan) -> None:
         """Advance every servo by ``dt_s`` (at ``supply_v`` volts, when given)."""
