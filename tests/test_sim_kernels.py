@@ -4,12 +4,14 @@ import math
 
 import numpy as np
 import pytest
+from emg_reference import ReferenceEmgSynth
 from frame_reference import ReferenceFrameBuilder
 from servo_reference import ReferenceServo
 
 from dynswitch.capture.config import RecordConfig
 from dynswitch.capture.devices import ServoReading, ServoReadings
 from dynswitch.capture.frame import FrameBuilder
+from dynswitch.capture.sim.emg import EmgSynth, EmgSynthConfig
 from dynswitch.capture.sim.servo import ServoBank, ServoParams, SimServo
 from dynswitch.capture.sim.world import SimServoBus, SimWorld, servo_params
 from dynswitch.schemas import catalogue
@@ -189,3 +191,31 @@ def test_bank_commands_are_clipped_and_truncated_as_a_servo_of_its_own_does():
         assert bank.r[:, :2].tolist() == [[s.goal_position, s.moving_speed] for s in own]
     with pytest.raises(ValueError, match="each of the 4"):
         bank.command([1, 2, 3], [1, 2, 3])
+
+
+@pytest.mark.parametrize(
+    "seed, config",
+    [
+        (0, EmgSynthConfig()),
+        (5, EmgSynthConfig(fatigue=0.4, mains_rms_v=0.01, cocontraction=0.3)),
+        (9, EmgSynthConfig(press_artefact_v=0.05, motion_artefact_v_per_rad_s=0.03)),
+    ],
+)
+def test_emg_blocks_are_the_python_synths(seed, config):
+    """Activations in and out of [0, 1] (NaN too), presses, arm speeds, a fatigue that
+    changes and blocks of other lengths: the compiled coefficients give the Python synth's
+    volts, sample for sample."""
+    fast = EmgSynth(config, 3, np.random.default_rng(seed))
+    ref = ReferenceEmgSynth(config, 3, np.random.default_rng(seed))
+    rng = np.random.default_rng(seed + 100)
+    for k in range(3000):
+        act = rng.uniform(-0.2, 1.2, 3)
+        if rng.random() < 0.01:
+            act[int(rng.integers(3))] = np.nan
+        act = act.tolist() if k % 3 else act  # the user gives a list; arrays are accepted
+        speed = float(rng.uniform(0, 6)) if rng.random() < 0.5 else 0.0
+        n = 40 if k % 50 else int(rng.integers(1, 120))
+        if k % 700 == 699:
+            fast.fatigue = ref.fatigue = float(rng.uniform(0, 1))
+        a, b = fast.block(act, n, speed), ref.block(act, n, speed)
+        assert np.array_equal(a, b, equal_nan=True), k

@@ -25,10 +25,13 @@ input (after the Bagnoli's hardware gain of 1000).
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from ...schemas.topics import EMG_BLOCK
 
@@ -201,6 +204,49 @@ def _support(response: np.ndarray) -> int:
     return int(np.flatnonzero(response >= 0.01 * response.max())[-1]) + 1
 
 
+# _consts of EmgSynth: co-contraction, gain (V RMS at activation 1, with the fatigue),
+# motion artefact per rad/s, press artefact, baseline noise
+_COCONTRACTION, _GAIN, _MOTION, _PRESS, _BASELINE = range(5)
+_COEFFICIENTS_SIGNATURE = (
+    "void(float64, float64, float64, float64, float64, float64[::1], float64[::1],"
+    " float64[:, ::1], float64[:, ::1])"
+)
+
+
+def _coefficients(x0, x1, x2, arm_speed, decay, state, consts, weights, coef):  # noqa: ANN001, ANN202
+    """A block's coefficients of the noise rows into ``coef`` (3, 10): activations clipped
+    to [0, 1], the co-contraction of the antagonist, the envelope from ``state[:3]`` (the
+    previous block's) to the new, the artefact (``state[3]``) decayed and jolted by the
+    arm's speed and a rising press. Each operation is the Python one of the synth before
+    (``tests/emg_reference.py``), in its order; max(a, b) is ``b if b > a else a``."""
+    a0 = 0.0 if x0 < 0.0 else (1.0 if x0 > 1.0 else x0)
+    a1 = 0.0 if x1 < 0.0 else (1.0 if x1 > 1.0 else x1)
+    a2 = 0.0 if x2 < 0.0 else (1.0 if x2 > 1.0 else x2)
+    k = consts[_COCONTRACTION]
+    c0, c1 = k * a1, k * a0
+    a0, a1 = (c0 if c0 > a0 else a0), (c1 if c1 > a1 else a1)
+    p0, p1, p2 = state[0], state[1], state[2]
+    state[0], state[1], state[2] = a0, a1, a2
+    g = consts[_GAIN]
+    drive = consts[_MOTION] * arm_speed
+    if a2 > p2:
+        drive += consts[_PRESS] * (a2 - p2)
+    art = state[3] * decay
+    art = drive if drive > art else art
+    state[3] = art
+    b = consts[_BASELINE]
+    scale = (g * p0, g * p1, g * p2, g * (a0 - p0), g * (a1 - p1), g * (a2 - p2), b, b, b, art)
+    for c in range(weights.shape[0]):
+        for i in range(10):
+            coef[c, i] = weights[c, i] * scale[i]
+
+
+@functools.cache
+def _coefficients_kernel() -> Callable[..., None]:
+    """:func:`_coefficients` compiled (or loaded from numba's cache) at its first use."""
+    return njit(_COEFFICIENTS_SIGNATURE, cache=True)(_coefficients)
+
+
 class EmgSynth:
     """Turns per-step muscle activations into raw 2 kHz EMG blocks.
 
@@ -218,15 +264,19 @@ class EmgSynth:
         mix = np.array(config.crosstalk, dtype=np.float64)
         np.fill_diagonal(mix, 1.0)
         self.mixing = mix  # (electrode, source)
-        self._prev = [0.0, 0.0, 0.0]
-        self._artefact = 0.0  # V RMS of the artefact now
+        # the previous block's activations (3) and the artefact's V RMS now
+        self._state = np.zeros(4)
+        self._consts = np.array(
+            [config.cocontraction, 0.0, config.motion_artefact_v_per_rad_s,
+             config.press_artefact_v, config.baseline_rms_v]
+        )  # fmt: skip
+        self._kernel = _coefficients_kernel()
         self._sample = 0  # index of the next sample (for the mains phase)
         # block: coefficients = weights * (gains per row of ShapedNoise.take)
         eye = np.eye(n_channels)
         self._weights = np.concatenate((mix, mix, eye, np.ones((n_channels, 1))), axis=1)
         self._coef = np.empty_like(self._weights)
-        self._gain_fatigue = math.nan  # the fatigue self._gain was computed at
-        self._gain = 0.0
+        self._gain_fatigue = math.nan  # the fatigue the gain in _consts was computed at
         self._decay: dict[int, float] = {}  # the artefact's decay over a block, by its length
 
     @property
@@ -247,39 +297,25 @@ class EmgSynth:
         speed of the joints) drives the motion artefact.
         """
         cfg = self.config
-        act = activation.tolist() if isinstance(activation, np.ndarray) else list(activation)
-        x0, x1, x2 = act  # each clipped to [0, 1], written out (no generator every 20 ms)
-        a0 = 0.0 if x0 < 0.0 else (1.0 if x0 > 1.0 else float(x0))
-        a1 = 0.0 if x1 < 0.0 else (1.0 if x1 > 1.0 else float(x1))
-        a2 = 0.0 if x2 < 0.0 else (1.0 if x2 > 1.0 else float(x2))
-        # co-contraction: the antagonist of the driven control muscle tightens a little
-        k = cfg.cocontraction
-        a0, a1 = max(a0, k * a1), max(a1, k * a0)
-        p0, p1, p2 = self._prev
-        self._prev = [a0, a1, a2]
+        x0, x1, x2 = activation
         fatigue = self.noise.fatigue
         if fatigue != self._gain_fatigue:  # the gain changes only with the fatigue
-            self._gain = cfg.full_activation_rms_v * (1.0 + cfg.fatigue_amplitude_rise * fatigue)
+            self._consts[_GAIN] = cfg.full_activation_rms_v * (
+                1.0 + cfg.fatigue_amplitude_rise * fatigue
+            )
             self._gain_fatigue = fatigue
-        g = self._gain
-        # artefacts: a press (a rising switch contraction) and fast arm movement jolt the
-        # electrodes; each jolt decays with artefact_decay_s
-        drive = cfg.motion_artefact_v_per_rad_s * arm_speed_rad_s
-        if a2 > p2:
-            drive += cfg.press_artefact_v * (a2 - p2)
         decay = self._decay.get(n_samples)
         if decay is None:
             decay = self._decay[n_samples] = math.exp(
                 -n_samples / cfg.sample_rate_hz / cfg.artefact_decay_s
             )
-        art = self._artefact * decay
-        art = self._artefact = drive if drive > art else art
-        # volts = mixing @ (envelope * source) + baseline * amplifier noise + artefact, with
-        # the envelope prev + (act - prev) * ramp: one (3, 10) @ (10, n) product
-        b = cfg.baseline_rms_v
-        scale = [g * p0, g * p1, g * p2, g * (a0 - p0), g * (a1 - p1), g * (a2 - p2)]
-        coef = np.multiply(self._weights, scale + [b, b, b, art], out=self._coef)
-        out = coef @ self.noise.take(n_samples)
+        # the envelopes and the artefact into the (3, 10) coefficients of ShapedNoise.take's
+        # rows (one kernel: see _coefficients); volts are one (3, 10) @ (10, n) product
+        self._kernel(
+            float(x0), float(x1), float(x2), float(arm_speed_rad_s), decay, self._state,
+            self._consts, self._weights, self._coef,
+        )  # fmt: skip
+        out = self._coef @ self.noise.take(n_samples)
         if cfg.mains_rms_v:
             t = (self._sample + np.arange(n_samples)) / cfg.sample_rate_hz
             out += (cfg.mains_rms_v * math.sqrt(2.0)) * np.sin(2.0 * math.pi * cfg.mains_hz * t)
