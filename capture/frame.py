@@ -32,6 +32,9 @@ _MAV2 = catalogue.signal_index("emg2_mav")
 _CONTROL = tuple(catalogue.signal_index(f"{j}_control_state") for j in catalogue.JOINTS)
 _TRACE = tuple(catalogue.signal_index(f"{j}_activity_trace") for j in catalogue.JOINTS)
 _N_JOINTS = len(catalogue.JOINTS)
+# the columns above as one array (a constant of the kernel; indexing it compiles faster
+# than indexing tuples): position, velocity, load, voltage, temperature, control, trace
+_COLUMNS = np.array([_POS, _VEL, _LOAD, _VOLT, _TEMP, _CONTROL, _TRACE], dtype=np.int64)
 _LOW = np.array([s.low for s in catalogue.SIGNALS])
 _HIGH = np.array([s.high for s in catalogue.SIGNALS])
 _SPAN = np.array([s.high - s.low for s in catalogue.SIGNALS])
@@ -57,21 +60,21 @@ def _frame(rows, last, force_v, mav_v, selected, traces, tau, low, high, span, r
     for i in range(raw.shape[0]):
         raw[i] = 0.0
     for j in range(n):
-        src = rows[j]
-        moving = src[_F_MOVING] != 0
-        if src[_F_OK] == 0:
+        src = rows
+        moving = rows[j, _F_MOVING] != 0
+        if rows[j, _F_OK] == 0:
             all_ok = False
             if has_last:
-                src = last[j]
+                src = last
                 moving = False
-        speed, load = src[_F_SPEED], src[_F_LOAD]  # ax12.decode_signed
-        raw[_POS[j]] = src[_F_POS]
-        raw[_VEL[j]] = -(speed & 0x3FF) if speed & 1024 else speed & 0x3FF
-        raw[_LOAD[j]] = -(load & 0x3FF) if load & 1024 else load & 0x3FF
-        raw[_VOLT[j]] = src[_F_VOLT] / 10.0
-        raw[_TEMP[j]] = src[_F_TEMP]
+        speed, load = src[j, _F_SPEED], src[j, _F_LOAD]  # ax12.decode_signed
+        raw[_COLUMNS[0, j]] = src[j, _F_POS]
+        raw[_COLUMNS[1, j]] = -(speed & 0x3FF) if speed & 1024 else speed & 0x3FF
+        raw[_COLUMNS[2, j]] = -(load & 0x3FF) if load & 1024 else load & 0x3FF
+        raw[_COLUMNS[3, j]] = src[j, _F_VOLT] / 10.0
+        raw[_COLUMNS[4, j]] = src[j, _F_TEMP]
         act[j] = 1.0 if moving else 0.0
-        raw[_CONTROL[j]] = 1.0 if j == selected else 0.0
+        raw[_COLUMNS[5, j]] = 1.0 if j == selected else 0.0
     if all_ok:
         for j in range(rows.shape[0]):
             for k in range(rows.shape[1]):
@@ -84,7 +87,7 @@ def _frame(rows, last, force_v, mav_v, selected, traces, tau, low, high, span, r
     keep = 1.0 - tau
     for j in range(_N_JOINTS):
         traces[j] = keep * traces[j] + tau * act[j]
-        raw[_TRACE[j]] = traces[j]
+        raw[_COLUMNS[6, j]] = traces[j]
     clipped = 0
     for i in range(raw.shape[0]):
         v = raw[i]
