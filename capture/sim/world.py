@@ -22,6 +22,7 @@ from .emg import EmgSynth, EmgSynthConfig
 from .servo import (
     BLOCK_ABOVE,
     EXTRA_LOAD,
+    LOAD,
     PAYLOAD,
     POSITION,
     VELOCITY,
@@ -121,21 +122,19 @@ class SimWorld:
     def advance(self, dt_s: float) -> None:
         """Move the world on by one step after the servos have been commanded."""
         cfg = self.config
-        f, r = self.bank.f, self.bank.r
-        # the true positions and loads as floats (rows of the bank, one conversion)
-        (shoulder, _, l0, *_), (elbow, _, l1, *_), (wrist, _, l2, *_), (hand, _, l3, *_) = (
-            f.tolist()
-        )
+        f = self.bank.f
+        # the true positions and loads as floats (columns of the bank)
+        shoulder, elbow, wrist, hand = f[:, POSITION].tolist()
+        l0, l1, l2, l3 = f[:, LOAD].tolist()
         obstacle, self.force_v = self.task.update(
             shoulder, elbow, wrist, hand, cfg.user.slip_chance * max(0.0, cfg.user.variability)
         )
-        f[3, BLOCK_ABOVE] = np.nan if obstacle is None else obstacle
-        f[3, EXTRA_LOAD] = 0.0
+        # the hand's grip load and obstacle (adjacent columns), the payload of elbow and wrist
+        extra = 0.0
         if obstacle is not None and hand >= task.HAND_CONTACT:
-            f[3, EXTRA_LOAD] = 9.0 * (hand - task.HAND_CONTACT)
-        held = 1 if self.task.state.held is not None else 0
-        r[1, PAYLOAD] = held
-        r[2, PAYLOAD] = held
+            extra = 9.0 * (hand - task.HAND_CONTACT)
+        f[3, EXTRA_LOAD : BLOCK_ABOVE + 1] = (extra, np.nan if obstacle is None else obstacle)
+        self.bank.r[1:3, PAYLOAD] = 1 if self.task.state.held is not None else 0
         # sum() of the four, in order, written out (no generator every 20 ms)
         total = (abs(l0) + abs(l1) + abs(l2) + abs(l3)) / 1023.0
         supply_v = self.supply_v = (
@@ -167,9 +166,10 @@ class SimServoBus:
     def read(self) -> list[ServoReading]:
         rows = self.world.bank.read()  # the fields of a ServoReading, as ints
         out = ServoReadings(
-            _new_tuple(ServoReading, (sid, pos, speed, load, volt, temp, moving == 1, goal,
-                                      moving_speed, 0, 0, True))
-            for sid, pos, speed, load, volt, temp, moving, goal, moving_speed, *_ in rows.tolist()
+            [_new_tuple(ServoReading, (sid, pos, speed, load, volt, temp, moving == 1, goal,
+                                       moving_speed, 0, 0, True))
+             for sid, pos, speed, load, volt, temp, moving, goal, moving_speed, _, _, _
+             in rows.tolist()]
         )  # fmt: skip
         out.rows = rows
         return out
