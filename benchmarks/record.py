@@ -9,8 +9,8 @@ what recording costs with no simulation, no typed messages and no MCAP. The one-
 also reports its CPU time (the process's own, which other work on a busy machine inflates
 less than the wall time) as microseconds a step and x real time of CPU.
 
-The first run of a fresh install also compiles the simulator's numba kernels (about a
-second, then cached); run the script twice, or read the later repeats.
+The first run of a fresh install also compiles the simulator's numba kernels (one to two
+seconds, then cached); run the script twice, or read the later repeats.
 
     python benchmarks/record.py            # a table for people
     python benchmarks/record.py --json     # one JSON object for scripts
