@@ -7,9 +7,10 @@ messages has a fixed width except a few varints (step numbers, sample index, tim
 records of consecutive steps whose varints have the same widths share one byte layout: a row
 of constants (keys, lengths, record headers) with holes for values. :class:`StepRecords`
 keeps each step's values and, when asked (at the close of a chunk, or before any other
-message), fills the holes of all its rows with a few numpy assignments into strided views
-of one buffer (rows of other widths, as a paced loop's timing makes them, are encoded layout
-by layout and put back in step order). The bytes are those of the per-message encoders in
+message), lays them out as one byte matrix (a row of each source's values a step) and fills
+the holes of all its rows with one compiled kernel, straight into the chunk's bytes in step
+order (rows of other widths, as a paced loop's timing makes them, are filled layout by
+layout, each at its own place). The bytes are those of the per-message encoders in
 ``schemas/wire.py`` and ``capture/mcap_writer.py``, record for record
 (``tests/test_step_records.py`` checks both against each other and against the protobuf
 runtime).
