@@ -15,11 +15,21 @@ import numpy as np
 from ...schemas.catalogue import JOINT_LIMITS, JOINTS
 from .. import ax12
 from ..control import ControlConfig
-from ..devices import DisplayState, EmgBlock, ServoReading
+from ..devices import DisplayState, EmgBlock, ServoReading, ServoReadings
 from ..emg import CHANNELS
 from . import task
 from .emg import EmgSynth, EmgSynthConfig
-from .servo import ServoParams, SimServo
+from .servo import (
+    BLOCK_ABOVE,
+    EXTRA_LOAD,
+    LOAD,
+    PAYLOAD,
+    POSITION,
+    VELOCITY,
+    ServoBank,
+    ServoParams,
+    SimServo,
+)
 from .user import SimUser, UserConfig
 
 SERVO_IDS = (1, 2, 3, 4)
@@ -70,10 +80,11 @@ class SimWorld:
             round(task.WRIST_NEUTRAL + r_start.uniform(-10, 10)),
             round(task.HAND_OPEN + r_start.uniform(-5, 5)),
         ]
-        self.servos = [
-            SimServo(p, start[i], config.ambient_c + r_start.uniform(8, 16), r_servo)
-            for i, p in enumerate(servo_params())
-        ]
+        temperatures = [config.ambient_c + r_start.uniform(8, 16) for _ in start]
+        # the four servos' state in the arrays of one bank, stepped and read in one call each;
+        # ``servos`` are views of its rows (what the bus emulator drives)
+        self.bank = ServoBank(servo_params(), start, temperatures, r_servo)
+        self.servos: list[SimServo] = self.bank.servos
         self.emg = EmgSynth(config.emg, len(CHANNELS), r_emg)
         self._motion_artefact = config.emg.motion_artefact_v_per_rad_s > 0.0
         full_mav = config.emg.full_activation_rms_v * np.sqrt(2.0 / np.pi)
@@ -86,13 +97,13 @@ class SimWorld:
         self.sample_index = 0
 
     def positions(self) -> np.ndarray:
-        return np.array([s.position for s in self.servos])
+        return self.bank.f[:, POSITION].copy()
 
     def emg_block(self, n_samples: int) -> np.ndarray:
         """The user acts on what they see now; their EMG for the coming step, (3, n) volts."""
-        act = self.user.act(
-            self.t_s, self.positions(), self.display.selected, self.display.in_force
-        )
+        # the true positions as floats (what positions() holds, without the array)
+        pos = self.bank.f[:, POSITION].tolist()
+        act = self.user.act(self.t_s, pos, self.display.selected, self.display.in_force)
         # the user's fatigue reaches the muscles: the spectrum falls (from the next noise
         # segment) and the amplitude per unit of drive rises, which the user, watching the
         # arm, makes up for with less drive (so the controller sees the MAV it always did)
@@ -104,41 +115,32 @@ class SimWorld:
             )
         speed = 0.0
         if self._motion_artefact:
-            s0, s1, s2, s3 = self.servos  # sum() of the four, in order, written out
-            speed = (
-                abs(s0.velocity) + abs(s1.velocity) + abs(s2.velocity) + abs(s3.velocity)
-            ) * ax12.RAD_PER_UNIT
+            v0, v1, v2, v3 = self.bank.f[:, VELOCITY].tolist()  # sum() of the four, in order
+            speed = (abs(v0) + abs(v1) + abs(v2) + abs(v3)) * ax12.RAD_PER_UNIT
         return self.emg.block(act, n_samples, speed)
 
     def advance(self, dt_s: float) -> None:
         """Move the world on by one step after the servos have been commanded."""
         cfg = self.config
-        servos = self.servos
-        shoulder, elbow, wrist, hand = servos
-        # the true positions as floats (the values of positions(), without the array)
+        f = self.bank.f
+        # the true positions and loads as floats (columns of the bank)
+        shoulder, elbow, wrist, hand = f[:, POSITION].tolist()
+        l0, l1, l2, l3 = f[:, LOAD].tolist()
         obstacle, self.force_v = self.task.update(
-            shoulder.position,
-            elbow.position,
-            wrist.position,
-            hand.position,
-            cfg.user.slip_chance * max(0.0, cfg.user.variability),
+            shoulder, elbow, wrist, hand, cfg.user.slip_chance * max(0.0, cfg.user.variability)
         )
-        hand.block_above = obstacle
-        hand.extra_load = 0.0
-        if obstacle is not None and hand.position >= task.HAND_CONTACT:
-            hand.extra_load = 9.0 * (hand.position - task.HAND_CONTACT)
-        held = self.task.state.held is not None
-        elbow.holding_payload = held
-        wrist.holding_payload = held
+        # the hand's grip load and obstacle (adjacent columns), the payload of elbow and wrist
+        extra = 0.0
+        if obstacle is not None and hand >= task.HAND_CONTACT:
+            extra = 9.0 * (hand - task.HAND_CONTACT)
+        f[3, EXTRA_LOAD : BLOCK_ABOVE + 1] = (extra, np.nan if obstacle is None else obstacle)
+        self.bank.r[1:3, PAYLOAD] = 1 if self.task.state.held is not None else 0
         # sum() of the four, in order, written out (no generator every 20 ms)
-        total = (abs(shoulder.load) + abs(elbow.load) + abs(wrist.load) + abs(hand.load)) / 1023.0
+        total = (abs(l0) + abs(l1) + abs(l2) + abs(l3)) / 1023.0
         supply_v = self.supply_v = (
             cfg.supply_v + cfg.battery_drift_v_per_s * self.t_s - cfg.supply_sag_v * total / 4.0
         )
-        ambient_c = cfg.ambient_c
-        for s in servos:
-            s.voltage_v = supply_v
-            s.step(dt_s, ambient_c)
+        self.bank.step(dt_s, cfg.ambient_c, supply_v)
         self.t_s += dt_s
 
     @property
@@ -162,33 +164,18 @@ class SimServoBus:
             s.torque_enabled = True
 
     def read(self) -> list[ServoReading]:
-        out = []
-        for sid, s in zip(self.ids, self.world.servos, strict=True):
-            pos, speed, load, volt, temp, moving = s.read_state()
-            out.append(
-                _new_tuple(
-                    ServoReading,
-                    (
-                        sid,
-                        pos,
-                        speed,
-                        load,
-                        volt,
-                        temp,
-                        moving == 1,
-                        s.goal_position,
-                        s.moving_speed,
-                        0,
-                        0,
-                        True,
-                    ),
-                )  # fmt: skip
-            )
+        rows = self.world.bank.read()  # the fields of a ServoReading, as ints
+        out = ServoReadings(
+            [_new_tuple(ServoReading, (sid, pos, speed, load, volt, temp, moving == 1, goal,
+                                       moving_speed, 0, 0, True))
+             for sid, pos, speed, load, volt, temp, moving, goal, moving_speed, _, _, _
+             in rows.tolist()]
+        )  # fmt: skip
+        out.rows = rows
         return out
 
     def command(self, goals: list[int], speeds: list[int]) -> None:
-        for s, g, v in zip(self.world.servos, goals, speeds, strict=True):
-            s.command(g, v)
+        self.world.bank.command(goals, speeds)
 
     def stop(self) -> None:
         for s in self.world.servos:
