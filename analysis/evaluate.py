@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..learn import Horde, LearnerConfig, switching_orders
+from ..learn.warm import prepare as compile_learner
 from ..replay.recording import Trial
 from ..schemas.catalogue import EXPERT_ORDER, JOINTS
 from ..schemas.errors import ConfigError
@@ -213,6 +214,8 @@ def cross_validate(
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
     if ctx is None:  # without fork the workers could not see the encoded trials
         return cross_validate(data, learner, cfg, jobs=1, on_fold=on_fold)
+    # compiled once here, inherited by every worker (not compiled by each at once)
+    compile_learner(learner)
     with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
         futures = [pool.submit(run_fold, k, t, learner, cfg) for k, t in enumerate(splits)]
         for f in futures:

@@ -367,3 +367,60 @@ def resident_run(
         X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
         base, acc, entry, since, changed, work, gamma, decay, alpha, g,
     )  # fmt: skip
+
+
+# One whole-trial kernel per number of GVFs, for Horde.run and the evaluation: each compiles
+# only its own copy of the loop (resident_run, which resident_step calls, holds all three and
+# costs three times as much to compile on a first run). Each is resident_run's branch for
+# its G, so both give the same numbers bit for bit.
+# fmt: off
+@numba.njit(cache=True, nogil=True)
+def resident_run_4(
+    X, R, learn, P, start,
+    x, table, frame, counters, hist_z, hist_d, p, v_old,
+    base, acc, entry, since, changed, work,
+    gamma, decay, alpha, kind,
+):
+    # fmt: on
+    """:func:`resident_run` for 4 GVFs (the paper's)."""
+    return _run(
+        X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
+        base, acc, entry, since, changed, work, gamma, decay, alpha, 4,
+    )  # fmt: skip
+
+
+# fmt: off
+@numba.njit(cache=True, nogil=True)
+def resident_run_8(
+    X, R, learn, P, start,
+    x, table, frame, counters, hist_z, hist_d, p, v_old,
+    base, acc, entry, since, changed, work,
+    gamma, decay, alpha, kind,
+):
+    # fmt: on
+    """:func:`resident_run` for 8 GVFs."""
+    return _run(
+        X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
+        base, acc, entry, since, changed, work, gamma, decay, alpha, 8,
+    )  # fmt: skip
+
+
+# fmt: off
+@numba.njit(cache=True, nogil=True)
+def resident_run_any(
+    X, R, learn, P, start,
+    x, table, frame, counters, hist_z, hist_d, p, v_old,
+    base, acc, entry, since, changed, work,
+    gamma, decay, alpha, kind,
+):
+    # fmt: on
+    """:func:`resident_run` for any other number of GVFs."""
+    return _run(
+        X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
+        base, acc, entry, since, changed, work, gamma, decay, alpha, p.shape[0],
+    )  # fmt: skip
+
+
+def run_kernel(n_gvfs: int):
+    """The whole-trial kernel of :func:`resident_run`'s branch for ``n_gvfs`` GVFs."""
+    return {4: resident_run_4, 8: resident_run_8}.get(n_gvfs, resident_run_any)

@@ -70,7 +70,8 @@ def td_lambda_update(
             p[j] = v_next[j] + c[j] * received
     else:
         settle_step(x_next, x[:0], stamp, p, table, frame, counters, hist_z, hist_d)
-    x[:] = x_next
+    for n in range(x.shape[0]):  # not x[:] = x_next: its shape check costs seconds to compile
+        x[n] = x_next[n]
     counters[HAS_X] = 1
     counters[N_STEPS] += 1
 
