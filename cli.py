@@ -13,7 +13,7 @@ from typing import Any
 
 import click
 
-from . import __version__
+from . import __version__, progress
 from .outputs import check_not_inputs, os_error, output_dir, replacing
 from .schemas.errors import DynswitchError
 
@@ -53,6 +53,23 @@ class _Finite(click.FloatRange):
 
 _SEED = click.IntRange(0, 2**32 - 1)
 """Seeds of the simulation: what numpy's SeedSequence takes, and what a file records."""
+
+
+def _compile_learner(config: Any = None, step: bool = False) -> None:
+    """Compile the learner's kernels now (once; numba caches them for later runs), saying so
+    on stderr only when they are not in the cache yet."""
+    from .learn.warm import prepare
+
+    prepare(
+        config,
+        step=step,
+        on_compile=lambda: click.echo("compiling the learner (first run only)", err=True),
+    )
+
+
+def _n(count: int, noun: str, plural: str | None = None) -> str:
+    """``1 recording``, ``2 recordings``."""
+    return f"{count} {noun if count == 1 else (plural or noun + 's')}"
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
@@ -185,14 +202,17 @@ def _rig_options(f: Any) -> Any:
             "--learn/--no-learn",
             default=None,
             help="Run the GVF learner online and record /learn/predictions "
-            "(default: on with --switching adaptive).",
+            "(default: on with --switching adaptive or autonomous, --learner-state or "
+            "--save-state).",
         ),
         click.option(
             "--learner-state",
             "state_in",
             type=click.Path(exists=True, dir_okay=False, path_type=Path),
             default=None,
-            help="Start the online learner from a saved state (.npz).",
+            help="Start the online learner from a saved state (.npz); turns the learner on. "
+            "Saved back to the same file (the default OUT/learner.npz), it is updated "
+            "without --force.",
         ),
         click.option(
             "--save-state",
@@ -243,6 +263,7 @@ def _on_rig(rig: str, o: dict[str, Any]) -> bool:
         or o["auto_dwell_s"] is not None
         or bool(o["learn"])
         or o["state_in"] is not None
+        or o["state_out"] is not None
         or bool(o["servo_faults"])
         or bool(o["status"])
         or o["chime"]
@@ -294,7 +315,9 @@ def _record_on_rig(
 
     if rig == "mtt":
         realtime = True
-    learn = o["learn"] if o["learn"] is not None else o["switching"] != "fixed"
+    # a learner state to start from or to keep asks for the learner
+    wants_state = o["state_in"] is not None or o["state_out"] is not None
+    learn = o["learn"] if o["learn"] is not None else o["switching"] != "fixed" or wants_state
     if o["switching"] != "fixed" and not learn:
         raise click.UsageError(
             f"--switching {o['switching']} needs the online learner (drop --no-learn)"
@@ -344,13 +367,18 @@ def _record_on_rig(
     learner = None
     save = o["state_out"] or out_dir / "learner.npz"
     if learn:
-        check_not_inputs([save], [o["state_in"]])
-        if save.exists() and not force:
-            raise click.ClickException(f"{save} exists; use --force to overwrite it")
+        # continuing a subject (--learner-state OUT/learner.npz, saved where it came from)
+        # carries that file on: it is read whole before recording and replaced at the end
+        carried = o["state_in"] is not None and save.exists() and save.samefile(o["state_in"])
+        if not carried:
+            check_not_inputs([save], [o["state_in"]])
+            if save.exists() and not force:
+                raise click.ClickException(f"{save} exists; use --force to overwrite it")
         try:
             learner = Horde.load(o["state_in"]) if o["state_in"] is not None else Horde()
         except LearnError as e:
             raise click.ClickException(str(e)) from None
+        _compile_learner(learner.config, step=True)  # before the loop, not at its first step
     status = _StatusLine(o["status"] if o["status"] is not None else realtime, o["chime"])
     done: list[tuple[str, Any]] = []
     try:
@@ -372,8 +400,9 @@ def _record_on_rig(
                 learner.save(tmp)
     for path, res in done:
         line = (
-            f"{path}: {res.steps} steps ({res.steps / 50:.1f} s), {res.balls} balls, "
-            f"{res.presses} switch presses, {res.faults} faults, {res.reason}"
+            f"{path}: {res.steps} steps ({res.steps / 50:.1f} s), {_n(res.balls, 'ball')}, "
+            f"{_n(res.presses, 'switch press', 'switch presses')}, {_n(res.faults, 'fault')}, "
+            f"{res.reason}"
         )
         if res.emulator_late:
             line += f"; {res.emulator_late} servo replies late from the emulator (host busy)"
@@ -387,7 +416,7 @@ def _record_on_rig(
             )
         click.echo(line)
     if learner is not None and learner.n_steps:
-        click.echo(f"learner state: {save} ({learner.n_steps} steps)")
+        click.echo(f"learner state: {save} ({_n(learner.n_steps, 'step')})")
     failed = [r for _, r in done if r.device_error]
     if failed:
         raise click.ClickException(f"recording ended by a device failure: {failed[0].device_error}")
@@ -552,7 +581,7 @@ def record(
         jobs = 1 if realtime else min(trials, os.cpu_count() or 1)
     done: list[tuple[str, Any]] = []
     total = trials * len(groups)
-    with click.progressbar(length=total, label="recording", file=sys.stderr) as bar:
+    with progress.stage("recording", total, "trial") as bar:
 
         def on_trial(path: str, res: Any) -> None:
             done.append((path, res))
@@ -572,8 +601,8 @@ def record(
                 )
     for path, res in done:
         click.echo(
-            f"{path}: {res.steps} steps ({res.steps / 50:.1f} s), {res.balls} balls, "
-            f"{res.presses} switch presses, {res.reason}"
+            f"{path}: {res.steps} steps ({res.steps / 50:.1f} s), {_n(res.balls, 'ball')}, "
+            f"{_n(res.presses, 'switch press', 'switch presses')}, {res.reason}"
         )
 
 
@@ -584,7 +613,14 @@ EXIT_DAMAGED = 2
 @main.command()
 @click.argument("files", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON list for scripts.")
-def info(files: tuple[Path, ...], as_json: bool) -> None:
+@click.option(
+    "--config",
+    "show_config",
+    is_flag=True,
+    help="Also show the configuration each file was recorded with (rig, simulation, user, "
+    "control, learner), from its config metadata.",
+)
+def info(files: tuple[Path, ...], as_json: bool, show_config: bool) -> None:
     """Describe recordings: duration, steps, topics, EMG samples and gaps, metadata.
 
     Exit status: 0 when every file was read and proven whole, 2 when every file was read
@@ -593,12 +629,14 @@ def info(files: tuple[Path, ...], as_json: bool) -> None:
     """
     from .replay.info import describe
 
-    out = [describe(f) for f in files]
+    out = [describe(f, config=show_config) for f in files]
     if as_json:
         click.echo(json.dumps(out, indent=2, sort_keys=True))
     else:
         for d in out:
             click.echo(_format_info(d))
+            if show_config:
+                click.echo(_format_config(d["config"]))
     if any(d["damaged"] for d in out):
         sys.exit(EXIT_DAMAGED)
 
@@ -726,9 +764,10 @@ def replay(
         initial = Horde.load(state_in) if state_in is not None else None
         total = passes * len(sources)
         effective = cfg if initial is None else initial.config
+        _compile_learner(effective)
         with (
             _live_view(rerun_mode, gamma=effective.gamma, force=force) as live,
-            click.progressbar(length=total, label="replaying", file=sys.stderr) as bar,
+            progress.stage("replaying", total, "recording") as bar,
         ):
             horde = replay_predictions(
                 sources,
@@ -748,7 +787,7 @@ def replay(
                 horde.save(tmp)
     except LearnError as e:
         raise click.ClickException(str(e)) from None
-    click.echo(f"{out}: predictions for {len(sources)} recordings, pass {passes} of {passes}")
+    click.echo(f"{out}: predictions for {_n(len(sources), 'recording')}, pass {passes} of {passes}")
 
 
 @main.command()
@@ -862,14 +901,18 @@ def _wait_forever() -> None:
     threading.Event().wait()
 
 
+MAX_DEFAULT_FOLDS = 10
+"""`evaluate`'s folds when not given: one per trial up to this many."""
+
+
 @main.command()
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option(
     "--folds",
     type=click.IntRange(2, 1000),
-    default=10,
-    show_default=True,
-    help="Cross-validation folds (10 folds of 10 trials: leave one trial out).",
+    default=None,
+    help="Cross-validation folds (default: one per trial, at most 10; one per trial is "
+    "leave one trial out).",
 )
 @click.option(
     "--passes",
@@ -902,7 +945,7 @@ def _wait_forever() -> None:
 @click.option("--force", is_flag=True, help="Overwrite an existing report.")
 def evaluate(
     inputs: tuple[Path, ...],
-    folds: int,
+    folds: int | None,
     passes: int,
     out: Path,
     learner_path: Path | None,
@@ -926,12 +969,17 @@ def evaluate(
     from .analysis.evaluate import EvalConfig, default_jobs
     from .analysis.report import headline_table
 
+    sources = pipeline.recordings_in(list(inputs))
+    if folds is None:  # fewer than 2 recordings are refused by the evaluation itself
+        folds = min(max(len(sources), 2), MAX_DEFAULT_FOLDS)
     cfg = EvalConfig(folds=folds, passes=passes, test_learning=not frozen_test)
-    with click.progressbar(length=folds, label="cross-validating", file=sys.stderr) as bar:
+    learner = _learner_config(learner_path, trace_decay)
+    _compile_learner(learner)
+    with progress.stage("cross-validating", folds, "fold") as bar:
         rep = pipeline.evaluate(
-            list(inputs),
+            sources,
             out,
-            _learner_config(learner_path, trace_decay),
+            learner,
             cfg,
             jobs=jobs or default_jobs(),
             force=force,
@@ -968,11 +1016,23 @@ def evaluate(
     help="Repeat the whole study over seeds SEED, SEED+1, ... and report the spread "
     "(OUT/seeds.json, OUT/seeds.md).",
 )
-@click.option("--trials", type=click.IntRange(2, 100), default=10, show_default=True)
+@click.option(
+    "--trials",
+    type=click.IntRange(2, 100),
+    default=10,
+    show_default=True,
+    help="Simulated trials to record per seed (and per variability level).",
+)
 @click.option(
     "--folds", type=click.IntRange(2, 100), default=None, help="Folds (default: one per trial)."
 )
-@click.option("--passes", type=click.IntRange(1, 100), default=5, show_default=True)
+@click.option(
+    "--passes",
+    type=click.IntRange(1, 100),
+    default=5,
+    show_default=True,
+    help="Passes over the training trials of each fold.",
+)
 @click.option(
     "--duration",
     type=click.FloatRange(1.0, None),
@@ -1039,14 +1099,16 @@ def reproduce(
     jobs = default_jobs()
     learner = _learner_config(None, trace_decay)
     cfg = EvalConfig(folds=folds or trials, passes=passes)
+    _compile_learner(learner)
     reports = {}
     for k, s in enumerate(seeds):
         levels = study.DEFAULT_LEVELS if sensitivity and k == 0 else ()
         runs = 1 + len([v for v in levels if v != study.MAIN_LEVEL])
-        with click.progressbar(
-            length=runs * (trials + cfg.folds),
-            label=f"seed {s}" if n_seeds > 1 else "recording and cross-validating",
-            file=sys.stderr,
+        with progress.stage(
+            f"seed {s}" if n_seeds > 1 else "recording and cross-validating",
+            runs * (trials + cfg.folds),
+            "trial or fold",
+            "trials and folds",
         ) as bar:
             rep = study.run(
                 dirs[s],
@@ -1213,8 +1275,9 @@ def study(
     total = n_subjects * (familiarisation + n_blocks * trials)
     from .capture.session import STOP
 
+    _compile_learner(step=True)
     with (
-        click.progressbar(length=total, label="study (trials)", file=sys.stderr) as bar,
+        progress.stage("study", total, "trial") as bar,
         _stop_on_signals(STOP),
     ):
         try:
@@ -1266,15 +1329,16 @@ def recover(src: Path, dst: Path, as_json: bool, force: bool) -> None:
         return
     total = sum(rep.messages.values())
     click.echo(
-        f"{dst}: kept {total} messages, {rep.kept_s:.2f} s of log time "
+        f"{dst}: kept {_n(total, 'message')}, {rep.kept_s:.2f} s of log time "
         f"({', '.join(f'{t} {n}' for t, n in sorted(rep.messages.items()))})"
     )
     if rep.was_complete:
         click.echo("the source was whole; nothing was lost")
     else:
         click.echo(
-            f"lost: {rep.chunks_damaged} damaged chunks, {rep.bytes_skipped} damaged "
-            f"bytes skipped, {rep.bytes_unread} bytes unreadable at the end"
+            f"lost: {_n(rep.chunks_damaged, 'damaged chunk')}, "
+            f"{_n(rep.bytes_skipped, 'damaged byte')} skipped, "
+            f"{_n(rep.bytes_unread, 'byte')} unreadable at the end"
         )
         for p in rep.problems:
             click.echo(f"  {p}")
@@ -1307,17 +1371,25 @@ def export(files: tuple[Path, ...], out_dir: Path, predictions: Path | None, for
         click.echo(f"{name}: {', '.join(p.name for p in paths)} in {paths[0].parent}")
 
 
+def _format_config(config: Any) -> str:
+    if config is None:
+        return "  config     none recorded"
+    lines = ["  config"]
+    lines += ["    " + line for line in json.dumps(config, indent=2, sort_keys=True).splitlines()]
+    return "\n".join(lines)
+
+
 def _format_info(d: dict[str, Any]) -> str:
     lines = [
         f"{d['path']}",
         f"  duration   {d['duration_s']:.2f} s, {d['steps']} steps, {d['size_bytes']:,} bytes, "
-        f"{d['chunks']} chunks",
+        f"{_n(d['chunks'], 'chunk')}",
     ]
     meta = d["metadata"].get("dynswitch", {})
     if meta.get("kind") == "predictions":
         sources = json.loads(d["metadata"].get("sources", {}).get("json", "[]"))
         lines.append(
-            f"  predictions from {len(sources)} recordings "
+            f"  predictions from {_n(len(sources), 'recording')} "
             f"({', '.join(s['name'] for s in sources)}), pass {meta.get('passes', '?')}"
         )
     elif meta:
@@ -1337,7 +1409,7 @@ def _format_info(d: dict[str, Any]) -> str:
     if d["emg_rate_hz"]:
         lines.append(
             f"  emg        {d['emg_samples']} samples per channel at {d['emg_rate_hz']:.0f} Hz "
-            f"({', '.join(d['emg_channels'])}), {d['emg_gaps']} gaps"
+            f"({', '.join(d['emg_channels'])}), {_n(d['emg_gaps'], 'gap')}"
         )
     if d["damaged"]:
         lines.append("  DAMAGED    " + "; ".join(d["problems"]))
@@ -1466,7 +1538,7 @@ def _format_rig_check(out: dict[str, Any]) -> str:
         rate = f", measured {e['measured_rate_hz']:.1f} Hz" if e["measured_rate_hz"] else ""
         lines.append(
             f"emg {e['source']}: {e['samples']} samples per channel at "
-            f"{e['sample_rate_hz']:.0f} Hz{rate}, {e['gaps']} samples lost, "
+            f"{e['sample_rate_hz']:.0f} Hz{rate}, {_n(e['gaps'], 'sample')} lost, "
             + ("contiguous" if e["contiguous"] else "NOT contiguous")
         )
         for name, m, r, p in zip(

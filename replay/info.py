@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -22,8 +23,11 @@ def _rate_hz(log_times: np.ndarray) -> float | None:
     return round(1e9 / float(np.median(d)), 3) if d.size else None
 
 
-def describe(path: str | Path) -> dict[str, Any]:
+def describe(path: str | Path, config: bool = False) -> dict[str, Any]:
     """A JSON-ready description of one recording (see README, `dynswitch info --json`).
+
+    With ``config``, also ``config``: the configuration the file was made with (the
+    ``config`` metadata record, decoded; None when the file has none).
 
     Reads through the scan's index (typed arrays, the payloads read again chunk by
     chunk), so its memory follows the file's size, not its number of messages."""
@@ -100,7 +104,7 @@ def describe(path: str | Path) -> dict[str, Any]:
             emg_samples += spc
             expected = f + spc
     meta = res.metadata.get("dynswitch", {})
-    return {
+    out = {
         "path": str(res.path),
         "size_bytes": res.size,
         "steps": steps,
@@ -119,3 +123,10 @@ def describe(path: str | Path) -> dict[str, Any]:
         "trial": meta.get("trial"),
         "seed": meta.get("seed"),
     }
+    if config:
+        text = res.metadata.get("config", {}).get("json")
+        try:
+            out["config"] = json.loads(text) if text is not None else None
+        except ValueError:  # not what this package writes: nothing to show
+            out["config"] = None
+    return out
