@@ -120,6 +120,24 @@ def settle_step(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_d
     return _settle_step(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_d, g)
 
 
+# The same for one number of GVFs each, for a caller that knows it (resident.general_step_4
+# and the like): each compiles one copy of the loop, not three.
+@numba.njit(cache=True)
+def settle_step_4(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_d):
+    return _settle_step(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_d, 4)
+
+
+@numba.njit(cache=True)
+def settle_step_8(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_d):
+    return _settle_step(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_d, 8)
+
+
+@numba.njit(cache=True)
+def settle_step_any(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_d):
+    g = v_next.shape[0]
+    return _settle_step(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_d, g)
+
+
 @numba.njit(cache=True, inline="always")
 def _settle_step(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_d, g):
     """Settle the features of ``x_next`` and ``x`` in the current epoch; return e . x'.
@@ -273,6 +291,38 @@ def update_active(
         x, c, correction, scale_before, decay, kind, alpha_ex, stamp, table, frame,
         counters, g,
     )  # fmt: skip
+
+
+# fmt: off
+@numba.njit(cache=True)
+def update_active_4(
+    x, c, correction, scale_before, decay, kind, alpha_ex, stamp, table, frame, counters
+):
+    return _update_active(
+        x, c, correction, scale_before, decay, kind, alpha_ex, stamp, table, frame,
+        counters, 4,
+    )
+
+
+@numba.njit(cache=True)
+def update_active_8(
+    x, c, correction, scale_before, decay, kind, alpha_ex, stamp, table, frame, counters
+):
+    return _update_active(
+        x, c, correction, scale_before, decay, kind, alpha_ex, stamp, table, frame,
+        counters, 8,
+    )
+
+
+@numba.njit(cache=True)
+def update_active_any(
+    x, c, correction, scale_before, decay, kind, alpha_ex, stamp, table, frame, counters
+):
+    return _update_active(
+        x, c, correction, scale_before, decay, kind, alpha_ex, stamp, table, frame,
+        counters, c.shape[0],
+    )
+# fmt: on
 
 
 @numba.njit(cache=True, inline="always")

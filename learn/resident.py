@@ -49,6 +49,14 @@ from dynswitch.learn.lazy import (
     OK,
     RESIDENT,
     settle_row,
+    settle_step,
+    settle_step_4,
+    settle_step_8,
+    settle_step_any,
+    update_active,
+    update_active_4,
+    update_active_8,
+    update_active_any,
 )
 from dynswitch.learn.prefetch import prefetch_row
 from dynswitch.learn.step_args import encode_step
@@ -267,6 +275,22 @@ def _resident_rows(
 
 
 # fmt: off
+@numba.njit(cache=True, inline="always")
+def _general_step(
+    x, X, t, R, learn, table, frame, counters, hist_z, hist_d, p, v_old,
+    base, acc, entry, since, gamma, decay, alpha, settle, update,
+):
+    # fmt: on
+    flush(x, base, acc, entry, since, table, frame, counters)
+    td_lambda_update(
+        x, X[t], R[t], learn, table, frame, counters, hist_z, hist_d, p, v_old,
+        gamma, decay, alpha, REPLACING, settle, update,
+    )  # fmt: skip
+    if learn:
+        enter(x, base, acc, entry, since, table, frame, counters, hist_z, hist_d)
+
+
+# fmt: off
 @numba.njit(cache=True)
 def general_step(
     x, X, t, R, learn, table, frame, counters, hist_z, hist_d, p, v_old,
@@ -276,13 +300,47 @@ def general_step(
     """Step ``t`` with the general kernel: episode starts, frozen steps, input that moves a
     feature to another position. Flushes first; a learning step makes x resident again.
     The caller guarantees room in the history for one more epoch."""
-    flush(x, base, acc, entry, since, table, frame, counters)
-    td_lambda_update(
-        x, X[t], R[t], learn, table, frame, counters, hist_z, hist_d, p, v_old,
-        gamma, decay, alpha, REPLACING,
+    _general_step(
+        x, X, t, R, learn, table, frame, counters, hist_z, hist_d, p, v_old,
+        base, acc, entry, since, gamma, decay, alpha, settle_step, update_active,
     )  # fmt: skip
-    if learn:
-        enter(x, base, acc, entry, since, table, frame, counters, hist_z, hist_d)
+
+
+# general_step for one number of GVFs each (see resident_run_4): the same numbers, a third
+# of the code to compile
+# fmt: off
+@numba.njit(cache=True)
+def general_step_4(
+    x, X, t, R, learn, table, frame, counters, hist_z, hist_d, p, v_old,
+    base, acc, entry, since, gamma, decay, alpha,
+):
+    _general_step(
+        x, X, t, R, learn, table, frame, counters, hist_z, hist_d, p, v_old,
+        base, acc, entry, since, gamma, decay, alpha, settle_step_4, update_active_4,
+    )
+
+
+@numba.njit(cache=True)
+def general_step_8(
+    x, X, t, R, learn, table, frame, counters, hist_z, hist_d, p, v_old,
+    base, acc, entry, since, gamma, decay, alpha,
+):
+    _general_step(
+        x, X, t, R, learn, table, frame, counters, hist_z, hist_d, p, v_old,
+        base, acc, entry, since, gamma, decay, alpha, settle_step_8, update_active_8,
+    )
+
+
+@numba.njit(cache=True)
+def general_step_any(
+    x, X, t, R, learn, table, frame, counters, hist_z, hist_d, p, v_old,
+    base, acc, entry, since, gamma, decay, alpha,
+):
+    _general_step(
+        x, X, t, R, learn, table, frame, counters, hist_z, hist_d, p, v_old,
+        base, acc, entry, since, gamma, decay, alpha, settle_step_any, update_active_any,
+    )
+# fmt: on
 
 
 @numba.njit(cache=True)
@@ -310,7 +368,7 @@ def resident_step(s, r, learn, a):
 @numba.njit(cache=True, inline="always")
 def _run(
     X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
-    base, acc, entry, since, changed, work, gamma, decay, alpha, g,
+    base, acc, entry, since, changed, work, gamma, decay, alpha, g, general,
 ):
     # fmt: on
     T = X.shape[0]
@@ -325,7 +383,7 @@ def _run(
                 break
         if counters[EPOCH] >= hist_d.shape[0]:
             return t
-        general_step(
+        general(
             x, X, t, R, learn, table, frame, counters, hist_z, hist_d, p, v_old,
             base, acc, entry, since, gamma, decay, alpha,
         )  # fmt: skip
@@ -356,16 +414,16 @@ def resident_run(
     if g == 4:
         return _run(
             X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
-            base, acc, entry, since, changed, work, gamma, decay, alpha, 4,
+            base, acc, entry, since, changed, work, gamma, decay, alpha, 4, general_step,
         )  # fmt: skip
     if g == 8:
         return _run(
             X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
-            base, acc, entry, since, changed, work, gamma, decay, alpha, 8,
+            base, acc, entry, since, changed, work, gamma, decay, alpha, 8, general_step,
         )  # fmt: skip
     return _run(
         X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
-        base, acc, entry, since, changed, work, gamma, decay, alpha, g,
+        base, acc, entry, since, changed, work, gamma, decay, alpha, g, general_step,
     )  # fmt: skip
 
 
@@ -385,7 +443,7 @@ def resident_run_4(
     """:func:`resident_run` for 4 GVFs (the paper's)."""
     return _run(
         X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
-        base, acc, entry, since, changed, work, gamma, decay, alpha, 4,
+        base, acc, entry, since, changed, work, gamma, decay, alpha, 4, general_step_4,
     )  # fmt: skip
 
 
@@ -401,7 +459,7 @@ def resident_run_8(
     """:func:`resident_run` for 8 GVFs."""
     return _run(
         X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
-        base, acc, entry, since, changed, work, gamma, decay, alpha, 8,
+        base, acc, entry, since, changed, work, gamma, decay, alpha, 8, general_step_8,
     )  # fmt: skip
 
 
@@ -418,6 +476,7 @@ def resident_run_any(
     return _run(
         X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
         base, acc, entry, since, changed, work, gamma, decay, alpha, p.shape[0],
+        general_step_any,
     )  # fmt: skip
 
 

@@ -39,10 +39,14 @@ from dynswitch.learn.step_args import encode_step
 def td_lambda_update(
     x, x_next, r, learn,
     table, frame, counters, hist_z, hist_d, p, v_old,
-    gamma, decay, alpha, kind,
+    gamma, decay, alpha, kind, settle, update,
 ):
     # fmt: on
     """One step on active indices ``x_next`` (n_active,) and cumulants ``r`` (G,).
+
+    ``settle`` and ``update`` are ``lazy.settle_step`` and ``lazy.update_active``, or
+    their versions for one number of GVFs (``settle_step_4``, ...), which compute the
+    same and compile a third of the code.
 
     ``x`` (n_active,) holds the previous active indices and becomes ``x_next``; ``p`` (G,)
     holds w . x and becomes the new predictions. ``v_old`` is unused (true online only).
@@ -54,14 +58,14 @@ def td_lambda_update(
         work = np.zeros((3, g))  # v_next, c, no correction: one allocation per step
         v_next, c = work[0], work[1]
         # w . x' (and x, x' exact); the trace sum e . x' before this step's update
-        e_next = settle_step(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_d)
+        e_next = settle(x_next, x, stamp, v_next, table, frame, counters, hist_z, hist_d)
         for j in range(g):
             delta = r[j] + gamma * v_next[j] - p[j]
             c[j] = alpha * delta
         # every feature: e <- decay * e ; w += alpha * delta * e (lazily, in O(1))
         scale_before = advance(work, 1, g, decay, frame, counters, hist_z, hist_d)
         # active features x: their trace gets x (replacing or accumulating), explicitly
-        increments, _ = update_active(
+        increments, _ = update(
             x, c, work[2], scale_before, decay, kind, 0.0, stamp, table, frame, counters
         )
         # w . x' after the update: each feature of x' received alpha * delta * e(t)
@@ -69,7 +73,7 @@ def td_lambda_update(
         for j in range(g):
             p[j] = v_next[j] + c[j] * received
     else:
-        settle_step(x_next, x[:0], stamp, p, table, frame, counters, hist_z, hist_d)
+        settle(x_next, x[:0], stamp, p, table, frame, counters, hist_z, hist_d)
     for n in range(x.shape[0]):  # not x[:] = x_next: its shape check costs seconds to compile
         x[n] = x_next[n]
     counters[HAS_X] = 1
@@ -92,7 +96,7 @@ def td_lambda_step(s, r, learn, a):
     td_lambda_update(
         a.x, x_next, r, learn,
         a.table, a.frame, a.counters, a.hist_z, a.hist_d, a.p, a.v_old,
-        a.gamma, a.decay, a.alpha, a.kind,
+        a.gamma, a.decay, a.alpha, a.kind, settle_step, update_active,
     )  # fmt: skip
     return OK
 
@@ -116,7 +120,7 @@ def td_lambda_run(
         td_lambda_update(
             x, X[t], R[t], learn,
             table, frame, counters, hist_z, hist_d, p, v_old,
-            gamma, decay, alpha, kind,
+            gamma, decay, alpha, kind, settle_step, update_active,
         )  # fmt: skip
         P[t] = p
     return X.shape[0]
