@@ -113,17 +113,30 @@ class Horde:
             st["hist_z"], st["hist_d"], st["p"], st["v_old"],
         )  # fmt: skip
         held = (st["base"], st["acc"], st["entry"], st["since"], self._changed, self._work)
-        self._step_args = pack_step_args(
-            *self.tile_coder.kernel_args(), st["x"], self._x_next, *learner, *held, *self._params
-        )
-        self._step_entry = None  # bound at the first step (see _bind_step)
+        # packed and bound at the first step (see _bind_step): a learner that only runs
+        # whole trials never compiles the packing
+        self._step_args = None
+        self._step_entry = None
         self._run_args = (st["x"], *learner, *(held if self._resident else ()), *self._params)
         self._learner_args = (st["x"], *learner, *self._params)
+
+    def _pack_step_args(self):
+        if self._step_args is None:
+            st = self._state
+            self._step_args = pack_step_args(
+                *self.tile_coder.kernel_args(), st["x"], self._x_next,
+                st["table"], st["frame"], st["counters"], st["hist_z"], st["hist_d"],
+                st["p"], st["v_old"],
+                st["base"], st["acc"], st["entry"], st["since"], self._changed, self._work,
+                *self._params,
+            )  # fmt: skip
+        return self._step_args
 
     def _bind_step(self):
         # The compiled step for exactly the argument types step() passes, called without the
         # dispatcher's type resolution (about a microsecond of a step). step() checks the
         # types itself (float64, C-contiguous, aligned, writeable) before calling it.
+        self._pack_step_args()
         s, r = np.zeros(self._s_shape), np.zeros(self._r_shape)
         signature = (numba.typeof(s), numba.typeof(r), numba.types.boolean)
         self._step_entry = self._step_kernel.compile((*signature, numba.typeof(self._step_args)))
@@ -171,8 +184,8 @@ class Horde:
                 np.require(cumulants, requirements="CA"),
             )
         learn = bool(learn)
+        entry = self._step_entry or self._bind_step()  # packs the step's arguments too
         if fs.writeable and fr.writeable:
-            entry = self._step_entry or self._bind_step()
             status = entry(s, cumulants, learn, self._step_args)
         else:
             # the dispatcher resolves other argument types itself
@@ -184,7 +197,7 @@ class Horde:
     def _retry_step(self, status: int, s: np.ndarray, r: np.ndarray, learn: bool) -> None:
         while status == lazy.NEED_HISTORY:
             self._grow_history()
-            status = self._step_kernel(s, r, learn, self._step_args)
+            status = self._step_kernel(s, r, learn, self._pack_step_args())
         if status == lazy.BAD_OBSERVATION:
             raise LearnError("observation holds NaN in a tile-coded column")
         if status == lazy.BAD_CUMULANT:

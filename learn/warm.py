@@ -58,7 +58,7 @@ def needs_compiling(config: LearnerConfig | None = None, step: bool = False) -> 
         return True
     if step:
         s, r = np.zeros(h._s_shape), np.zeros(h._r_shape)
-        return not _cached(h._step_kernel, (s, r, True, h._step_args))
+        return not _cached(h._step_kernel, (s, r, True, h._pack_step_args()))
     return False
 
 
