@@ -405,14 +405,15 @@ def _record_on_rig(
             f"{res.reason}"
         )
         if res.emulator_late:
-            line += f"; {res.emulator_late} servo replies late from the emulator (host busy)"
+            late = _n(res.emulator_late, "servo reply", "servo replies")
+            line += f"; {late} late from the emulator (host busy)"
         if realtime and res.lateness_ns:
             import numpy as np
 
             late = np.asarray(res.lateness_ns) / 1e6
             line += (
                 f"; lateness p50 {np.percentile(late, 50):.3f} ms, "
-                f"p99 {np.percentile(late, 99):.3f} ms, {res.overruns} overruns"
+                f"p99 {np.percentile(late, 99):.3f} ms, {_n(res.overruns, 'overrun')}"
             )
         click.echo(line)
     if learner is not None and learner.n_steps:

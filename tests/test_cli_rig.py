@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 from click.testing import CliRunner
@@ -214,7 +215,9 @@ def test_record_mtt_rig_end_to_end_on_a_serial_bus_and_a_daq(runner, tmp_path, m
     from dynswitch.schemas import control_pb2
 
     ctl = [control_pb2.Control.FromString(m.data) for _, c, m in msgs if c.topic == topics.CONTROL]
-    assert len(ctl) == 50 and f"{ctl[-1].timing.overruns} overruns" in res.stdout
+    n = ctl[-1].timing.overruns
+    said = f"{n} overrun" + ("" if n == 1 else "s")
+    assert len(ctl) == 50 and re.search(rf"\b{said}\b", res.stdout), res.stdout
     force = np.array([getattr(x.raw, catalogue.SIGNAL_NAMES[force_col]) for x in sig])
     np.testing.assert_allclose(force, 3.0, atol=0.01)  # channel 3 of the DAQ, in volts
 
