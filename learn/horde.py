@@ -69,6 +69,7 @@ class Horde:
             "resident" if self._resident else self.config.algorithm
         ]
         if self._resident:  # compiled for this number of GVFs only
+            self._step_kernel = resident.step_kernel(self.n_gvfs)
             self._run_kernel = resident.run_kernel(self.n_gvfs)
         kind = DUTCH if self.config.algorithm == "true_online" else KINDS[self.config.trace]
         self._params = (self.config.gamma, self.config.decay, self.config.step_size, kind)

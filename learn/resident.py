@@ -343,12 +343,8 @@ def general_step_any(
 # fmt: on
 
 
-@numba.njit(cache=True)
-def resident_step(s, r, learn, a):
-    """Encode observation ``s`` and take one step; returns a status code of ``lazy``.
-
-    ``a`` is the :class:`StepArgs` of the Horde. Nothing changes unless the status is OK.
-    """
+@numba.njit(cache=True, inline="always")
+def _resident_step(s, r, learn, a, run):
     status = encode_step(s, r, a)
     if status != OK:
         return status
@@ -356,12 +352,22 @@ def resident_step(s, r, learn, a):
     X = a.x_next.reshape((1, a.x_next.shape[0]))
     R = r.reshape((1, g))
     P = a.p.reshape((1, g))
-    taken = resident_run(
+    taken = run(
         X, R, learn, P, 0, a.x, a.table, a.frame, a.counters, a.hist_z, a.hist_d, a.p,
         a.v_old, a.base, a.acc, a.entry, a.since, a.changed, a.work,
         a.gamma, a.decay, a.alpha, a.kind,
     )  # fmt: skip
     return OK if taken == 1 else NEED_HISTORY
+
+
+@numba.njit(cache=True)
+def resident_step(s, r, learn, a):
+    """Encode observation ``s`` and take one step; returns a status code of ``lazy``.
+
+    ``a`` is the :class:`StepArgs` of the Horde. Nothing changes unless the status is OK.
+    The Horde calls the version for its number of GVFs (:func:`step_kernel`).
+    """
+    return _resident_step(s, r, learn, a, resident_run)
 
 
 # fmt: off
@@ -483,3 +489,25 @@ def resident_run_any(
 def run_kernel(n_gvfs: int):
     """The whole-trial kernel of :func:`resident_run`'s branch for ``n_gvfs`` GVFs."""
     return {4: resident_run_4, 8: resident_run_8}.get(n_gvfs, resident_run_any)
+
+
+# resident_step for one number of GVFs each: its step is taken by the whole-trial kernel of
+# that number (run_kernel), so per-step and whole-trial learning still agree bit for bit
+@numba.njit(cache=True)
+def resident_step_4(s, r, learn, a):
+    return _resident_step(s, r, learn, a, resident_run_4)
+
+
+@numba.njit(cache=True)
+def resident_step_8(s, r, learn, a):
+    return _resident_step(s, r, learn, a, resident_run_8)
+
+
+@numba.njit(cache=True)
+def resident_step_any(s, r, learn, a):
+    return _resident_step(s, r, learn, a, resident_run_any)
+
+
+def step_kernel(n_gvfs: int):
+    """The per-step kernel of :func:`resident_step` for ``n_gvfs`` GVFs."""
+    return {4: resident_step_4, 8: resident_step_8}.get(n_gvfs, resident_step_any)
