@@ -49,6 +49,14 @@ from dynswitch.learn.lazy import (
     OK,
     RESIDENT,
     settle_row,
+    settle_step,
+    settle_step_4,
+    settle_step_8,
+    settle_step_any,
+    update_active,
+    update_active_4,
+    update_active_8,
+    update_active_any,
 )
 from dynswitch.learn.prefetch import prefetch_row
 from dynswitch.learn.step_args import encode_step
@@ -267,6 +275,22 @@ def _resident_rows(
 
 
 # fmt: off
+@numba.njit(cache=True, inline="always")
+def _general_step(
+    x, X, t, R, learn, table, frame, counters, hist_z, hist_d, p, v_old,
+    base, acc, entry, since, gamma, decay, alpha, settle, update,
+):
+    # fmt: on
+    flush(x, base, acc, entry, since, table, frame, counters)
+    td_lambda_update(
+        x, X[t], R[t], learn, table, frame, counters, hist_z, hist_d, p, v_old,
+        gamma, decay, alpha, REPLACING, settle, update,
+    )  # fmt: skip
+    if learn:
+        enter(x, base, acc, entry, since, table, frame, counters, hist_z, hist_d)
+
+
+# fmt: off
 @numba.njit(cache=True)
 def general_step(
     x, X, t, R, learn, table, frame, counters, hist_z, hist_d, p, v_old,
@@ -276,21 +300,51 @@ def general_step(
     """Step ``t`` with the general kernel: episode starts, frozen steps, input that moves a
     feature to another position. Flushes first; a learning step makes x resident again.
     The caller guarantees room in the history for one more epoch."""
-    flush(x, base, acc, entry, since, table, frame, counters)
-    td_lambda_update(
-        x, X[t], R[t], learn, table, frame, counters, hist_z, hist_d, p, v_old,
-        gamma, decay, alpha, REPLACING,
+    _general_step(
+        x, X, t, R, learn, table, frame, counters, hist_z, hist_d, p, v_old,
+        base, acc, entry, since, gamma, decay, alpha, settle_step, update_active,
     )  # fmt: skip
-    if learn:
-        enter(x, base, acc, entry, since, table, frame, counters, hist_z, hist_d)
+
+
+# general_step for one number of GVFs each (see resident_run_4): the same numbers, a third
+# of the code to compile
+# fmt: off
+@numba.njit(cache=True)
+def general_step_4(
+    x, X, t, R, learn, table, frame, counters, hist_z, hist_d, p, v_old,
+    base, acc, entry, since, gamma, decay, alpha,
+):
+    _general_step(
+        x, X, t, R, learn, table, frame, counters, hist_z, hist_d, p, v_old,
+        base, acc, entry, since, gamma, decay, alpha, settle_step_4, update_active_4,
+    )
 
 
 @numba.njit(cache=True)
-def resident_step(s, r, learn, a):
-    """Encode observation ``s`` and take one step; returns a status code of ``lazy``.
+def general_step_8(
+    x, X, t, R, learn, table, frame, counters, hist_z, hist_d, p, v_old,
+    base, acc, entry, since, gamma, decay, alpha,
+):
+    _general_step(
+        x, X, t, R, learn, table, frame, counters, hist_z, hist_d, p, v_old,
+        base, acc, entry, since, gamma, decay, alpha, settle_step_8, update_active_8,
+    )
 
-    ``a`` is the :class:`StepArgs` of the Horde. Nothing changes unless the status is OK.
-    """
+
+@numba.njit(cache=True)
+def general_step_any(
+    x, X, t, R, learn, table, frame, counters, hist_z, hist_d, p, v_old,
+    base, acc, entry, since, gamma, decay, alpha,
+):
+    _general_step(
+        x, X, t, R, learn, table, frame, counters, hist_z, hist_d, p, v_old,
+        base, acc, entry, since, gamma, decay, alpha, settle_step_any, update_active_any,
+    )
+# fmt: on
+
+
+@numba.njit(cache=True, inline="always")
+def _resident_step(s, r, learn, a, run):
     status = encode_step(s, r, a)
     if status != OK:
         return status
@@ -298,7 +352,7 @@ def resident_step(s, r, learn, a):
     X = a.x_next.reshape((1, a.x_next.shape[0]))
     R = r.reshape((1, g))
     P = a.p.reshape((1, g))
-    taken = resident_run(
+    taken = run(
         X, R, learn, P, 0, a.x, a.table, a.frame, a.counters, a.hist_z, a.hist_d, a.p,
         a.v_old, a.base, a.acc, a.entry, a.since, a.changed, a.work,
         a.gamma, a.decay, a.alpha, a.kind,
@@ -306,11 +360,21 @@ def resident_step(s, r, learn, a):
     return OK if taken == 1 else NEED_HISTORY
 
 
+@numba.njit(cache=True)
+def resident_step(s, r, learn, a):
+    """Encode observation ``s`` and take one step; returns a status code of ``lazy``.
+
+    ``a`` is the :class:`StepArgs` of the Horde. Nothing changes unless the status is OK.
+    The Horde calls the version for its number of GVFs (:func:`step_kernel`).
+    """
+    return _resident_step(s, r, learn, a, resident_run)
+
+
 # fmt: off
 @numba.njit(cache=True, inline="always")
 def _run(
     X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
-    base, acc, entry, since, changed, work, gamma, decay, alpha, g,
+    base, acc, entry, since, changed, work, gamma, decay, alpha, g, general,
 ):
     # fmt: on
     T = X.shape[0]
@@ -325,7 +389,7 @@ def _run(
                 break
         if counters[EPOCH] >= hist_d.shape[0]:
             return t
-        general_step(
+        general(
             x, X, t, R, learn, table, frame, counters, hist_z, hist_d, p, v_old,
             base, acc, entry, since, gamma, decay, alpha,
         )  # fmt: skip
@@ -356,14 +420,94 @@ def resident_run(
     if g == 4:
         return _run(
             X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
-            base, acc, entry, since, changed, work, gamma, decay, alpha, 4,
+            base, acc, entry, since, changed, work, gamma, decay, alpha, 4, general_step,
         )  # fmt: skip
     if g == 8:
         return _run(
             X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
-            base, acc, entry, since, changed, work, gamma, decay, alpha, 8,
+            base, acc, entry, since, changed, work, gamma, decay, alpha, 8, general_step,
         )  # fmt: skip
     return _run(
         X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
-        base, acc, entry, since, changed, work, gamma, decay, alpha, g,
+        base, acc, entry, since, changed, work, gamma, decay, alpha, g, general_step,
     )  # fmt: skip
+
+
+# One whole-trial kernel per number of GVFs, for Horde.run and the evaluation: each compiles
+# only its own copy of the loop (resident_run, which resident_step calls, holds all three and
+# costs three times as much to compile on a first run). Each is resident_run's branch for
+# its G, so both give the same numbers bit for bit.
+# fmt: off
+@numba.njit(cache=True, nogil=True)
+def resident_run_4(
+    X, R, learn, P, start,
+    x, table, frame, counters, hist_z, hist_d, p, v_old,
+    base, acc, entry, since, changed, work,
+    gamma, decay, alpha, kind,
+):
+    # fmt: on
+    """:func:`resident_run` for 4 GVFs (the paper's)."""
+    return _run(
+        X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
+        base, acc, entry, since, changed, work, gamma, decay, alpha, 4, general_step_4,
+    )  # fmt: skip
+
+
+# fmt: off
+@numba.njit(cache=True, nogil=True)
+def resident_run_8(
+    X, R, learn, P, start,
+    x, table, frame, counters, hist_z, hist_d, p, v_old,
+    base, acc, entry, since, changed, work,
+    gamma, decay, alpha, kind,
+):
+    # fmt: on
+    """:func:`resident_run` for 8 GVFs."""
+    return _run(
+        X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
+        base, acc, entry, since, changed, work, gamma, decay, alpha, 8, general_step_8,
+    )  # fmt: skip
+
+
+# fmt: off
+@numba.njit(cache=True, nogil=True)
+def resident_run_any(
+    X, R, learn, P, start,
+    x, table, frame, counters, hist_z, hist_d, p, v_old,
+    base, acc, entry, since, changed, work,
+    gamma, decay, alpha, kind,
+):
+    # fmt: on
+    """:func:`resident_run` for any other number of GVFs."""
+    return _run(
+        X, R, learn, P, start, x, table, frame, counters, hist_z, hist_d, p, v_old,
+        base, acc, entry, since, changed, work, gamma, decay, alpha, p.shape[0],
+        general_step_any,
+    )  # fmt: skip
+
+
+def run_kernel(n_gvfs: int):
+    """The whole-trial kernel of :func:`resident_run`'s branch for ``n_gvfs`` GVFs."""
+    return {4: resident_run_4, 8: resident_run_8}.get(n_gvfs, resident_run_any)
+
+
+# resident_step for one number of GVFs each: its step is taken by the whole-trial kernel of
+# that number (run_kernel), so per-step and whole-trial learning still agree bit for bit
+@numba.njit(cache=True)
+def resident_step_4(s, r, learn, a):
+    return _resident_step(s, r, learn, a, resident_run_4)
+
+
+@numba.njit(cache=True)
+def resident_step_8(s, r, learn, a):
+    return _resident_step(s, r, learn, a, resident_run_8)
+
+
+@numba.njit(cache=True)
+def resident_step_any(s, r, learn, a):
+    return _resident_step(s, r, learn, a, resident_run_any)
+
+
+def step_kernel(n_gvfs: int):
+    """The per-step kernel of :func:`resident_step` for ``n_gvfs`` GVFs."""
+    return {4: resident_step_4, 8: resident_step_8}.get(n_gvfs, resident_step_any)
