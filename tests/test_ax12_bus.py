@@ -314,7 +314,9 @@ def test_latency_timer_above_1ms_is_warned_about(tmp_path):
 # -- the emulator's protocol, byte by byte ----------------------------------------------
 
 
-def _transact(fd: int, packet: bytes, timeout_s: float = 0.5) -> bytes:
+def _transact(fd: int, packet: bytes, timeout_s: float = 30.0) -> bytes:
+    """Send one packet and read one status packet. The wait ends as soon as a whole packet has
+    come, so the long bound costs nothing on a quiet machine and holds on a loaded one."""
     os.write(fd, packet)
     out = b""
     end = time.monotonic() + timeout_s
@@ -331,6 +333,16 @@ def _transact(fd: int, packet: bytes, timeout_s: float = 0.5) -> bytes:
 def _instruction(sid: int, inst: int, params: bytes = b"") -> bytes:
     body = bytes((sid, len(params) + 2, inst)) + params
     return b"\xff\xff" + body + bytes((checksum(body),))
+
+
+def _unanswered(fd: int, packet: bytes) -> bool:
+    """True when the emulator answers nothing to ``packet``: a PING to servo 2 follows it and
+    the first bytes that come back must be the PING's own reply (servo 2's status packet with
+    no parameters, whatever its error bits). The emulator takes packets in order, so once that
+    reply is here ``packet`` has been handled, however slow the machine."""
+    os.write(fd, packet)
+    reply = _transact(fd, _instruction(2, 0x01))
+    return len(reply) == 6 and reply == status_packet(2, reply[4])
 
 
 @pytest.fixture
@@ -362,10 +374,10 @@ def test_emulator_speaks_protocol_1(raw):
     reply = _transact(fd, _instruction(1, 0x03, bytes((30, 0xE8, 0x03))))  # goal 1000
     assert reply == status_packet(1, ax12.ERR_ANGLE_LIMIT)
     # nobody answers for an absent id, nor for broadcast
-    assert _transact(fd, _instruction(9, 0x01), 0.05) == b""
+    assert _unanswered(fd, _instruction(9, 0x01))
     # SYNC_WRITE goal/speed to two servos, no reply
     sync = bytes((30, 4, 1, 0x00, 0x02, 0x64, 0x00, 2, 0x10, 0x01, 0x32, 0x00))
-    assert _transact(fd, _instruction(0xFE, 0x83, sync), 0.05) == b""
+    assert _unanswered(fd, _instruction(0xFE, 0x83, sync))
     assert (servos[0].goal_position, servos[0].moving_speed) == (512, 100)
     assert (servos[1].goal_position, servos[1].moving_speed) == (272, 50)
 
@@ -377,8 +389,8 @@ def test_emulator_honours_return_delay_and_status_return_level(raw):
     slow = time.monotonic() - t
     assert slow >= 0.0005  # factory return delay: 250 x 2 us
     # status return level 1: reads answer, writes do not (from this write on)
-    assert _transact(fd, _instruction(1, 0x03, bytes((16, 1))), 0.05) == b""
-    assert _transact(fd, _instruction(1, 0x03, bytes((25, 1))), 0.05) == b""
+    assert _unanswered(fd, _instruction(1, 0x03, bytes((16, 1))))
+    assert _unanswered(fd, _instruction(1, 0x03, bytes((25, 1))))
     assert _transact(fd, _instruction(1, 0x02, bytes((25, 1)))) == status_packet(1, 0, b"\x01")
 
 
