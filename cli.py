@@ -1381,7 +1381,9 @@ def export(files: tuple[Path, ...], out_dir: Path, predictions: Path | None, for
     from .analysis.export import export as do_export
     from .analysis.pipeline import recordings_in
 
-    done = do_export(recordings_in(list(files)), out_dir, predictions, force=force)
+    paths = recordings_in(list(files))
+    with progress.stage("exporting", len(paths), "recording") as bar:
+        done = do_export(paths, out_dir, predictions, force=force, on_file=lambda _f: bar.update())
     for name, paths in done.items():
         click.echo(f"{name}: {', '.join(p.name for p in paths)} in {paths[0].parent}")
 

@@ -19,6 +19,7 @@ JSON under ``units`` in the file's key-value metadata, with ``source`` (the reco
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -279,10 +280,15 @@ def export_trial(
 
 
 def export(
-    files: list[Path], out_dir: Path, predictions: Path | None = None, force: bool = False
+    files: list[Path],
+    out_dir: Path,
+    predictions: Path | None = None,
+    force: bool = False,
+    on_file: Callable[[Path], None] | None = None,
 ) -> dict[str, list[Path]]:
     """Export every recording to ``out_dir/<name>/``; refuses to overwrite without force,
-    to write over an input, and predictions made from another recording."""
+    to write over an input, and predictions made from another recording. ``on_file`` is
+    called with each recording once its tables are written."""
     if out_dir.exists() and not out_dir.is_dir():
         raise RecordingError(f"{out_dir} exists and is not a directory")
     tables = [out_dir / f.stem / f"{t}.parquet" for f in files for t in TABLES]
@@ -301,4 +307,6 @@ def export(
     for f in files:
         trial = load(f, required=(topics.SIGNALS, topics.CONTROL))
         out[f.name] = export_trial(trial, out_dir / f.stem, track)
+        if on_file is not None:
+            on_file(f)
     return out

@@ -124,3 +124,21 @@ def test_tables_read_back_typed_with_units_through_pyarrow_and_polars(short_tria
     assert units["hand_force"] == "V"
     field = pq.read_table(d / "signals.parquet").schema.field("hand_force")
     assert field.metadata[b"unit"] == b"V"
+
+
+def test_export_reports_its_progress_on_stderr_only(short_trial, tmp_path):
+    import shutil
+
+    files = [tmp_path / "a.mcap", tmp_path / "b.mcap"]
+    for f in files:
+        shutil.copyfile(short_trial, f)
+    r = CliRunner().invoke(main, ["export", *map(str, files), "--parquet", str(tmp_path / "pq")])
+    assert r.exit_code == 0, r.output
+    assert [line for line in r.stderr.splitlines() if line.startswith("exporting")] == [
+        line
+        for line in r.stderr.splitlines()
+        if line.startswith("exporting: 2 of 2 recordings in ")
+    ]
+    assert "exporting: 2 of 2 recordings in " in r.stderr
+    assert "exporting" not in r.stdout
+    assert [line.split(":")[0] for line in r.stdout.splitlines()] == ["a.mcap", "b.mcap"]
