@@ -620,6 +620,29 @@ def _learner_config(path: Path | None, trace_decay: str | None = None) -> Any:
     return cfg
 
 
+_ray_opt = click.option(
+    "--ray",
+    "ray_address",
+    is_flag=False,
+    flag_value="local",
+    default=None,
+    metavar="[ADDRESS]",
+    help="Run on Ray: alone, a private Ray instance on this machine's cores; 'auto', "
+    "HOST:PORT or ray://HOST:PORT joins a cluster (needs pip install 'dynswitch[cluster]'; "
+    "the results are those of the local run).",
+)
+
+
+def _ray_engine(address: str | None, workers: int | None = None) -> Any:
+    """A Ray engine for ``--ray ADDRESS`` (a context manager), or a null context."""
+    if address is None:
+        return contextlib.nullcontext(None)
+    from .analysis.engine import RayEngine, check_address
+
+    check_address(address)
+    return RayEngine(address, workers)
+
+
 _learner_opt = click.option(
     "--learner",
     "learner_path",
@@ -898,6 +921,7 @@ def _wait_forever() -> None:
     default=None,
     help="Folds evaluated in parallel (default: one per core).",
 )
+@_ray_opt
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.option("--force", is_flag=True, help="Overwrite an existing report.")
 def evaluate(
@@ -909,6 +933,7 @@ def evaluate(
     trace_decay: str | None,
     frozen_test: bool,
     jobs: int | None,
+    ray_address: str | None,
     as_json: bool,
     force: bool,
 ) -> None:
@@ -927,15 +952,20 @@ def evaluate(
     from .analysis.report import headline_table
 
     cfg = EvalConfig(folds=folds, passes=passes, test_learning=not frozen_test)
-    with click.progressbar(length=folds, label="cross-validating", file=sys.stderr) as bar:
+    learner = _learner_config(learner_path, trace_decay)
+    with (
+        _ray_engine(ray_address, jobs) as engine,
+        click.progressbar(length=folds, label="cross-validating", file=sys.stderr) as bar,
+    ):
         rep = pipeline.evaluate(
             list(inputs),
             out,
-            _learner_config(learner_path, trace_decay),
+            learner,
             cfg,
             jobs=jobs or default_jobs(),
             force=force,
             on_fold=lambda f: bar.update(1),
+            engine=engine,
         )
     if as_json:
         click.echo(
@@ -1164,6 +1194,7 @@ def _thresholds(text: str | None) -> tuple[float, ...]:
     default=None,
     help="Subjects recorded in parallel (default: one per core).",
 )
+@_ray_opt
 @click.option("--json", "as_json", is_flag=True, help="Print the report's tables as JSON.")
 @click.option("--force", is_flag=True, help="Overwrite an existing study in OUT.")
 def study(
@@ -1177,6 +1208,7 @@ def study(
     auto_dwell_s: float | None,
     sweep: str | None,
     jobs: int | None,
+    ray_address: str | None,
     as_json: bool,
     force: bool,
 ) -> None:
@@ -1214,6 +1246,7 @@ def study(
     from .capture.session import STOP
 
     with (
+        _ray_engine(ray_address, jobs) as engine,
         click.progressbar(length=total, label="study (trials)", file=sys.stderr) as bar,
         _stop_on_signals(STOP),
     ):
@@ -1223,6 +1256,9 @@ def study(
                 out_dir,
                 force=force,
                 jobs=jobs or min(os.cpu_count() or 1, n_subjects),
+                # on Ray a subject's trials are counted when the subject is done
+                mapper=None if engine is None else engine.mapper(STOP),
+                on_subject=None if engine is None else bar.update,
                 on_trial=lambda: bar.update(1),
                 stop=STOP,
             )
@@ -1236,6 +1272,123 @@ def study(
     else:
         click.echo(crossover.markdown(rep))
         click.echo(f"report: {out_dir / 'report.md'}")
+
+
+@main.command()
+@click.argument("spec_path", metavar="SPEC", type=click.Path(dir_okay=False, path_type=Path))
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="Directory for results.parquet, summary.md, the figures, the finished cells "
+    "(OUT/cells) and the simulated recordings (OUT/data).",
+)
+@click.option(
+    "--data",
+    "data_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Recordings to sweep over instead of the SPEC's data: DIR/<subject>/*.mcap, or "
+    "DIR/*.mcap for one subject.",
+)
+@click.option(
+    "--address",
+    default=None,
+    metavar="ADDRESS",
+    help="Join a running Ray cluster: 'auto', HOST:PORT (the head's port) or "
+    "ray://HOST:PORT (default: a private Ray instance on this machine's cores).",
+)
+@click.option(
+    "--workers",
+    type=click.IntRange(1, 1024),
+    default=None,
+    help="CPUs of the private Ray instance, or local processes (default: one per core).",
+)
+@click.option(
+    "--local", is_flag=True, help="Run in local processes, without Ray, even if it is installed."
+)
+@click.option("--force", is_flag=True, help="Replace a sweep of another SPEC in OUT.")
+def sweep(
+    spec_path: Path,
+    out_dir: Path,
+    data_dir: Path | None,
+    address: str | None,
+    workers: int | None,
+    local: bool,
+    force: bool,
+) -> None:
+    """Cross-validate every configuration of a SPEC on every subject.
+
+    SPEC (TOML) names the data (simulated subjects or recordings), a [grid] or a [random]
+    search over learner settings (gamma, lambda_, alpha, trace, trace_decay, algorithm,
+    tiles.n_bins, tiles.n_tilings, tiles.bias, tiles.seed, and signals: the fifth-axis
+    subset) and the cross-validation [cv] (folds, passes). Each cell (a configuration on a
+    subject) is cross-validated as `evaluate` does; OUT/results.parquet has a row per
+    configuration x subject x fold, with every setting and the metrics of the learned,
+    fixed and baseline orders; summary.md ranks the configurations with intervals.
+
+    Finished cells are kept as they finish: the same command again skips them (after
+    Ctrl-C, a failed cell, or a lost worker), and the table only ever holds whole cells.
+
+    \b
+    Examples:
+      dynswitch sweep spec.toml --out sweep/
+      dynswitch sweep spec.toml --out sweep/ --data population/
+      dynswitch sweep spec.toml --out sweep/ --address auto     # on a running cluster
+    """
+    from .analysis import engine as eng
+    from .analysis import sweep as sw
+    from .capture.session import STOP
+
+    if not spec_path.is_file():
+        raise click.ClickException(f"{spec_path}: no such SPEC file")
+    spec = sw.load_spec(spec_path, data_dir)
+    if address is not None:
+        eng.check_address(address)
+    if local and address is not None:
+        raise click.UsageError("--local runs without Ray: it takes no --address")
+    use_ray = not local and eng.ray_available()
+    if not use_ray and not local:
+        if address is not None:
+            raise click.ClickException(f"--address needs Ray: {eng.INSTALL_HINT}")
+        click.echo(
+            f"note: Ray is not installed, running in local processes; for a cluster: "
+            f"{eng.INSTALL_HINT}",
+            err=True,
+        )
+    jobs = workers or (os.cpu_count() or 1)
+    with (
+        _stop_on_signals(STOP),
+        eng.RayEngine(address, workers) if use_ray else eng.LocalEngine(jobs) as engine,
+        click.progressbar(
+            length=1, label="cells", file=sys.stderr, show_pos=True, item_show_func=str
+        ) as bar,
+    ):
+        state = {"done": 0}
+
+        def on_status(done: int, running: int, failed: int, total: int) -> None:
+            bar.length = total
+            bar.update(done - state["done"], f"{running} running, {failed} failed")
+            state["done"] = done
+
+        res = sw.run_sweep(
+            spec, out_dir, engine, force=force, stop=STOP, on_status=on_status, jobs=jobs
+        )
+    where = f"on {engine.name} ({engine.workers} workers)"
+    click.echo(
+        f"{res.table}: {res.rows} rows; {res.done} of {res.cells} cells finished "
+        f"({res.skipped} were already), {len(res.failed)} failed, {where}"
+    )
+    if res.stopped:
+        click.echo("stopped: rerun the same command to finish the sweep", err=True)
+        sys.exit(130)
+    if res.failed:
+        raise click.ClickException(
+            f"{len(res.failed)} cells failed (rerun to retry them); first: "
+            f"{res.failed[0][0]}: {res.failed[0][1]}"
+        )
+    click.echo(f"summary: {out_dir / 'summary.md'}")
 
 
 @main.command()

@@ -16,6 +16,7 @@ import logging
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -194,12 +195,22 @@ def cross_validate(
     cfg: EvalConfig,
     jobs: int = 1,
     on_fold: Callable[[FoldResult], None] | None = None,
+    engine: Any = None,
 ) -> list[FoldResult]:
-    """All folds, in fold order; ``jobs`` > 1 runs folds in parallel processes (fork)."""
+    """All folds, in fold order; ``jobs`` > 1 runs folds in parallel processes (fork), or an
+    ``engine`` (:mod:`.engine`, e.g. Ray) runs them, the encoded trials shared once."""
     global _DATA
     _DATA = data
     splits = fold_split(len(data), cfg.folds)
     results: list[FoldResult] = []
+    if engine is not None:
+        handle = engine.share(data)
+        items = [(handle, k, t, learner, cfg) for k, t in enumerate(splits)]
+        for r in engine.map(_fold_task, items):
+            results.append(r)
+            if on_fold is not None:
+                on_fold(r)
+        return results
     if jobs <= 1:
         for k, test in enumerate(splits):
             r = run_fold(k, test, learner, cfg)
@@ -221,6 +232,16 @@ def cross_validate(
             if on_fold is not None:
                 on_fold(r)
     return results
+
+
+def _fold_task(item: tuple[Any, int, list[int], LearnerConfig, EvalConfig]) -> FoldResult:
+    """One fold in an engine's worker: the encoded trials from the shared handle."""
+    from .engine import resolve
+
+    global _DATA
+    handle, k, test, learner, cfg = item
+    _DATA = resolve(handle)
+    return run_fold(k, test, learner, cfg)
 
 
 def default_jobs() -> int:

@@ -62,6 +62,7 @@ def evaluate(
     force: bool = False,
     on_fold: Callable[[FoldResult], None] | None = None,
     on_stage: Callable[[str], None] | None = None,
+    engine: Any = None,
 ) -> dict[str, Any]:
     """Evaluate the recordings and write the report files into ``out_dir``.
 
@@ -81,7 +82,7 @@ def evaluate(
         on_stage("encoding")
     data = prepare(trials, learner, cfg)
     t1 = time.perf_counter()
-    folds = cross_validate(data, learner, cfg, jobs=jobs, on_fold=on_fold)
+    folds = cross_validate(data, learner, cfg, jobs=jobs, on_fold=on_fold, engine=engine)
     t2 = time.perf_counter()
     result = summarise(data, folds, cfg)
     rep: dict[str, Any] = {

@@ -1,0 +1,341 @@
+"""Where independent pieces of work run: local processes, or Ray tasks (one machine or a
+cluster). ``evaluate``, ``study`` and ``sweep`` hand their work to an engine through the
+same three calls:
+
+- :meth:`share` a large read-only value (recordings, encoded trials) once; work items carry
+  the small handle it returns, and :func:`resolve` turns the handle back into the value
+  inside the worker, fetching it once per worker process and keeping it there;
+- :meth:`imap` runs ``fn(item)`` over items and yields ``(index, result, error)`` as each
+  finishes (in any order), with a status callback (done, running, failed) and a stop event;
+- :meth:`map` is the same in item order, raising the first error.
+
+Why Ray tasks and not Ray Tune: every piece here is a short, deterministic function of its
+inputs (a cross-validated cell, a fold, a subject's session) whose result is a few numbers.
+Tasks map onto that one to one: Ray retries a task whose worker died, the object store shares
+the recordings, and worker processes are reused, so numba's kernels are loaded once per
+worker. Tune adds trial actors, its own result directories and checkpoints, and schedulers
+for iterative training that a fixed grid of cells does not need; the sweep's own table of
+finished cells already makes it resumable.
+
+Ray runs in-process by default (a private local instance on this machine's cores, bound to
+127.0.0.1, without the dashboard, usage statistics off); ``address`` joins an existing
+cluster: ``auto``, ``HOST:PORT`` (the head's GCS port) or ``ray://HOST:PORT`` (Ray Client).
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import signal
+from collections import OrderedDict
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+from ..schemas.errors import ConfigError
+
+INSTALL_HINT = "pip install 'dynswitch[cluster]'"
+NODE_IP_ENV = "DYNSWITCH_RAY_NODE_IP"
+"""The address this process's Ray node binds to (default 127.0.0.1, loopback only)."""
+DEFAULT_OBJECT_STORE = 200_000_000
+RETRIES = 5
+"""How many times Ray reruns a task whose worker process or node died."""
+
+Status = Callable[[int, int, int], None]  # done, running, failed
+
+
+@dataclass(frozen=True)
+class Shared:
+    """A handle to a value given to :meth:`Engine.share`: small, it travels with each item."""
+
+    key: str
+    ref: Any = None  # a Ray ObjectRef, or None when the value lives in this process's memory
+
+
+_VALUES: OrderedDict[str, Any] = OrderedDict()
+"""Values shared or fetched in this process, by key (the most recent few)."""
+_KEEP = 8
+_counter = itertools.count()
+
+
+def resolve(handle: Shared) -> Any:
+    """The value behind ``handle``: from this process's memory, else fetched from the object
+    store once and kept (the most recent few values) for the next items of this worker."""
+    if handle.key in _VALUES:
+        _VALUES.move_to_end(handle.key)
+        return _VALUES[handle.key]
+    if handle.ref is None:
+        raise RuntimeError(f"shared value {handle.key} is not in this process")
+    import ray
+
+    value = ray.get(handle.ref)
+    _VALUES[handle.key] = value
+    while len(_VALUES) > _KEEP:
+        _VALUES.popitem(last=False)
+    return value
+
+
+def ray_available() -> bool:
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def check_address(address: str) -> str:
+    """``local``, ``auto``, ``HOST:PORT`` or ``ray://HOST:PORT``; anything else is refused
+    (so a path given after ``--ray`` by mistake is not taken for an address)."""
+    a = address.strip()
+    if a in ("local", "auto"):
+        return a
+    rest = a.removeprefix("ray://")
+    host, sep, port = rest.rpartition(":")
+    if not sep or not host or not port.isdigit() or "/" in host or not 0 < int(port) < 65536:
+        raise ConfigError(
+            f"{address!r} is not a Ray address (local, auto, HOST:PORT or ray://HOST:PORT)"
+        )
+    return a
+
+
+class Engine:
+    """The interface; see the module's docstring."""
+
+    name = "engine"
+    workers = 1
+
+    def __enter__(self) -> Engine:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        pass
+
+    def share(self, value: Any) -> Shared:
+        raise NotImplementedError
+
+    def imap(
+        self,
+        fn: Callable[[Any], Any],
+        items: list[Any],
+        stop: Any = None,
+        on_status: Status | None = None,
+    ) -> Iterator[tuple[int, Any, BaseException | None]]:
+        raise NotImplementedError
+
+    def map(self, fn: Callable[[Any], Any], items: list[Any], stop: Any = None) -> list[Any]:
+        """Results in item order; the first error is raised once the rest have finished."""
+        out: dict[int, Any] = {}
+        first: BaseException | None = None
+        for i, result, error in self.imap(fn, items, stop=stop):
+            if error is not None and first is None:
+                first = error
+            out[i] = result
+        if first is not None:
+            raise first
+        return [out[i] for i in sorted(out)]
+
+    def mapper(self, stop: Any = None) -> Callable[[Callable[[Any], Any], list[Any]], list[Any]]:
+        """A ``map(fn, items)`` callable (what :func:`analysis.crossover.run_study` takes)."""
+        return lambda fn, items: self.map(fn, list(items), stop=stop)
+
+
+def _ignore_signals() -> None:
+    # the parent decides when to stop; a worker finishes the item it has begun
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
+class LocalEngine(Engine):
+    """``workers`` forked processes (in this process when 1). Shared values are in this
+    process's memory when the workers are forked, so they see them without a copy."""
+
+    name = "local"
+
+    def __init__(self, workers: int | None = None) -> None:
+        self.workers = max(1, workers or (os.cpu_count() or 1))
+
+    def share(self, value: Any) -> Shared:
+        key = f"local-{os.getpid()}-{next(_counter)}"
+        _VALUES[key] = value
+        return Shared(key)
+
+    def close(self) -> None:
+        for k in [k for k in _VALUES if k.startswith(f"local-{os.getpid()}-")]:
+            del _VALUES[k]
+
+    def imap(
+        self,
+        fn: Callable[[Any], Any],
+        items: list[Any],
+        stop: Any = None,
+        on_status: Status | None = None,
+    ) -> Iterator[tuple[int, Any, BaseException | None]]:
+        done = failed = 0
+        n = len(items)
+        if self.workers <= 1 or n <= 1:
+            for i, item in enumerate(items):
+                if stop is not None and stop.is_set():
+                    return
+                if on_status is not None:
+                    on_status(done, 1, failed)
+                try:
+                    result, error = fn(item), None
+                except Exception as e:  # reported with the item; the others still run
+                    result, error = None, e
+                done += error is None
+                failed += error is not None
+                if on_status is not None:
+                    on_status(done, 0, failed)
+                yield i, result, error
+            return
+        import multiprocessing as mp
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+        if "fork" not in mp.get_all_start_methods():  # the workers could not see shared values
+            yield from LocalEngine(1).imap(fn, items, stop, on_status)
+            return
+        ctx = mp.get_context("fork")
+        with ProcessPoolExecutor(
+            min(self.workers, n), mp_context=ctx, initializer=_ignore_signals
+        ) as pool:
+            index = {pool.submit(fn, item): i for i, item in enumerate(items)}
+            pending = set(index)
+            while pending:
+                if on_status is not None:
+                    on_status(done, min(len(pending), self.workers), failed)
+                finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                for f in sorted(finished, key=index.__getitem__):
+                    error = f.exception()
+                    done += error is None
+                    failed += error is not None
+                    yield index[f], None if error is not None else f.result(), error
+                if stop is not None and stop.is_set():
+                    for f in pending:
+                        f.cancel()
+                    return
+            if on_status is not None:
+                on_status(done, 0, failed)
+
+
+def _ray_env(node_ip: str) -> None:
+    """Set before Ray is imported: no usage statistics are ever sent from here, and a
+    loopback node address is kept. Ray otherwise replaces 127.0.0.1 with the machine's
+    routable address (its single-machine mode, which this variable selects, keeps it), and
+    its servers would listen beyond this machine."""
+    os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
+    if node_ip in ("127.0.0.1", "::1", "localhost"):
+        os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+
+
+def _run_item(fn: Callable[[Any], Any], item: Any) -> Any:
+    return fn(item)
+
+
+class RayEngine(Engine):
+    """Ray tasks. ``address`` None or ``local`` starts a private Ray instance in this process
+    with ``workers`` CPUs (default: this machine's cores) and an object store of
+    ``object_store_memory`` bytes; otherwise it joins the cluster at ``address``."""
+
+    name = "ray"
+
+    def __init__(
+        self,
+        address: str | None = None,
+        workers: int | None = None,
+        object_store_memory: int = DEFAULT_OBJECT_STORE,
+    ) -> None:
+        node_ip = os.environ.get(NODE_IP_ENV, "127.0.0.1")
+        _ray_env(node_ip)
+        try:
+            import ray
+        except ImportError:
+            raise ConfigError(f"Ray is not installed: {INSTALL_HINT}") from None
+        import logging
+
+        address = None if address in (None, "local") else check_address(address)
+        kwargs: dict[str, Any] = {
+            "include_dashboard": False,
+            "log_to_driver": False,
+            "logging_level": logging.WARNING,
+            "configure_logging": True,
+        }
+        if address is None:
+            kwargs.update(
+                num_cpus=workers or (os.cpu_count() or 1),
+                object_store_memory=object_store_memory,
+                _node_ip_address=node_ip,
+            )
+        elif not address.startswith("ray://"):
+            kwargs.update(address=address, _node_ip_address=node_ip)
+        else:
+            kwargs = {"address": address, "logging_level": logging.WARNING}
+        if ray.is_initialized():
+            raise ConfigError("Ray is already initialised in this process")
+        try:
+            ray.init(**kwargs)
+        except (ConnectionError, RuntimeError, ValueError) as e:
+            raise ConfigError(f"could not start or join Ray at {address or 'local'}: {e}") from e
+        self._ray = ray
+        self.address = address or "local"
+        self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        self._task = ray.remote(max_retries=RETRIES, retry_exceptions=False)(_run_item)
+
+    def close(self) -> None:
+        if self._ray.is_initialized():
+            self._ray.shutdown()
+
+    def share(self, value: Any) -> Shared:
+        ref = self._ray.put(value)
+        return Shared(f"ray-{ref.hex()}", ref)
+
+    def imap(
+        self,
+        fn: Callable[[Any], Any],
+        items: list[Any],
+        stop: Any = None,
+        on_status: Status | None = None,
+    ) -> Iterator[tuple[int, Any, BaseException | None]]:
+        ray = self._ray
+        index = {self._task.remote(fn, item): i for i, item in enumerate(items)}
+        pending = list(index)
+        done = failed = 0
+        try:
+            while pending:
+                if on_status is not None:
+                    on_status(done, min(len(pending), self.workers), failed)
+                ready, pending = ray.wait(pending, num_returns=1, timeout=0.2)
+                for ref in ready:
+                    try:
+                        result, error = ray.get(ref), None
+                    except ray.exceptions.RayTaskError as e:
+                        result, error = None, _cause(e)
+                    except ray.exceptions.RayError as e:  # a worker or node lost past retries
+                        result, error = None, e
+                    done += error is None
+                    failed += error is not None
+                    yield index[ref], result, error
+                if stop is not None and stop.is_set():
+                    return
+            if on_status is not None:
+                on_status(done, 0, failed)
+        finally:
+            for ref in pending:  # stopped or abandoned: what has not finished is dropped
+                ray.cancel(ref, force=False)
+
+
+def _cause(e: BaseException) -> BaseException:
+    """The exception the task raised, rather than Ray's wrapper around it."""
+    cause = getattr(e, "cause", None)
+    return cause if isinstance(cause, BaseException) else e
+
+
+def engine(
+    ray_address: str | None = None, workers: int | None = None, local: bool = False
+) -> Engine:
+    """Ray (at ``ray_address``, or in-process) unless ``local``; local processes otherwise."""
+    if local:
+        return LocalEngine(workers)
+    return RayEngine(ray_address, workers)

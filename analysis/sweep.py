@@ -1,0 +1,818 @@
+"""``dynswitch sweep``: which learner settings, which signals, for which subjects.
+
+A SPEC (TOML) names the data, a grid or a random search over learner settings, and the
+cross-validation. Every *cell* (one configuration on one subject's recordings) is
+cross-validated as ``evaluate`` does (:func:`analysis.evaluate.cross_validate`: the same
+folds, passes, learned and frozen rows, fixed orders and context-only baselines); each fold
+gives one row of the table ``OUT/results.parquet``.
+
+SPEC::
+
+    [data]
+    simulate = { subjects = 3, trials = 4, seed = 1, duration = 30 }  # or: recordings = "DIR"
+    [base]               # settings held fixed (optional)
+    trace = "replacing"
+    [grid]               # every combination; or [random] with samples, seed and ranges
+    lambda_ = [0.9, 0.99, 0.999]
+    gamma = [0.98, 0.992]
+    tiles.n_bins = [4, 6]
+    signals = ["all", ["extensor_mav", "flexor_mav"]]
+    [cv]
+    folds = 4
+    passes = 2
+
+Settings: any field of :class:`learn.LearnerConfig` but ``n_gvfs`` and ``tiles``
+(``gamma``, ``lambda_``, ``alpha``, ``trace``, ``trace_decay``, ``algorithm``), the tile
+coder's layout (``tiles.n_bins``, ``tiles.n_tilings``, ``tiles.bias``, ``tiles.seed``) and
+``signals``: the fifth axis of the paper's arrays, ``"all"`` (its 28 signals) or a list of
+signal names or columns (4 to 31), one five-axis array each. ``[random]`` draws ``samples``
+configurations with ``seed``: a list is a choice, ``{ uniform = [lo, hi] }`` and
+``{ log_uniform = [lo, hi] }`` ranges (drawn values kept to 6 significant digits).
+
+Simulated subjects are the population of ``record --subjects`` (OUT/data/subject-NN/);
+recordings are DIR/<subject>/*.mcap, or DIR/*.mcap for one subject.
+
+Resumable: each finished cell is written at once to OUT/cells/<key>.parquet (the key hashes
+the cell's recordings, configuration and cross-validation), and a rerun skips the cells it
+finds; results.parquet is rebuilt from whole cells only, so an interrupted sweep leaves a
+consistent table.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import math
+import os
+import shutil
+import tomllib
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..learn import LearnerConfig, LearnError, TileCoderConfig
+from ..outputs import output_dir, write_atomic
+from ..schemas.catalogue import N_POSITION_AXES, SIGNAL_NAMES
+from ..schemas.errors import ConfigError, ReadError, RecordingError
+from . import baselines as bl
+from . import confidence as ci
+from . import switching as sw
+from .engine import Engine, Shared, resolve
+from .evaluate import EvalConfig, FoldResult, cross_validate, prepare
+
+LEARNER_KEYS = ("gamma", "lambda_", "alpha", "trace", "trace_decay", "algorithm")
+TILE_KEYS = ("tiles.n_bins", "tiles.n_tilings", "tiles.bias", "tiles.seed")
+SETTINGS = (*LEARNER_KEYS, *TILE_KEYS, "signals")
+"""Every setting a SPEC may name; each is a column of the table."""
+FIFTH_AXIS = tuple(range(N_POSITION_AXES, len(SIGNAL_NAMES)))
+ROWS = ("learned", "learned_frozen", "expert", "best_fixed", *bl.BASELINES)
+"""The orders every fold is scored under, as in ``evaluate``'s report."""
+METRICS = ("switching_cases", "first_rank_pct", "expected_transition_s")
+TABLE = "results.parquet"
+SPEC_COPY = "sweep.json"
+CELLS = "cells"
+
+
+@dataclass(frozen=True)
+class DataSpec:
+    simulate: dict[str, Any] | None = None  # subjects, trials, seed, duration
+    recordings: str | None = None
+
+
+@dataclass(frozen=True)
+class Spec:
+    data: DataSpec
+    configs: tuple[dict[str, Any], ...]  # the settings of each configuration, in order
+    swept: tuple[str, ...]  # the settings that vary
+    cv: EvalConfig
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "data": dataclasses.asdict(self.data),
+            "configs": [dict(c) for c in self.configs],
+            "swept": list(self.swept),
+            "cv": _cv_dict(self.cv),
+        }
+
+
+def _cv_dict(cv: EvalConfig) -> dict[str, Any]:
+    return {
+        "folds": cv.folds,
+        "passes": cv.passes,
+        "test_learning": cv.test_learning,
+        "merge_steps": cv.merge_steps,
+        "switch_cost_s": list(cv.switch_cost_s),
+    }
+
+
+# --- the SPEC -------------------------------------------------------------------------------
+
+
+def _flatten(table: dict[str, Any], where: str) -> dict[str, Any]:
+    """``tiles = { n_bins = [...] }`` and ``tiles.n_bins = [...]`` alike to "tiles.n_bins"."""
+    out: dict[str, Any] = {}
+    for k, v in table.items():
+        if k == "tiles" and isinstance(v, dict):
+            for kk, vv in v.items():
+                out[f"tiles.{kk}"] = vv
+        else:
+            out[k] = v
+    unknown = sorted(set(out) - set(SETTINGS))
+    if unknown:
+        raise ConfigError(
+            f"[{where}]: unknown setting {unknown[0]!r} (one of {', '.join(SETTINGS)})"
+        )
+    return out
+
+
+def signals_name(value: Any) -> str:
+    """The table's text for a signal subset: "all" or the names joined by commas."""
+    cols = signal_columns(value)
+    return "all" if cols == FIFTH_AXIS else ",".join(SIGNAL_NAMES[c] for c in cols)
+
+
+def signal_columns(value: Any) -> tuple[int, ...]:
+    """The fifth-axis columns of a subset: "all", or a list of names or columns 4-31."""
+    if value == "all":
+        return FIFTH_AXIS
+    if isinstance(value, str):
+        value = [v.strip() for v in value.split(",") if v.strip()]
+    if not isinstance(value, list | tuple) or not value:
+        raise ConfigError(f"signals: {value!r} is not 'all' or a list of signals")
+    cols = []
+    for v in value:
+        if isinstance(v, str) and v in SIGNAL_NAMES:
+            c = SIGNAL_NAMES.index(v)
+        elif isinstance(v, int) and not isinstance(v, bool):
+            c = v
+        else:
+            raise ConfigError(f"signals: {v!r} is not a signal name or column")
+        if c not in FIFTH_AXIS:
+            raise ConfigError(
+                f"signals: {v!r} is not a fifth-axis signal (columns {FIFTH_AXIS[0]}-"
+                f"{FIFTH_AXIS[-1]}; the positions are on every array)"
+            )
+        cols.append(c)
+    if len(set(cols)) != len(cols):
+        raise ConfigError(f"signals: {value!r} names a signal twice")
+    return tuple(sorted(cols))
+
+
+def learner_config(settings: dict[str, Any]) -> LearnerConfig:
+    """The learner configuration of one cell's settings (the paper's for the others)."""
+    tiles = {k.removeprefix("tiles."): v for k, v in settings.items() if k.startswith("tiles.")}
+    if "signals" in settings:
+        cols = signal_columns(settings["signals"])
+        tiles["arrays"] = [[*range(N_POSITION_AXES), c] for c in cols]
+    try:
+        base = TileCoderConfig().to_dict()
+        coder = TileCoderConfig.from_dict({**base, **tiles})
+        learner = {k: v for k, v in settings.items() if k in LEARNER_KEYS}
+        return LearnerConfig(**learner, tiles=coder)
+    except (LearnError, TypeError, ValueError) as e:
+        raise ConfigError(f"configuration {settings}: {e}") from None
+
+
+def _canonical(key: str, value: Any) -> Any:
+    if key == "signals":
+        return signals_name(value)
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(f"{key}: {value} is not a finite number")
+    return value
+
+
+def _draw(key: str, how: Any, rng: np.random.Generator) -> Any:
+    if isinstance(how, list):
+        if not how:
+            raise ConfigError(f"[random] {key}: an empty list")
+        return how[int(rng.integers(len(how)))]
+    if isinstance(how, dict) and len(how) == 1:
+        ((kind, bounds),) = how.items()
+        if (
+            kind in ("uniform", "log_uniform")
+            and isinstance(bounds, list)
+            and len(bounds) == 2
+            and all(isinstance(b, int | float) and not isinstance(b, bool) for b in bounds)
+            and bounds[0] < bounds[1]
+            and (kind == "uniform" or bounds[0] > 0)
+        ):
+            lo, hi = (float(b) for b in bounds)
+            v = (
+                rng.uniform(lo, hi)
+                if kind == "uniform"
+                else math.exp(rng.uniform(math.log(lo), math.log(hi)))
+            )
+            return float(f"{v:.6g}")
+    raise ConfigError(
+        f"[random] {key}: a list of choices or {{ uniform = [lo, hi] }} / "
+        "{ log_uniform = [lo, hi] } with lo < hi (lo > 0 for log_uniform)"
+    )
+
+
+def parse_spec(text: str, where: str = "SPEC", base_dir: Path | None = None) -> Spec:
+    """A :class:`Spec` from TOML text; every configuration is checked before any work."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{where}: not valid TOML ({e})") from None
+    unknown = sorted(set(doc) - {"data", "base", "grid", "random", "cv"})
+    if unknown:
+        raise ConfigError(f"{where}: unknown table [{unknown[0]}]")
+    data = doc.get("data")
+    if not isinstance(data, dict) or ("simulate" in data) == ("recordings" in data):
+        raise ConfigError(f"{where}: [data] names either simulate = {{...}} or recordings = DIR")
+    if "simulate" in data:
+        sim = data["simulate"]
+        if not isinstance(sim, dict) or set(sim) - {"subjects", "trials", "seed", "duration"}:
+            raise ConfigError(f"{where}: simulate takes subjects, trials, seed and duration")
+        sim = {"subjects": 3, "trials": 10, "seed": 1, "duration": None, **sim}
+        for k in ("subjects", "trials", "seed"):
+            if not isinstance(sim[k], int) or isinstance(sim[k], bool) or sim[k] < 0:
+                raise ConfigError(f"{where}: simulate {k} is a non-negative integer")
+        if sim["subjects"] < 1 or sim["trials"] < 2 or sim["trials"] > 999:
+            raise ConfigError(f"{where}: simulate at least one subject of 2 to 999 trials")
+        d = sim["duration"]
+        if d is not None and (
+            not isinstance(d, int | float) or isinstance(d, bool) or not 1.0 <= d <= 86400
+        ):
+            raise ConfigError(f"{where}: simulate duration is seconds, 1 to 86400")
+        data_spec = DataSpec(simulate=sim)
+    else:
+        rec = data["recordings"]
+        if not isinstance(rec, str):
+            raise ConfigError(f"{where}: recordings is a directory")
+        p = Path(rec)
+        if not p.is_absolute() and base_dir is not None:
+            p = base_dir / p
+        data_spec = DataSpec(recordings=str(p))
+    base = _flatten(doc.get("base", {}), "base")
+    if ("grid" in doc) == ("random" in doc):
+        raise ConfigError(f"{where}: name the configurations in [grid] or in [random]")
+    configs: list[dict[str, Any]] = []
+    if "grid" in doc:
+        grid = _flatten(doc["grid"], "grid")
+        for k, v in grid.items():
+            if not isinstance(v, list) or not v:
+                raise ConfigError(f"[grid] {k}: a list of values")
+        keys = list(grid)
+        for combo in itertools.product(*(grid[k] for k in keys)):
+            configs.append({**base, **dict(zip(keys, combo, strict=True))})
+        swept = tuple(k for k in keys if len(grid[k]) > 1)
+    else:
+        rnd = dict(doc["random"])
+        samples, seed = rnd.pop("samples", None), rnd.pop("seed", 0)
+        if not isinstance(samples, int) or isinstance(samples, bool) or samples < 1:
+            raise ConfigError("[random] samples: the number of configurations to draw")
+        if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+            raise ConfigError("[random] seed: a non-negative integer")
+        space = _flatten(rnd, "random")
+        rng = np.random.default_rng(seed)
+        for _ in range(samples):
+            configs.append({**base, **{k: _draw(k, how, rng) for k, how in space.items()}})
+        swept = tuple(space)
+    seen: set[str] = set()
+    unique = []
+    for c in configs:
+        c = {k: _canonical(k, v) for k, v in c.items()}
+        key = json.dumps(c, sort_keys=True)
+        if key not in seen:
+            seen.add(key)
+            learner_config(c)  # refuse a bad value before any work
+            unique.append(c)
+    cv_doc = doc.get("cv", {})
+    if set(cv_doc) - {"folds", "passes", "frozen_test"}:
+        raise ConfigError(f"{where}: [cv] takes folds, passes and frozen_test")
+    folds, passes = cv_doc.get("folds", 10), cv_doc.get("passes", 5)
+    frozen = cv_doc.get("frozen_test", False)
+    for name, v in (("folds", folds), ("passes", passes)):
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1 or v > 1000:
+            raise ConfigError(f"[cv] {name}: an integer from 1 to 1000")
+    if folds < 2:
+        raise ConfigError("[cv] folds: at least 2")
+    if not isinstance(frozen, bool):
+        raise ConfigError("[cv] frozen_test: true or false")
+    cv = EvalConfig(folds=folds, passes=passes, test_learning=not frozen)
+    return Spec(data_spec, tuple(unique), tuple(k for k in SETTINGS if k in swept), cv)
+
+
+def load_spec(path: Path, data_dir: Path | None = None) -> Spec:
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path}: cannot read the SPEC ({e})") from None
+    spec = parse_spec(text, str(path), path.parent)
+    if data_dir is not None:
+        spec = dataclasses.replace(spec, data=DataSpec(recordings=str(data_dir)))
+    return spec
+
+
+# --- the data -------------------------------------------------------------------------------
+
+
+def simulate(sim: dict[str, Any], out: Path, jobs: int, stop: Any = None) -> dict[str, list[Path]]:
+    """Record the simulated population into ``out/<subject>/``; a trial already there is
+    kept (the same seed gives the same bytes), one being recorded goes to a partial
+    directory first, so an interrupted recording never leaves a short trial behind."""
+    from ..capture.config import RecordConfig
+    from ..capture.session import record_sim_trials, trial_path
+    from ..capture.sim.subjects import population
+    from ..capture.sim.world import SimConfig
+
+    out = output_dir(out)
+    subjects = {}
+    for s in population(sim["subjects"], sim["seed"]):
+        where = out / s.name
+        configs = [
+            RecordConfig(
+                seed=sim["seed"],
+                trial=k + 1,
+                subject=s.name,
+                session="sim-session",
+                duration_s=None if sim["duration"] is None else float(sim["duration"]),
+                fsync_interval_s=1.0,
+                sim=dataclasses.replace(SimConfig(), user=s.user, subject_seed=s.seed),
+            )
+            for k in range(sim["trials"])
+        ]
+        paths = [trial_path(where, c.trial) for c in configs]
+        todo = [c for c, p in zip(configs, paths, strict=True) if not p.exists()]
+        if todo:
+            if stop is not None and stop.is_set():
+                raise RecordingError("stopped while recording the simulated subjects")
+            partial = out / ".partial" / s.name
+            done = record_sim_trials(todo, partial, force=True, jobs=jobs)
+            where.mkdir(parents=True, exist_ok=True)
+            for path, res in done:
+                if res.reason != "stopped":
+                    os.replace(path, where / Path(path).name)
+            if len(done) < len(todo) or any(r.reason == "stopped" for _, r in done):
+                raise RecordingError("stopped while recording the simulated subjects")
+        subjects[s.name] = paths
+    shutil.rmtree(out / ".partial", ignore_errors=True)
+    return subjects
+
+
+def recorded_subjects(root: Path) -> dict[str, list[Path]]:
+    """DIR/<subject>/*.mcap (one subject a directory), or DIR/*.mcap for one subject."""
+    from .pipeline import recordings_in
+
+    if not root.is_dir():
+        raise ReadError(f"{root}: not a directory of recordings")
+    subdirs = sorted(d for d in root.iterdir() if d.is_dir() and any(d.glob("*.mcap")))
+    direct = [p for p in root.glob("*.mcap") if not p.name.startswith("predictions")]
+    if subdirs and direct:
+        raise ReadError(f"{root}: recordings both in the directory and in subject directories")
+    if direct:
+        return {root.name: recordings_in([root])}
+    if not subdirs:
+        raise ReadError(f"{root}: no .mcap recordings in it or in its subject directories")
+    return {d.name: recordings_in([d]) for d in subdirs}
+
+
+def slim(trial: Any) -> Any:
+    """A trial without what cross-validation never reads (EMG, servo registers, events)."""
+    return dataclasses.replace(
+        trial,
+        emg=None,
+        emg_first_index=None,
+        emg_gaps=None,
+        emg_block_time_ns=None,
+        servo_registers=None,
+        events=[],
+        predictions=None,
+    )
+
+
+# --- one cell -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One configuration on one subject: what a worker needs (small: data by handle)."""
+
+    config: int  # index in the SPEC's configurations
+    settings: dict[str, Any]
+    subject: str
+    key: str
+    data: Shared  # the subject's trials (slimmed)
+    cv: EvalConfig
+
+
+_PREPARED: OrderedDict[tuple[str, str, float], Any] = OrderedDict()
+"""Encoded trials in this worker, by data, tile coder and gamma (the most recent few)."""
+
+
+def _prepared(cell: Cell, learner: LearnerConfig) -> Any:
+    key = (cell.data.key, json.dumps(learner.tiles.to_dict(), sort_keys=True), learner.gamma)
+    if key not in _PREPARED:
+        _PREPARED[key] = prepare(resolve(cell.data), learner, cell.cv)
+        while len(_PREPARED) > 4:
+            _PREPARED.popitem(last=False)
+    _PREPARED.move_to_end(key)
+    return _PREPARED[key]
+
+
+def _block(ranks: list[int], costs: tuple[float, ...]) -> dict[str, Any]:
+    h = sw.rank_histogram(np.asarray(ranks, dtype=np.int64))
+    n = int(h.sum())
+    return {
+        "switching_cases": n,
+        "ranked_1": int(h[0]),
+        "ranked_2": int(h[1]),
+        "ranked_3": int(h[2]),
+        "first_rank_pct": round(100.0 * h[0] / n, 6) if n else None,
+        "expected_transition_s": round(sw.expected_transition_s(h, costs), 9) if n else None,
+    }
+
+
+def fold_rows(cell: Cell, learner: LearnerConfig, folds: list[FoldResult]) -> list[dict]:
+    """One row per fold: the settings, the learned order's metrics, every other order's."""
+    costs = cell.cv.switch_cost_s
+    cases = [sw.SwitchingCase(cur, nxt, t) for f in folds for (_i, cur, nxt, t) in f.cases]
+    best_order, _ = sw.best_fixed_order(cases, costs)  # over all test cases, as evaluate does
+    data = resolve(cell.data)
+    rows = []
+    for f in folds:
+        row: dict[str, Any] = {"config": cell.config, **settings_columns(cell.settings)}
+        row["step_size"] = learner.step_size
+        row["subject"] = cell.subject
+        row["fold"] = f.fold
+        row["test_trials"] = ",".join(data[i].name for i in f.test)
+        by_row = dict(f.ranks)
+        by_row["best_fixed"] = [
+            sw.fixed_rank(best_order, cur, nxt) for (_i, cur, nxt, _t) in f.cases
+        ]
+        learned = _block(by_row["learned"], costs)
+        row.update(learned)
+        row["final_error"] = round(float(f.errors[-1]), 12)
+        for name in ROWS[1:]:
+            b = _block(by_row[name], costs)
+            for m in (
+                "ranked_1",
+                "ranked_2",
+                "ranked_3",
+                "first_rank_pct",
+                "expected_transition_s",
+            ):
+                row[f"{name}_{m}"] = b[m]
+        row["cell"] = cell.key
+        rows.append(row)
+    return rows
+
+
+def run_cell(cell: Cell) -> list[dict[str, Any]]:
+    """Cross-validate one configuration on one subject (in a worker)."""
+    learner = learner_config(cell.settings)
+    data = _prepared(cell, learner)
+    if cell.cv.folds > len(data):
+        raise ConfigError(
+            f"{cell.subject}: {cell.cv.folds} folds of {len(data)} trials: at most one per trial"
+        )
+    folds = cross_validate(data, learner, cell.cv, jobs=1)
+    return fold_rows(cell, learner, folds)
+
+
+def settings_columns(settings: dict[str, Any]) -> dict[str, Any]:
+    """Every setting of a cell, the paper's value where the SPEC names none."""
+    lc = learner_config(settings)
+    out: dict[str, Any] = {k: getattr(lc, k) for k in LEARNER_KEYS}
+    for k in TILE_KEYS:
+        out[k] = getattr(lc.tiles, k.removeprefix("tiles."))
+    out["signals"] = signals_name(settings.get("signals", "all"))
+    return out
+
+
+def schema() -> dict[str, Any]:
+    """The table's columns and types, fixed so that cells concatenate whatever they hold."""
+    import polars as pl
+
+    s: dict[str, Any] = {"config": pl.Int64}
+    s.update(gamma=pl.Float64, lambda_=pl.Float64, alpha=pl.Float64, trace=pl.String)
+    s.update(trace_decay=pl.String, algorithm=pl.String)
+    s.update({"tiles.n_bins": pl.Int64, "tiles.n_tilings": pl.Int64, "tiles.bias": pl.Boolean})
+    s.update({"tiles.seed": pl.Int64, "signals": pl.String, "step_size": pl.Float64})
+    s.update(subject=pl.String, fold=pl.Int64, test_trials=pl.String)
+    s.update(switching_cases=pl.Int64, ranked_1=pl.Int64, ranked_2=pl.Int64, ranked_3=pl.Int64)
+    s.update(first_rank_pct=pl.Float64, expected_transition_s=pl.Float64)
+    s.update(final_error=pl.Float64)
+    for name in ROWS[1:]:
+        for m in ("ranked_1", "ranked_2", "ranked_3"):
+            s[f"{name}_{m}"] = pl.Int64
+        s[f"{name}_first_rank_pct"] = pl.Float64
+        s[f"{name}_expected_transition_s"] = pl.Float64
+    s["cell"] = pl.String
+    return s
+
+
+def cell_key(settings: dict[str, Any], subject: str, hashes: list[str], cv: EvalConfig) -> str:
+    text = json.dumps(
+        {
+            "learner": learner_config(settings).to_dict(),
+            "signals": signals_name(settings.get("signals", "all")),
+            "subject": subject,
+            "recordings": hashes,
+            "cv": _cv_dict(cv),
+        },
+        sort_keys=True,
+    )
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+# --- the sweep ------------------------------------------------------------------------------
+
+
+@dataclass
+class SweepResult:
+    cells: int  # in the SPEC
+    done: int  # finished (now or before)
+    skipped: int  # found finished
+    failed: list[tuple[str, str]]  # (cell, error)
+    stopped: bool
+    table: Path
+    rows: int
+
+
+def check_out(out: Path, spec: Spec, force: bool) -> None:
+    """OUT holds this SPEC's sweep (resumed) or none; another SPEC's only with --force."""
+    copy = out / SPEC_COPY
+    if not copy.exists():
+        return
+    try:
+        old = json.loads(copy.read_text())
+    except (OSError, ValueError):
+        old = None
+    if old == spec.to_dict():
+        return
+    if not force:
+        raise ConfigError(
+            f"{out} holds a sweep of another SPEC; use --force to replace it, or another --out"
+        )
+    for name in (CELLS, TABLE, "summary.md", SPEC_COPY):
+        p = out / name
+        if p.is_dir():
+            shutil.rmtree(p)
+        elif p.exists():
+            p.unlink()
+
+
+def run_sweep(
+    spec: Spec,
+    out: Path,
+    engine: Engine,
+    force: bool = False,
+    stop: Any = None,
+    on_status: Callable[[int, int, int, int], None] | None = None,
+    jobs: int = 1,
+) -> SweepResult:
+    """Run (or resume) the sweep into ``out``; ``on_status(done, running, failed, total)``."""
+    import polars as pl
+
+    from ..replay.recording import load
+    from .provenance import sha256
+
+    out = Path(out)
+    check_out(out, spec, force)
+    output_dir(out)
+    if spec.data.simulate is not None:
+        subjects = simulate(spec.data.simulate, out / "data", jobs, stop)
+    else:
+        subjects = recorded_subjects(Path(spec.data.recordings or "."))
+    for name, files in subjects.items():
+        if len(files) < spec.cv.folds:
+            raise ConfigError(
+                f"{name}: {len(files)} recordings for {spec.cv.folds} folds: one fold at least "
+                "per trial (fewer [cv] folds, or more trials)"
+            )
+    write_atomic(out / SPEC_COPY, (json.dumps(spec.to_dict(), indent=2) + "\n").encode())
+    cells_dir = output_dir(out / CELLS)
+    hashes = {name: [sha256(p) for p in files] for name, files in subjects.items()}
+    plan = [
+        (k, settings, name, cell_key(settings, name, hashes[name], spec.cv))
+        for k, settings in enumerate(spec.configs)
+        for name in subjects
+    ]
+    todo = [c for c in plan if not (cells_dir / f"{c[3]}.parquet").exists()]
+    skipped = len(plan) - len(todo)
+    shared: dict[str, Shared] = {}
+    for name in sorted({c[2] for c in todo}):
+        shared[name] = engine.share([slim(load(p)) for p in subjects[name]])
+    cells = [Cell(k, s, name, key, shared[name], spec.cv) for k, s, name, key in todo]
+    failed: list[tuple[str, str]] = []
+    finished = skipped
+
+    def status(done: int, running: int, nfailed: int) -> None:
+        if on_status is not None:
+            on_status(skipped + done, running, nfailed, len(plan))
+
+    status(0, 0, 0)
+    for i, rows, error in engine.imap(run_cell, cells, stop=stop, on_status=status):
+        cell = cells[i]
+        if error is not None:
+            failed.append((f"config {cell.config} on {cell.subject}", f"{error}"))
+            continue
+        frame = pl.DataFrame(rows, schema=schema(), orient="row")
+        path = cells_dir / f"{cell.key}.parquet"
+        tmp = path.with_name(f".{path.name}.tmp")
+        frame.write_parquet(tmp)
+        os.replace(tmp, path)  # a cell is there whole or not at all
+        finished += 1
+    stopped = stop is not None and stop.is_set()
+    table = consolidate(out, plan)
+    if not stopped and not failed:
+        write_summary(out, spec, table)
+    return SweepResult(len(plan), finished, skipped, failed, stopped, out / TABLE, table.height)
+
+
+def consolidate(out: Path, plan: list[tuple[int, dict, str, str]]) -> Any:
+    """results.parquet from the finished cells of ``plan``, in configuration, subject, fold
+    order (whatever order they finished in)."""
+    import polars as pl
+
+    frames = []
+    for k, _settings, _name, key in plan:
+        p = out / CELLS / f"{key}.parquet"
+        if p.exists():
+            f = pl.read_parquet(p)
+            frames.append(f.with_columns(pl.lit(k, dtype=pl.Int64).alias("config")))
+    table = pl.concat(frames, how="vertical") if frames else pl.DataFrame(schema=schema())
+    order = {name: j for j, name in enumerate(dict.fromkeys(p[2] for p in plan))}
+    table = (
+        table.with_columns(
+            pl.col("subject").replace_strict(order, return_dtype=pl.Int64).alias("_s")
+        )
+        .sort(["config", "_s", "fold"])
+        .drop("_s")
+    )
+    tmp = out / f".{TABLE}.tmp"
+    table.write_parquet(tmp)
+    os.replace(tmp, out / TABLE)
+    return table
+
+
+# --- summary and figures ----------------------------------------------------------------------
+
+RESAMPLES = 2000
+
+
+def pooled(table: Any, costs: tuple[float, ...], seed: int = 0) -> list[dict[str, Any]]:
+    """Per configuration: every order's ranked-first share and E[T] pooled over subjects and
+    folds, with a 95% bootstrap interval over test folds (a fold of a subject is the unit)."""
+    out = []
+    for (k,), g in table.group_by(["config"], maintain_order=True):
+        line: dict[str, Any] = {"config": int(k)}
+        for name in ROWS:
+            p = "" if name == "learned" else f"{name}_"
+            h = np.stack([g[f"{p}ranked_{r}"].to_numpy() for r in (1, 2, 3)], axis=1)
+            first, expected = ci.statistics(h.sum(axis=0), costs)
+            w = ci.resample_weights(h.shape[0], RESAMPLES, seed)
+            bf, be = ci.statistics(w @ h, costs)
+            line[name] = {
+                "cases": int(h.sum()),
+                "first_rank_pct": float(first),
+                "expected_transition_s": float(expected),
+                "first_rank_pct_ci95": ci.interval(bf),
+                "expected_transition_s_ci95": ci.interval(be),
+            }
+        out.append(line)
+    return out
+
+
+def _fmt(v: float, lohi: list[float] | None, digits: int) -> str:
+    if v is None or not math.isfinite(v):
+        return "n/a"
+    s = f"{v:.{digits}f}"
+    return s if lohi is None else f"{s} [{lohi[0]:.{digits}f}, {lohi[1]:.{digits}f}]"
+
+
+def write_summary(out: Path, spec: Spec, table: Any) -> None:
+    """summary.md (configurations ranked by the learned order's E[T]) and the figures."""
+    if table.height == 0:
+        return
+    costs = spec.cv.switch_cost_s
+    lines_by = pooled(table, costs)
+    best_base = {}
+    for line in lines_by:
+        cands = [
+            (-line[b]["first_rank_pct"], line[b]["expected_transition_s"], b)
+            for b in bl.BASELINES
+            if line[b]["cases"]
+        ]
+        best_base[line["config"]] = min(cands)[2] if cands else None
+    ranked = sorted(
+        lines_by,
+        key=lambda ln: (
+            ln["learned"]["expected_transition_s"],
+            -ln["learned"]["first_rank_pct"],
+            ln["config"],
+        ),
+    )
+    subjects = list(dict.fromkeys(table["subject"].to_list()))
+    shown = list(spec.swept) or ["gamma", "lambda_"]
+    mode = "learning" if spec.cv.test_learning else "frozen"
+    md = [
+        "# Sweep",
+        "",
+        f"{len(spec.configs)} configurations x {len(subjects)} subjects x {spec.cv.folds} folds "
+        f"({spec.cv.passes} passes, test trials {mode}). "
+        "Each configuration's switching cases are pooled over subjects and folds; 95% bootstrap "
+        f"intervals resample the test folds ({RESAMPLES} resamples, seed 0). Ranked by the learned "
+        "order's expected transition time E[T] (lower is better).",
+        "",
+        "| rank | config | "
+        + " | ".join(shown)
+        + " | cases | learned ranked first (%) | learned E[T] (s) | best baseline | its E[T] (s) "
+        "| expert E[T] (s) |",
+        "|---|---|" + "---|" * len(shown) + "---|---|---|---|---|---|",
+    ]
+    settings = {k: c for k, c in enumerate(spec.configs)}
+    for r, ln in enumerate(ranked, 1):
+        k = ln["config"]
+        cols = settings_columns(settings[k])
+        vals = " | ".join(str(cols[s]) for s in shown)
+        a = ln["learned"]
+        b = best_base[k]
+        bb = ln[b] if b else None
+        base_t = (
+            _fmt(bb["expected_transition_s"], bb["expected_transition_s_ci95"], 3) if bb else "n/a"
+        )
+        md.append(
+            f"| {r} | {k} | {vals} | {a['cases']} | "
+            f"{_fmt(a['first_rank_pct'], a['first_rank_pct_ci95'], 1)} | "
+            f"{_fmt(a['expected_transition_s'], a['expected_transition_s_ci95'], 3)} | "
+            f"{b or 'n/a'} | "
+            f"{base_t} | "
+            f"{_fmt(ln['expert']['expected_transition_s'], None, 3)} |"
+        )
+    md += [
+        "",
+        "Best configuration per subject (learned E[T], pooled over its folds):",
+        "",
+        "| subject | config | " + " | ".join(shown) + " | learned E[T] (s) | ranked first (%) |",
+        "|---|---|" + "---|" * len(shown) + "---|---|",
+    ]
+    for s in subjects:
+        per = pooled(table.filter(table["subject"] == s), costs)
+        best = min(per, key=lambda ln: (ln["learned"]["expected_transition_s"], ln["config"]))
+        cols = settings_columns(settings[best["config"]])
+        md.append(
+            f"| {s} | {best['config']} | "
+            + " | ".join(str(cols[x]) for x in shown)
+            + f" | {best['learned']['expected_transition_s']:.3f} | "
+            f"{best['learned']['first_rank_pct']:.1f} |"
+        )
+    figs = draw(out, spec, lines_by)
+    if figs:
+        md += ["", "Figures: " + ", ".join(f"[{f}]({f})" for f in figs)]
+    md.append("")
+    write_atomic(out / "summary.md", "\n".join(md).encode())
+
+
+def draw(out: Path, spec: Spec, lines_by: list[dict[str, Any]]) -> list[str]:
+    """fig-SETTING.png for each swept setting: each metric of the learned order against the
+    setting (a point per configuration, the line through their means), the expert order and
+    the best baseline for reference."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..outputs import replacing
+
+    names = []
+    for setting in spec.swept:
+        values = [settings_columns(c)[setting] for c in spec.configs]
+        levels = sorted(set(values), key=lambda v: (isinstance(v, str), v))
+        pos = {v: j for j, v in enumerate(levels)}
+        fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+        for ax, metric, label in (
+            (axes[0], "first_rank_pct", "ranked first (%)"),
+            (axes[1], "expected_transition_s", "E[T] (s)"),
+        ):
+            xs = [pos[values[ln["config"]]] for ln in lines_by]
+            ys = [ln["learned"][metric] for ln in lines_by]
+            ax.scatter(xs, ys, s=14, alpha=0.6, label="learned (a configuration)")
+            means = [
+                np.nanmean([y for x, y in zip(xs, ys, strict=True) if x == j])
+                for j in range(len(levels))
+            ]
+            ax.plot(range(len(levels)), means, "-o", color="C0", label="mean")
+            for ref, colour in (("expert", "C3"), ("baseline_previous_current", "C2")):
+                if ref in lines_by[0]:
+                    ax.axhline(lines_by[0][ref][metric], color=colour, ls="--", lw=1, label=ref)
+            ax.set_xticks(range(len(levels)), [str(v) for v in levels], rotation=20)
+            ax.set_xlabel(setting)
+            ax.set_ylabel(label)
+        axes[0].legend(fontsize=7)
+        fig.tight_layout()
+        name = f"fig-{setting.replace('.', '-')}.png"
+        with replacing(out / name) as tmp:
+            fig.savefig(tmp, format="png", dpi=100, metadata={"Software": None})
+        plt.close(fig)
+        names.append(name)
+    return names
