@@ -156,7 +156,7 @@ class Cluster:
         for p in reversed(self.nodes):
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(p.pid, signal.SIGTERM)
-        deadline = time.monotonic() + 15
+        deadline = time.monotonic() + 3
         for p in reversed(self.nodes):
             try:
                 p.wait(timeout=max(0.1, deadline - time.monotonic()))

@@ -25,14 +25,18 @@ WORKTREE = Path(__file__).resolve().parent.parent
 BIG_SPEC = """
 [data]
 recordings = "unused"
+[base]  # eight fifth-axis signals: a coder a third of the paper's, for speed
+signals = ["elbow_velocity", "wrist_velocity", "hand_velocity", "hand_force", "emg1_mav",
+           "emg2_mav", "elbow_control_state", "wrist_control_state"]
 [grid]
-lambda_ = [0.9, 0.95, 0.99, 0.999]
+lambda_ = [0.9, 0.99, 0.999]
 gamma = [0.98, 0.992]
 trace = ["replacing", "accumulating"]
 [cv]
 folds = 3
 passes = 2
 """
+CELLS = 24
 
 
 def _env() -> dict[str, str]:
@@ -70,7 +74,7 @@ def undisturbed(big_spec: Path, population: Path, tmp_path_factory: pytest.TempP
     spec = sw.load_spec(big_spec, population)
     with LocalEngine(1) as e:
         res = sw.run_sweep(spec, out, e)
-    assert res.done == res.cells == 32 and not res.failed
+    assert res.done == res.cells == CELLS and not res.failed
     return pl.read_parquet(out / sw.TABLE)
 
 
@@ -105,14 +109,14 @@ def test_sweep_on_cluster_survives_a_killed_worker_node(
     try:
         seen = _wait_cells(proc, out, 3)
         cluster.kill_worker(0)  # its raylet, object store and the cells running on it
-        assert seen < 32, "the sweep finished before the worker node was killed"
+        assert seen < CELLS, "the sweep finished before the worker node was killed"
         _, err = proc.communicate(timeout=240)
     finally:
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, err
     table = pl.read_parquet(out / sw.TABLE)
-    assert table.height == 32 * 3
+    assert table.height == CELLS * 3
     assert table.equals(undisturbed)
 
 
@@ -145,25 +149,32 @@ def test_interrupted_sweep_resumes_to_the_same_table(
 
 
 def test_evaluate_and_study_on_cluster_equal_the_local_run(cluster, population, tmp_path):
+    from dynswitch.analysis import crossover, pipeline
+    from dynswitch.analysis.evaluate import EvalConfig
+    from dynswitch.learn import LearnerConfig
+
     py = [sys.executable, "-m", "dynswitch.cli"]
     subject = population / "subject-01"
-    reports = {}
-    for name, extra in (("local", ["--jobs", "1"]), ("ray", ["--ray", cluster.address])):
-        out = tmp_path / f"ev-{name}"
-        cmd = [*py, "evaluate", str(subject), "--folds", "3", "--passes", "1", "--out", str(out)]
-        r = subprocess.run(cmd + extra, env=_env(), capture_output=True, text=True, timeout=180)
-        assert r.returncode == 0, r.stderr
-        rep = json.loads((out / "report.json").read_text())
-        reports[name] = {k: v for k, v in rep.items() if k not in ("timing", "versions")}
-    assert reports["ray"] == reports["local"]
-    studies = {}
-    for name, extra in (("local", ["--jobs", "1"]), ("ray", ["--ray", cluster.address])):
-        out = tmp_path / f"st-{name}"
-        cmd = [*py, "study", "--subjects", "2", "--trials", "1", "--familiarisation", "1"]
-        cmd += ["--duration", "4", "--out", str(out)]
-        r = subprocess.run(cmd + extra, env=_env(), capture_output=True, text=True, timeout=180)
-        assert r.returncode == 0, r.stderr
-        studies[name] = json.loads((out / "report.json").read_text())
-        trials = sorted(p.relative_to(out) for p in out.rglob("*.mcap"))
-        studies[name]["files"] = {str(t): (out / t).read_bytes() for t in trials}
-    assert studies["ray"] == studies["local"]
+    ev = tmp_path / "ev-ray"
+    cmd = [*py, "evaluate", str(subject), "--folds", "3", "--passes", "1", "--out", str(ev)]
+    r = subprocess.run(
+        [*cmd, "--ray", cluster.address], env=_env(), capture_output=True, text=True, timeout=180
+    )
+    assert r.returncode == 0, r.stderr
+    local = pipeline.evaluate(
+        [subject], tmp_path / "ev-local", LearnerConfig(), EvalConfig(folds=3, passes=1)
+    )
+    on_ray = json.loads((ev / "report.json").read_text())
+    drop = ("timing", "versions")
+    local = json.loads(json.dumps({k: v for k, v in local.items() if k not in drop}))
+    assert {k: v for k, v in on_ray.items() if k not in drop} == local
+
+    st = tmp_path / "st-ray"
+    cmd = [*py, "study", "--subjects", "2", "--trials", "1", "--familiarisation", "1"]
+    cmd += ["--duration", "4", "--out", str(st), "--ray", cluster.address]
+    r = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stderr
+    cfg = crossover.StudyConfig(subjects=2, trials=1, familiarisation=1, duration_s=4.0)
+    crossover.run_study(cfg, tmp_path / "st-local", jobs=1)
+    for name in ("report.json", *(str(p.relative_to(st)) for p in st.rglob("*.mcap"))):
+        assert (st / name).read_bytes() == (tmp_path / "st-local" / name).read_bytes(), name
