@@ -1358,9 +1358,10 @@ def sweep(
             err=True,
         )
     jobs = workers or (os.cpu_count() or 1)
+    runner = eng.RayEngine(address, workers) if use_ray else eng.LocalEngine(jobs)
     with (
         _stop_on_signals(STOP),
-        eng.RayEngine(address, workers) if use_ray else eng.LocalEngine(jobs) as engine,
+        runner as engine,
         click.progressbar(
             length=1, label="cells", file=sys.stderr, show_pos=True, item_show_func=str
         ) as bar,
@@ -1375,14 +1376,13 @@ def sweep(
         res = sw.run_sweep(
             spec, out_dir, engine, force=force, stop=STOP, on_status=on_status, jobs=jobs
         )
-    where = f"on {engine.name} ({engine.workers} workers)"
-    click.echo(
-        f"{res.table}: {res.rows} rows; {res.done} of {res.cells} cells finished "
-        f"({res.skipped} were already), {len(res.failed)} failed, {where}"
-    )
-    if res.stopped:
-        click.echo("stopped: rerun the same command to finish the sweep", err=True)
-        sys.exit(130)
+        where = f"on {engine.name} ({engine.workers} workers)"
+        click.echo(
+            f"{res.table}: {res.rows} rows; {res.done} of {res.cells} cells finished "
+            f"({res.skipped} were already), {len(res.failed)} failed, {where}"
+        )
+        if res.stopped:  # the table holds whole cells only; the signal's exit follows
+            click.echo("stopped: rerun the same command to finish the sweep", err=True)
     if res.failed:
         raise click.ClickException(
             f"{len(res.failed)} cells failed (rerun to retry them); first: "
