@@ -1376,7 +1376,8 @@ def sweep(
         res = sw.run_sweep(
             spec, out_dir, engine, force=force, stop=STOP, on_status=on_status, jobs=jobs
         )
-        where = f"on {engine.name} ({engine.workers} workers)"
+        n = engine.workers
+        where = f"on {engine.name}, {n} worker{'s' if n != 1 else ''}"
         click.echo(
             f"{res.table}: {res.rows} rows; {res.done} of {res.cells} cells finished "
             f"({res.skipped} were already), {len(res.failed)} failed, {where}"

@@ -178,3 +178,18 @@ def test_evaluate_and_study_on_cluster_equal_the_local_run(cluster, population, 
     crossover.run_study(cfg, tmp_path / "st-local", jobs=1)
     for name in ("report.json", *(str(p.relative_to(st)) for p in st.rglob("*.mcap"))):
         assert (st / name).read_bytes() == (tmp_path / "st-local" / name).read_bytes(), name
+
+
+def test_sweep_starts_a_private_ray_instance_by_default(population, tmp_path):
+    """No --address, no --local: Ray in the process, on this machine, the local table."""
+    spec = tmp_path / "one.toml"
+    spec.write_text(BIG_SPEC.split("[grid]")[0] + "[grid]\nlambda_ = [0.99]\n[cv]\nfolds = 3\n")
+    out = tmp_path / "default"
+    cmd = [sys.executable, "-m", "dynswitch.cli", "sweep", str(spec), "--out", str(out)]
+    cmd += ["--data", str(population), "--workers", "1"]
+    r = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stderr
+    assert "on ray, 1 worker" in r.stdout
+    with LocalEngine(1) as e:
+        sw.run_sweep(sw.load_spec(spec, population), tmp_path / "local", e)
+    assert pl.read_parquet(out / sw.TABLE).equals(pl.read_parquet(tmp_path / "local" / sw.TABLE))
