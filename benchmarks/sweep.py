@@ -154,7 +154,7 @@ def _noop(i: int) -> int:
     return i
 
 
-def _load_cluster_helper():
+def _cluster_module():
     path = ROOT / "tests" / "ray_cluster.py"
     spec = importlib.util.spec_from_file_location("ray_cluster", path)
     mod = importlib.util.module_from_spec(spec)
@@ -163,7 +163,7 @@ def _load_cluster_helper():
 
 
 def cluster_run(args: argparse.Namespace, work: Path) -> dict:
-    rc = _load_cluster_helper()
+    rc = _cluster_module()
     spec_path = work / "spec.toml"
     spec_path.write_text(spec_text(24, 3, args.trials, args.duration, args.folds, args.passes))
     spec = sw.load_spec(spec_path)

@@ -80,13 +80,7 @@ class Cluster:
             str(free_port()),
             "--object-manager-port",
             str(free_port()),
-            "--runtime-env-agent-port",
-            str(free_port()),
             "--metrics-export-port",
-            str(free_port()),
-            "--dashboard-agent-listen-port",
-            str(free_port()),
-            "--dashboard-agent-grpc-port",
             str(free_port()),
         ]
         out = open(self.temp / log, "wb")  # noqa: SIM115 - kept open for the node's life
