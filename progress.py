@@ -31,10 +31,20 @@ class Stage:
         self._bar = bar
         self.total = total
         self.done = 0
+        self.status = ""
 
-    def update(self, n: int = 1) -> None:
+    def update(self, n: int = 1, status: str | None = None) -> None:
+        """``n`` more units done; ``status`` (say ``"2 running, 0 failed"``) is shown beside
+        the bar from now on."""
+        if status is not None:
+            self.status = status
         self.done += n
         self._bar.update(n)
+
+    def set_total(self, total: int) -> None:
+        """The total, once the work knows it (a sweep learns how many cells are left)."""
+        self.total = total
+        self._bar.length = max(total, 0)
 
 
 def is_terminal(stream: Any = None) -> bool:
@@ -54,9 +64,11 @@ def stage(label: str, total: int, unit: str = "", units: str | None = None) -> I
     """
     t0 = time.monotonic()
     tty = is_terminal()
+    st = Stage(None, total)  # its bar is set below; the label shows its status
 
     def elapsed(_item: Any) -> str:
-        return f"elapsed {_clock(time.monotonic() - t0)}"
+        text = f"elapsed {_clock(time.monotonic() - t0)}"
+        return f"{st.status}, {text}" if st.status else text
 
     with click.progressbar(
         length=max(total, 0),
@@ -68,14 +80,16 @@ def stage(label: str, total: int, unit: str = "", units: str | None = None) -> I
         show_eta=True,
         item_show_func=elapsed,
     ) as bar:
-        st = Stage(bar, total)
+        st._bar = bar
         try:
             yield st
         finally:
             if not tty:
-                name = unit if total == 1 else (units or f"{unit}s")
+                name = unit if st.total == 1 else (units or f"{unit}s")
                 what = f" {name}" if unit else ""
+                extra = f" ({st.status})" if st.status else ""
                 click.echo(
-                    f"{label}: {st.done} of {total}{what} in {time.monotonic() - t0:.1f} s",
+                    f"{label}: {st.done} of {st.total}{what}{extra} "
+                    f"in {time.monotonic() - t0:.1f} s",
                     err=True,
                 )
