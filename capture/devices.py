@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import NamedTuple, Protocol
+from typing import NamedTuple, Protocol, overload
 
 import numpy as np
 
@@ -34,6 +35,61 @@ class ServoReadings(list):
     the frame is then built without converting them back."""
 
     rows: np.ndarray
+
+
+_new_tuple = tuple.__new__  # builds a ServoReading without the named tuple's keyword path
+
+
+class RowReadings(Sequence[ServoReading]):
+    """A step's readings held as an (n, 12) int64 array, ``rows`` (the fields of a
+    :class:`ServoReading` in order; bools 0 or 1), for a bus that has them as an array: the
+    :class:`ServoReading` tuples are made only when an item is looked at (the simulated rig's
+    loop, recorder and frame read the array and never do).
+
+    ``positions`` are the present positions as ints; ``fault_free`` says every servo
+    answered with no error bits (the bus that made the rows vouches for it), so the loop
+    need not look at each reading to know there is no fault to record.
+    """
+
+    __slots__ = ("rows", "positions", "fault_free", "_items")
+
+    def __init__(self, rows: np.ndarray, fault_free: bool) -> None:
+        self.rows = rows
+        self.positions: list[int] = rows[:, 1].tolist()
+        self.fault_free = fault_free
+        self._items: list[ServoReading] | None = None
+
+    def _readings(self) -> list[ServoReading]:
+        items = self._items
+        if items is None:
+            items = self._items = [
+                _new_tuple(ServoReading, (*r[:6], r[6] == 1, *r[7:11], r[11] == 1))
+                for r in self.rows.tolist()
+            ]
+        return items
+
+    @overload
+    def __getitem__(self, i: int) -> ServoReading: ...
+    @overload
+    def __getitem__(self, i: slice) -> list[ServoReading]: ...
+    def __getitem__(self, i: int | slice) -> ServoReading | list[ServoReading]:
+        return self._readings()[i]
+
+    def __iter__(self) -> Iterator[ServoReading]:
+        return iter(self._readings())
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, RowReadings):
+            other = other._readings()
+        return self._readings() == other
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return f"RowReadings({self._readings()!r})"
 
 
 class EmgBlock(NamedTuple):

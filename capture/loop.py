@@ -183,7 +183,8 @@ class RigLoop:
         except BaseException:
             self.bus.stop()  # torque off before the error goes up
             raise
-        hold_goal = [r.present_position for r in readings]
+        positions = _positions(readings)
+        hold_goal = list(positions)
         frozen = False
         if cfg.realtime:
             # a full collection walks every object of the process (tens of ms with numba
@@ -257,23 +258,26 @@ class RigLoop:
                 for j in range(4):
                     if driven[j] and (j != sel or v == 0.0):
                         # a joint that stops, or is deselected, holds where it is now
-                        hold_goal[j] = readings[j].present_position
+                        hold_goal[j] = positions[j]
                         driven[j] = False
                 goals = list(hold_goal)
                 speeds = [ctl.hold_speed] * 4
                 if v != 0.0:
                     goals[sel], speeds[sel] = servo_command(
-                        v, readings[sel].present_position, *limits[sel], ctl.hold_speed
+                        v, positions[sel], *limits[sel], ctl.hold_speed
                     )
                     driven[sel] = True
                 command(goals, speeds)
                 if self.world is not None:
                     self.world.advance(dt_s)
                 readings = read_servos()
+                positions = _positions(readings)
+                # a bus that vouches for its readings (the simulated one) is not read twice
+                fault_free = getattr(readings, "fault_free", False)
                 force_v = read_force()
                 raw, norm, activity, clipped = build_frame(readings, force_v, m, sel)
                 status = 0
-                if not all([r.ok for r in readings]):
+                if not fault_free and not all([r.ok for r in readings]):
                     status |= STATUS_SERVO_FAULT
                 if block.gap:
                     status |= STATUS_EMG_GAP
@@ -283,7 +287,7 @@ class RigLoop:
                 if (
                     status & (STATUS_SERVO_FAULT | STATUS_EMG_GAP)
                     or any(prev_err)
-                    or any([r.error_bits for r in readings])
+                    or (not fault_free and any([r.error_bits for r in readings]))
                 ):
                     res.faults += self._record_faults(
                         step, log_ns, readings, prev_ok, prev_err, block.gap, block.first_index
@@ -470,6 +474,14 @@ class RigLoop:
             self.recorder.write(
                 topics.EVENTS, messages.event(step, kind, ball, text), log_ns, log_ns
             )
+
+
+def _positions(readings: Any) -> list[int]:
+    """The present positions of a step's readings (a bus may hand them over as a list)."""
+    positions = getattr(readings, "positions", None)
+    if positions is None:
+        positions = [r.present_position for r in readings]
+    return positions
 
 
 AUTO_SWITCH = "autonomous switch to"

@@ -9,7 +9,7 @@ from frame_reference import ReferenceFrameBuilder
 from servo_reference import ReferenceServo
 
 from dynswitch.capture.config import RecordConfig
-from dynswitch.capture.devices import ServoReading, ServoReadings
+from dynswitch.capture.devices import RowReadings, ServoReading, ServoReadings
 from dynswitch.capture.frame import FrameBuilder
 from dynswitch.capture.sim.emg import EmgSynth, EmgSynthConfig
 from dynswitch.capture.sim.servo import ServoBank, ServoParams, SimServo
@@ -219,3 +219,24 @@ def test_emg_blocks_are_the_python_synths(seed, config):
             fast.fatigue = ref.fatigue = float(rng.uniform(0, 1))
         a, b = fast.block(act, n, speed), ref.block(act, n, speed)
         assert np.array_equal(a, b, equal_nan=True), k
+
+
+def test_row_readings_are_the_readings_of_their_rows_made_when_looked_at():
+    rows = np.array(
+        [[1, 500, 1030, 20, 121, 37, 1, 510, 60, 0, 0, 1],
+         [2, 600, 3, 1040, 120, 40, 0, 600, 0, 4, 1, 0]],
+        dtype=np.int64,
+    )  # fmt: skip
+    readings = RowReadings(rows, fault_free=False)
+    assert readings._items is None  # nothing made yet
+    assert readings.positions == [500, 600]
+    assert len(readings) == 2
+    want = [
+        ServoReading(1, 500, 1030, 20, 121, 37, True, 510, 60, 0, 0, True),
+        ServoReading(2, 600, 3, 1040, 120, 40, False, 600, 0, 4, 1, False),
+    ]
+    assert list(readings) == want
+    assert readings[1] == want[1] and readings[-1].error_bits == 4
+    assert [type(r.ok) for r in readings] == [bool, bool]
+    assert [r._replace(ok=False).ok for r in readings] == [False, False]
+    assert readings == want and not readings.fault_free

@@ -15,7 +15,7 @@ import numpy as np
 from ...schemas.catalogue import JOINT_LIMITS, JOINTS
 from .. import ax12
 from ..control import ControlConfig
-from ..devices import DisplayState, EmgBlock, ServoReading, ServoReadings
+from ..devices import DisplayState, EmgBlock, RowReadings
 from ..emg import CHANNELS
 from . import task
 from .emg import EmgSynth, EmgSynthConfig
@@ -95,6 +95,7 @@ class SimWorld:
         self.force_v = 0.0
         self.supply_v = config.supply_v
         self.sample_index = 0
+        self._slip_chance = config.user.slip_chance * max(0.0, config.user.variability)
 
     def positions(self) -> np.ndarray:
         return self.bank.f[:, POSITION].copy()
@@ -126,15 +127,16 @@ class SimWorld:
         # the true positions and loads as floats (columns of the bank)
         shoulder, elbow, wrist, hand = f[:, POSITION].tolist()
         l0, l1, l2, l3 = f[:, LOAD].tolist()
-        obstacle, self.force_v = self.task.update(
-            shoulder, elbow, wrist, hand, cfg.user.slip_chance * max(0.0, cfg.user.variability)
-        )
-        # the hand's grip load and obstacle (adjacent columns), the payload of elbow and wrist
+        obstacle, self.force_v = self.task.update(shoulder, elbow, wrist, hand, self._slip_chance)
+        # the hand's grip load and obstacle, the payload of elbow and wrist (item writes: a
+        # slice written from a tuple costs several times as much)
         extra = 0.0
         if obstacle is not None and hand >= task.HAND_CONTACT:
             extra = 9.0 * (hand - task.HAND_CONTACT)
-        f[3, EXTRA_LOAD : BLOCK_ABOVE + 1] = (extra, np.nan if obstacle is None else obstacle)
-        self.bank.r[1:3, PAYLOAD] = 1 if self.task.state.held is not None else 0
+        f[3, EXTRA_LOAD] = extra
+        f[3, BLOCK_ABOVE] = np.nan if obstacle is None else obstacle
+        r = self.bank.r
+        r[1, PAYLOAD] = r[2, PAYLOAD] = 1 if self.task.state.held is not None else 0
         # sum() of the four, in order, written out (no generator every 20 ms)
         total = (abs(l0) + abs(l1) + abs(l2) + abs(l3)) / 1023.0
         supply_v = self.supply_v = (
@@ -146,9 +148,6 @@ class SimWorld:
     @property
     def finished(self) -> bool:
         return self.user.finished
-
-
-_new_tuple = tuple.__new__  # builds a ServoReading without the named tuple's keyword path
 
 
 class SimServoBus:
@@ -163,16 +162,10 @@ class SimServoBus:
         for s in self.world.servos:
             s.torque_enabled = True
 
-    def read(self) -> list[ServoReading]:
-        rows = self.world.bank.read()  # the fields of a ServoReading, as ints
-        out = ServoReadings(
-            [_new_tuple(ServoReading, (sid, pos, speed, load, volt, temp, moving == 1, goal,
-                                       moving_speed, 0, 0, True))
-             for sid, pos, speed, load, volt, temp, moving, goal, moving_speed, _, _, _
-             in rows.tolist()]
-        )  # fmt: skip
-        out.rows = rows
-        return out
+    def read(self) -> RowReadings:
+        """The four servos' readings as the bank's array (a bank's rows never carry an
+        error, a retry or a lost reply); the tuples are made only if looked at."""
+        return RowReadings(self.world.bank.read(), fault_free=True)
 
     def command(self, goals: list[int], speeds: list[int]) -> None:
         self.world.bank.command(goals, speeds)
