@@ -78,6 +78,9 @@ class SwitchingList:
         return self.order[i:] + self.order[:i]
 
 
+_HAND = JOINTS.index("hand")
+
+
 def proportional_velocity(
     mav_extensor_v: float, mav_flexor_v: float, joint: int, config: ControlConfig
 ) -> float:
@@ -94,7 +97,7 @@ def proportional_velocity(
     if drive <= 0.0:
         return 0.0
     gain = c.gain_rad_s_per_v
-    if joint == JOINTS.index("hand"):
+    if joint == _HAND:
         gain *= c.hand_close_gain if sign > 0 else c.hand_open_gain
     return sign * min(gain * drive, c.max_velocity_rad_s)
 

@@ -118,11 +118,18 @@ class RigLoop:
         self.stop_requested = False
         self._events_seen = 0
         self._late = 0  # servo replies an emulated bus lost to its own lateness
+        self._shown_state: tuple[int, tuple[int, ...]] | None = None
         self._update_display()
 
     def _update_display(self) -> None:
-        self.display.selected = self.switching.selected
-        self.display.in_force = self.switching.in_force()
+        """Show the selected joint and the list in force from it (computed again only when
+        the selection or the list has changed since last shown)."""
+        sw = self.switching
+        state = (sw.selected, sw.order)
+        if state != self._shown_state:
+            self._shown_state = state
+            self.display.selected = sw.selected
+            self.display.in_force = sw.in_force()
 
     def stop_when(self, event: Any) -> None:
         """End the loop after the step in progress once ``event`` (a threading.Event) is
@@ -207,6 +214,8 @@ class RigLoop:
         build_frame = self.frames.build_all
         write_step, bus_status = rec.write_step, self.bus.status
         emg_rate_hz, emg_names = self.emg.sample_rate_hz, tuple(self.emg.channel_names)
+        # the task's event list (appended to, never replaced): looked at only when it grew
+        task_events = self.world.task.state.events if self.world is not None else None
         try:
             while step < max_steps and not self.stop_requested:
                 log_ns = start_ns + step * topics.STEP_NS
@@ -353,7 +362,8 @@ class RigLoop:
                         (period, lateness, compute, res.overruns),
                     ),
                 )
-                self._write_events(step, log_ns)
+                if task_events is not None and len(task_events) > self._events_seen:
+                    self._write_events(step, log_ns)
                 res.presses += presses
                 res.switches += int(switched)
                 if cfg.realtime:

@@ -188,19 +188,25 @@ class Recorder:
         force, presses, switched, velocity, mode, timing). They are encoded together with
         the steps around them when the chunk closes or another message is written; the
         observer, if any, sees them at once."""
-        if not self._accepts(log_time_ns, publish_time_ns):
+        # the common case in one test (an open file, times in range), else the full checks
+        if not (
+            self.failed is None
+            and not self.finished
+            and 0 <= log_time_ns < LOG_TIME_MAX_NS
+            and 0 <= publish_time_ns < LOG_TIME_MAX_NS
+        ) and not self._accepts(log_time_ns, publish_time_ns):
             return
         if self.observer is not None:
             # a live view sees every message as it is written: the per-message encoders
             self._write_step_each(log_time_ns, publish_time_ns, step, signals, readings, bus,
                                   emg, control)  # fmt: skip
             return
-        self._roll_chunk(log_time_ns)
+        if self._next_flush_ns is None or log_time_ns >= self._next_flush_ns:
+            self._roll_chunk(log_time_ns)
         seq = self._seq
-        t = self._step_topics
-        seqs = (seq[t[0]], seq[t[1]], seq[t[2]], seq[t[3]])
-        for name in t:
-            seq[name] += 1
+        t0, t1, t2, t3 = self._step_topics
+        seqs = (seq[t0], seq[t1], seq[t2], seq[t3])
+        seq[t0], seq[t1], seq[t2], seq[t3] = seqs[0] + 1, seqs[1] + 1, seqs[2] + 1, seqs[3] + 1
         seen, bus_values = self._bus_seen
         if bus != seen:
             bus_values = (
@@ -208,10 +214,12 @@ class Recorder:
                 bus.get("checksum_errors", 0), 1 if bus.get("connected", 1) else 0,
             )  # fmt: skip
             self._bus_seen = (dict(bus), bus_values)
-        args = (seqs, log_time_ns, publish_time_ns, step, signals, readings, bus_values, emg)
-        if not self._steps.add(*args, control):
+        add = self._steps.add
+        if not add(seqs, log_time_ns, publish_time_ns, step, signals, readings, bus_values, emg,
+                   control):  # fmt: skip
             self._drain_steps()  # a step of another shape: encode those kept first
-            self._steps.add(*args, control)
+            add(seqs, log_time_ns, publish_time_ns, step, signals, readings, bus_values, emg,
+                control)  # fmt: skip
         self.messages += 4
 
     def _write_step_each(

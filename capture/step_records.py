@@ -403,14 +403,16 @@ class StepRecords:
         samples, first_index, gap, rate_hz, names = emg
         selected, in_force, presses, switched, velocity, mode, timing = control
         n = self.n
-        shape = (samples.shape, len(readings), len(in_force), names)
+        rows = getattr(readings, "rows", None)  # ServoReadings carry them as an array
+        n_servos = len(readings) if rows is None else rows.shape[0]
+        shape = (samples.shape, n_servos, len(in_force), names)
         if n == 0:
             self._shape = shape
             self._seq0 = seq
         elif shape != self._shape:
             return False
         if n == self._cap:
-            self._grow(samples.shape, len(readings))
+            self._grow(samples.shape, n_servos)
         self._raw[n] = raw
         self._norm[n] = norm
         self._act[n] = activity
@@ -428,7 +430,6 @@ class StepRecords:
             ) + bus + order
         )  # fmt: skip
         self._floats.append((*velocity, rate_hz))
-        rows = getattr(readings, "rows", None)  # ServoReadings carry them as an array
         self._servos[n] = readings if rows is None else rows
         self.n = n + 1
         return True
