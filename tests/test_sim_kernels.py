@@ -10,6 +10,7 @@ from servo_reference import ReferenceServo
 
 from dynswitch.capture.config import RecordConfig
 from dynswitch.capture.devices import RowReadings, ServoReading, ServoReadings
+from dynswitch.capture.emg import _mav_kernel, mav
 from dynswitch.capture.frame import FrameBuilder
 from dynswitch.capture.sim.emg import EmgSynth, EmgSynthConfig
 from dynswitch.capture.sim.servo import ServoBank, ServoParams, SimServo
@@ -240,3 +241,23 @@ def test_row_readings_are_the_readings_of_their_rows_made_when_looked_at():
     assert [type(r.ok) for r in readings] == [bool, bool]
     assert [r._replace(ok=False).ok for r in readings] == [False, False]
     assert readings == want and not readings.fault_free
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_mav_kernel_gives_numpys_mean_absolute_value_bit_for_bit(seed):
+    # the plain reference: numpy's mean of the absolute values, as the loop computed it
+    rng = np.random.default_rng(seed)
+    kernel = _mav_kernel()
+    for n in [*range(1, 140), 40, 40, 40]:
+        x = rng.standard_normal((3, n)) * rng.uniform(1e-6, 2.0, (3, 1))
+        want = np.abs(x).mean(axis=1)
+        assert mav(x).tolist() == want.tolist()
+        if 8 <= n <= 128:
+            out = np.empty(3)
+            kernel(x, out)  # the compiled sum itself, not numpy's fallback
+            assert out.tolist() == want.tolist()
+    # blocks the kernel does not take (float32, strided) give numpy's values too
+    x32 = rng.standard_normal((3, 40)).astype(np.float32)
+    assert mav(x32).tolist() == np.abs(x32).mean(axis=1).tolist()
+    strided = rng.standard_normal((3, 80))[:, ::2]
+    assert mav(strided).tolist() == np.abs(strided).mean(axis=1).tolist()
