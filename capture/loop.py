@@ -216,11 +216,15 @@ class RigLoop:
         emg_rate_hz, emg_names = self.emg.sample_rate_hz, tuple(self.emg.channel_names)
         # the task's event list (appended to, never replaced): looked at only when it grew
         task_events = self.world.task.state.events if self.world is not None else None
+        world, sw, display = self.world, self.switching, self.display
+        advance_world = world.advance if world is not None else None
+        until_done = world is not None and cfg.duration_s is None  # the task's end ends it
+        realtime = cfg.realtime
         try:
             while step < max_steps and not self.stop_requested:
                 log_ns = start_ns + step * topics.STEP_NS
                 t_s = step * dt_s
-                if cfg.realtime:
+                if realtime:
                     deadline = t0 + step * topics.STEP_NS
                     now = time.monotonic_ns()
                     if now < deadline:
@@ -238,10 +242,10 @@ class RigLoop:
                 m = mav(block.samples)
                 m_ext, m_flex, m_switch = m.tolist()
                 presses = detect_press(m_switch, t_s)
-                before = self.switching.selected
+                before = sw.selected
                 if auto_due >= 0:
                     if not presses:  # a press in this very step overrides the arm
-                        self.switching.selected = auto_due
+                        sw.selected = auto_due
                         res.auto_switches += 1
                         rec.write(
                             topics.EVENTS,
@@ -255,11 +259,11 @@ class RigLoop:
                 if presses and adaptive and p_last is not None:
                     if prev_activity[before] == 1.0:
                         # switching away from a joint still moving ends its movement
-                        self.switching.set_order(switching_order(p_last, before))
+                        sw.set_order(switching_order(p_last, before))
                 for _ in range(presses):
-                    self.switching.advance()
-                switched = self.switching.selected != before
-                sel = self.switching.selected
+                    sw.advance()
+                switched = sw.selected != before
+                sel = sw.selected
 
                 v = proportional_velocity(m_ext, m_flex, sel, ctl)
                 velocity = [0.0, 0.0, 0.0, 0.0]
@@ -277,8 +281,8 @@ class RigLoop:
                     )
                     driven[sel] = True
                 command(goals, speeds)
-                if self.world is not None:
-                    self.world.advance(dt_s)
+                if advance_world is not None:
+                    advance_world(dt_s)
                 readings = read_servos()
                 positions = _positions(readings)
                 # a bus that vouches for its readings (the simulated one) is not read twice
@@ -308,7 +312,7 @@ class RigLoop:
                     order = switching_order(p, sel)
                     # the order is recomputed at the end of each movement, as in the paper
                     if adaptive and prev_activity[sel] == 1.0 and activity[sel] == 0.0:
-                        self.switching.set_order(order)
+                        sw.set_order(order)
                         armed = auto is not None
                         dwell_joint, dwell_count = -1, 0
                     p_last = p
@@ -334,13 +338,13 @@ class RigLoop:
                 prev_activity = activity
                 self._update_display()
                 if self.on_display is not None:
-                    now_shown = (self.switching.selected, self.switching.in_force())
+                    now_shown = (sw.selected, sw.in_force())
                     if now_shown != shown:
                         shown = now_shown
                         self.on_display(shown[0], shown[1], switched)
 
-                compute = (time.monotonic_ns() - started) if cfg.realtime else 0
-                if cfg.realtime and lateness + compute > topics.STEP_NS:
+                compute = (time.monotonic_ns() - started) if realtime else 0
+                if realtime and lateness + compute > topics.STEP_NS:
                     res.overruns += 1
                 # signals, servos, EMG block and control: the recorder encodes them (with
                 # the steps around them) when it closes the chunk
@@ -354,7 +358,7 @@ class RigLoop:
                     (block.samples, block.first_index, block.gap, emg_rate_hz, emg_names),
                     (
                         sel,
-                        self.display.in_force,  # the list in force, as just shown
+                        display.in_force,  # the list in force, as just shown
                         presses,
                         switched,
                         velocity,
@@ -366,13 +370,13 @@ class RigLoop:
                     self._write_events(step, log_ns)
                 res.presses += presses
                 res.switches += int(switched)
-                if cfg.realtime:
+                if realtime:
                     res.lateness_ns.append(lateness)
                     res.max_lateness_ns = max(res.max_lateness_ns, lateness)
                 step += 1
                 if self.on_step is not None:
                     self.on_step(step)
-                if self.world is not None and self.world.finished and cfg.duration_s is None:
+                if until_done and world.finished:  # type: ignore[union-attr]
                     if finish_at is None:
                         finish_at = step + tail_steps
                     elif step >= finish_at:

@@ -33,6 +33,7 @@ from .servo import (
 from .user import SimUser, UserConfig
 
 SERVO_IDS = (1, 2, 3, 4)
+_new_tuple = tuple.__new__
 
 
 @dataclass(frozen=True)
@@ -198,9 +199,10 @@ class SimEmgSource:
 
     def read(self, n_samples: int) -> EmgBlock:
         block = self.world.emg_block(n_samples)
-        out = EmgBlock(block, self.next_index, 0)
-        self.next_index += n_samples
-        return out
+        first = self.next_index
+        self.next_index = first + n_samples
+        # the named tuple made without its keyword path (one every 20 ms)
+        return _new_tuple(EmgBlock, (block, first, 0))
 
     def stop(self) -> None:
         pass
