@@ -1,5 +1,6 @@
 """The compiled simulation kernels give the values of the Python written out in tests/."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -261,3 +262,19 @@ def test_mav_kernel_gives_numpys_mean_absolute_value_bit_for_bit(seed):
     assert mav(x32).tolist() == np.abs(x32).mean(axis=1).tolist()
     strided = rng.standard_normal((3, 80))[:, ::2]
     assert mav(strided).tolist() == np.abs(strided).mean(axis=1).tolist()
+
+
+def test_the_emg_follows_the_users_fatigue_rounded_to_two_decimals_every_block():
+    # a user who tires fast crosses a rounding boundary every few steps
+    base = RecordConfig(seed=4)
+    user = dataclasses.replace(base.sim.user, fatigue_per_min=3.0)
+    sim = dataclasses.replace(base.sim, user=user)
+    world = SimWorld(sim, base.control, 4, 2)
+    seen = set()
+    for _ in range(1500):
+        world.emg_block(40)
+        assert world.emg.fatigue == round(world.user.fatigue, 2)
+        seen.add(world.emg.fatigue)
+        world.advance(0.02)
+    assert len(seen) > 50  # many values, up to full fatigue
+    assert max(seen) == 1.0

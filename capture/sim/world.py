@@ -8,6 +8,7 @@ seed, in a fixed order, so one seed gives one trial.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -97,6 +98,10 @@ class SimWorld:
         self.supply_v = config.supply_v
         self.sample_index = 0
         self._slip_chance = config.user.slip_chance * max(0.0, config.user.variability)
+        # the user's fatigue to 2 decimals, as last rounded: within 0.004 of it, a fatigue
+        # rounds to it again (its neighbours lie 0.01 away), so round() runs about once in
+        # 30 s of a trial, not every step
+        self._fatigue_rounded = math.nan
 
     def positions(self) -> np.ndarray:
         return self.bank.f[:, POSITION].copy()
@@ -109,7 +114,10 @@ class SimWorld:
         # the user's fatigue reaches the muscles: the spectrum falls (from the next noise
         # segment) and the amplitude per unit of drive rises, which the user, watching the
         # arm, makes up for with less drive (so the controller sees the MAV it always did)
-        fatigue = round(self.user.fatigue, 2)
+        f = self.user.fatigue
+        fatigue = self._fatigue_rounded
+        if not abs(f - fatigue) < 0.004:  # (then round(f, 2) is the value it was)
+            fatigue = self._fatigue_rounded = round(f, 2)
         if fatigue != self.emg.fatigue:
             self.emg.fatigue = fatigue
             self.user.full_mav = self._full_mav * (
