@@ -12,7 +12,8 @@ import numpy as np
 class ServoReading(NamedTuple):
     """One servo's registers 36-46 (and the goal last written) as read this step.
 
-    A named tuple: the loop makes four of these every 20 ms.
+    A named tuple: a real bus makes four of these every 20 ms (the simulated one hands over
+    :class:`RowReadings`, which makes them only when asked).
     """
 
     servo_id: int
