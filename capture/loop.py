@@ -118,11 +118,18 @@ class RigLoop:
         self.stop_requested = False
         self._events_seen = 0
         self._late = 0  # servo replies an emulated bus lost to its own lateness
+        self._shown_state: tuple[int, tuple[int, ...]] | None = None
         self._update_display()
 
     def _update_display(self) -> None:
-        self.display.selected = self.switching.selected
-        self.display.in_force = self.switching.in_force()
+        """Show the selected joint and the list in force from it (computed again only when
+        the selection or the list has changed since last shown)."""
+        sw = self.switching
+        state = (sw.selected, sw.order)
+        if state != self._shown_state:
+            self._shown_state = state
+            self.display.selected = sw.selected
+            self.display.in_force = sw.in_force()
 
     def stop_when(self, event: Any) -> None:
         """End the loop after the step in progress once ``event`` (a threading.Event) is
@@ -183,7 +190,8 @@ class RigLoop:
         except BaseException:
             self.bus.stop()  # torque off before the error goes up
             raise
-        hold_goal = [r.present_position for r in readings]
+        positions = _positions(readings)
+        hold_goal = list(positions)
         frozen = False
         if cfg.realtime:
             # a full collection walks every object of the process (tens of ms with numba
@@ -206,11 +214,17 @@ class RigLoop:
         build_frame = self.frames.build_all
         write_step, bus_status = rec.write_step, self.bus.status
         emg_rate_hz, emg_names = self.emg.sample_rate_hz, tuple(self.emg.channel_names)
+        # the task's event list (appended to, never replaced): looked at only when it grew
+        task_events = self.world.task.state.events if self.world is not None else None
+        world, sw, display = self.world, self.switching, self.display
+        advance_world = world.advance if world is not None else None
+        until_done = world is not None and cfg.duration_s is None  # the task's end ends it
+        realtime = cfg.realtime
         try:
             while step < max_steps and not self.stop_requested:
                 log_ns = start_ns + step * topics.STEP_NS
                 t_s = step * dt_s
-                if cfg.realtime:
+                if realtime:
                     deadline = t0 + step * topics.STEP_NS
                     now = time.monotonic_ns()
                     if now < deadline:
@@ -228,10 +242,10 @@ class RigLoop:
                 m = mav(block.samples)
                 m_ext, m_flex, m_switch = m.tolist()
                 presses = detect_press(m_switch, t_s)
-                before = self.switching.selected
+                before = sw.selected
                 if auto_due >= 0:
                     if not presses:  # a press in this very step overrides the arm
-                        self.switching.selected = auto_due
+                        sw.selected = auto_due
                         res.auto_switches += 1
                         rec.write(
                             topics.EVENTS,
@@ -245,11 +259,11 @@ class RigLoop:
                 if presses and adaptive and p_last is not None:
                     if prev_activity[before] == 1.0:
                         # switching away from a joint still moving ends its movement
-                        self.switching.set_order(switching_order(p_last, before))
+                        sw.set_order(switching_order(p_last, before))
                 for _ in range(presses):
-                    self.switching.advance()
-                switched = self.switching.selected != before
-                sel = self.switching.selected
+                    sw.advance()
+                switched = sw.selected != before
+                sel = sw.selected
 
                 v = proportional_velocity(m_ext, m_flex, sel, ctl)
                 velocity = [0.0, 0.0, 0.0, 0.0]
@@ -257,23 +271,26 @@ class RigLoop:
                 for j in range(4):
                     if driven[j] and (j != sel or v == 0.0):
                         # a joint that stops, or is deselected, holds where it is now
-                        hold_goal[j] = readings[j].present_position
+                        hold_goal[j] = positions[j]
                         driven[j] = False
                 goals = list(hold_goal)
                 speeds = [ctl.hold_speed] * 4
                 if v != 0.0:
                     goals[sel], speeds[sel] = servo_command(
-                        v, readings[sel].present_position, *limits[sel], ctl.hold_speed
+                        v, positions[sel], *limits[sel], ctl.hold_speed
                     )
                     driven[sel] = True
                 command(goals, speeds)
-                if self.world is not None:
-                    self.world.advance(dt_s)
+                if advance_world is not None:
+                    advance_world(dt_s)
                 readings = read_servos()
+                positions = _positions(readings)
+                # a bus that vouches for its readings (the simulated one) is not read twice
+                fault_free = getattr(readings, "fault_free", False)
                 force_v = read_force()
                 raw, norm, activity, clipped = build_frame(readings, force_v, m, sel)
                 status = 0
-                if not all([r.ok for r in readings]):
+                if not fault_free and not all([r.ok for r in readings]):
                     status |= STATUS_SERVO_FAULT
                 if block.gap:
                     status |= STATUS_EMG_GAP
@@ -283,7 +300,7 @@ class RigLoop:
                 if (
                     status & (STATUS_SERVO_FAULT | STATUS_EMG_GAP)
                     or any(prev_err)
-                    or any([r.error_bits for r in readings])
+                    or (not fault_free and any([r.error_bits for r in readings]))
                 ):
                     res.faults += self._record_faults(
                         step, log_ns, readings, prev_ok, prev_err, block.gap, block.first_index
@@ -295,7 +312,7 @@ class RigLoop:
                     order = switching_order(p, sel)
                     # the order is recomputed at the end of each movement, as in the paper
                     if adaptive and prev_activity[sel] == 1.0 and activity[sel] == 0.0:
-                        self.switching.set_order(order)
+                        sw.set_order(order)
                         armed = auto is not None
                         dwell_joint, dwell_count = -1, 0
                     p_last = p
@@ -321,13 +338,13 @@ class RigLoop:
                 prev_activity = activity
                 self._update_display()
                 if self.on_display is not None:
-                    now_shown = (self.switching.selected, self.switching.in_force())
+                    now_shown = (sw.selected, sw.in_force())
                     if now_shown != shown:
                         shown = now_shown
                         self.on_display(shown[0], shown[1], switched)
 
-                compute = (time.monotonic_ns() - started) if cfg.realtime else 0
-                if cfg.realtime and lateness + compute > topics.STEP_NS:
+                compute = (time.monotonic_ns() - started) if realtime else 0
+                if realtime and lateness + compute > topics.STEP_NS:
                     res.overruns += 1
                 # signals, servos, EMG block and control: the recorder encodes them (with
                 # the steps around them) when it closes the chunk
@@ -341,7 +358,7 @@ class RigLoop:
                     (block.samples, block.first_index, block.gap, emg_rate_hz, emg_names),
                     (
                         sel,
-                        self.display.in_force,  # the list in force, as just shown
+                        display.in_force,  # the list in force, as just shown
                         presses,
                         switched,
                         velocity,
@@ -349,16 +366,17 @@ class RigLoop:
                         (period, lateness, compute, res.overruns),
                     ),
                 )
-                self._write_events(step, log_ns)
+                if task_events is not None and len(task_events) > self._events_seen:
+                    self._write_events(step, log_ns)
                 res.presses += presses
                 res.switches += int(switched)
-                if cfg.realtime:
+                if realtime:
                     res.lateness_ns.append(lateness)
                     res.max_lateness_ns = max(res.max_lateness_ns, lateness)
                 step += 1
                 if self.on_step is not None:
                     self.on_step(step)
-                if self.world is not None and self.world.finished and cfg.duration_s is None:
+                if until_done and world.finished:  # type: ignore[union-attr]
                     if finish_at is None:
                         finish_at = step + tail_steps
                     elif step >= finish_at:
@@ -470,6 +488,14 @@ class RigLoop:
             self.recorder.write(
                 topics.EVENTS, messages.event(step, kind, ball, text), log_ns, log_ns
             )
+
+
+def _positions(readings: Any) -> list[int]:
+    """The present positions of a step's readings (a bus may hand them over as a list)."""
+    positions = getattr(readings, "positions", None)
+    if positions is None:
+        positions = [r.present_position for r in readings]
+    return positions
 
 
 AUTO_SWITCH = "autonomous switch to"

@@ -1,5 +1,6 @@
 """The compiled simulation kernels give the values of the Python written out in tests/."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -9,7 +10,8 @@ from frame_reference import ReferenceFrameBuilder
 from servo_reference import ReferenceServo
 
 from dynswitch.capture.config import RecordConfig
-from dynswitch.capture.devices import ServoReading, ServoReadings
+from dynswitch.capture.devices import RowReadings, ServoReading, ServoReadings
+from dynswitch.capture.emg import _mav_kernel, mav
 from dynswitch.capture.frame import FrameBuilder
 from dynswitch.capture.sim.emg import EmgSynth, EmgSynthConfig
 from dynswitch.capture.sim.servo import ServoBank, ServoParams, SimServo
@@ -219,3 +221,60 @@ def test_emg_blocks_are_the_python_synths(seed, config):
             fast.fatigue = ref.fatigue = float(rng.uniform(0, 1))
         a, b = fast.block(act, n, speed), ref.block(act, n, speed)
         assert np.array_equal(a, b, equal_nan=True), k
+
+
+def test_row_readings_are_the_readings_of_their_rows_made_when_looked_at():
+    rows = np.array(
+        [[1, 500, 1030, 20, 121, 37, 1, 510, 60, 0, 0, 1],
+         [2, 600, 3, 1040, 120, 40, 0, 600, 0, 4, 1, 0]],
+        dtype=np.int64,
+    )  # fmt: skip
+    readings = RowReadings(rows, fault_free=False)
+    assert readings._items is None  # nothing made yet
+    assert readings.positions == [500, 600]
+    assert len(readings) == 2
+    want = [
+        ServoReading(1, 500, 1030, 20, 121, 37, True, 510, 60, 0, 0, True),
+        ServoReading(2, 600, 3, 1040, 120, 40, False, 600, 0, 4, 1, False),
+    ]
+    assert list(readings) == want
+    assert readings[1] == want[1] and readings[-1].error_bits == 4
+    assert [type(r.ok) for r in readings] == [bool, bool]
+    assert [r._replace(ok=False).ok for r in readings] == [False, False]
+    assert readings == want and not readings.fault_free
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_mav_kernel_gives_numpys_mean_absolute_value_bit_for_bit(seed):
+    # the plain reference: numpy's mean of the absolute values, as the loop computed it
+    rng = np.random.default_rng(seed)
+    kernel = _mav_kernel()
+    for n in [*range(1, 140), 40, 40, 40]:
+        x = rng.standard_normal((3, n)) * rng.uniform(1e-6, 2.0, (3, 1))
+        want = np.abs(x).mean(axis=1)
+        assert mav(x).tolist() == want.tolist()
+        if 8 <= n <= 128:
+            out = np.empty(3)
+            kernel(x, out)  # the compiled sum itself, not numpy's fallback
+            assert out.tolist() == want.tolist()
+    # blocks the kernel does not take (float32, strided) give numpy's values too
+    x32 = rng.standard_normal((3, 40)).astype(np.float32)
+    assert mav(x32).tolist() == np.abs(x32).mean(axis=1).tolist()
+    strided = rng.standard_normal((3, 80))[:, ::2]
+    assert mav(strided).tolist() == np.abs(strided).mean(axis=1).tolist()
+
+
+def test_the_emg_follows_the_users_fatigue_rounded_to_two_decimals_every_block():
+    # a user who tires fast crosses a rounding boundary every few steps
+    base = RecordConfig(seed=4)
+    user = dataclasses.replace(base.sim.user, fatigue_per_min=3.0)
+    sim = dataclasses.replace(base.sim, user=user)
+    world = SimWorld(sim, base.control, 4, 2)
+    seen = set()
+    for _ in range(1500):
+        world.emg_block(40)
+        assert world.emg.fatigue == round(world.user.fatigue, 2)
+        seen.add(world.emg.fatigue)
+        world.advance(0.02)
+    assert len(seen) > 50  # many values, up to full fatigue
+    assert max(seen) == 1.0

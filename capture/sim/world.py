@@ -8,6 +8,7 @@ seed, in a fixed order, so one seed gives one trial.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -15,7 +16,7 @@ import numpy as np
 from ...schemas.catalogue import JOINT_LIMITS, JOINTS
 from .. import ax12
 from ..control import ControlConfig
-from ..devices import DisplayState, EmgBlock, ServoReading, ServoReadings
+from ..devices import DisplayState, EmgBlock, RowReadings
 from ..emg import CHANNELS
 from . import task
 from .emg import EmgSynth, EmgSynthConfig
@@ -33,6 +34,7 @@ from .servo import (
 from .user import SimUser, UserConfig
 
 SERVO_IDS = (1, 2, 3, 4)
+_new_tuple = tuple.__new__
 
 
 @dataclass(frozen=True)
@@ -95,6 +97,11 @@ class SimWorld:
         self.force_v = 0.0
         self.supply_v = config.supply_v
         self.sample_index = 0
+        self._slip_chance = config.user.slip_chance * max(0.0, config.user.variability)
+        # the user's fatigue to 2 decimals, as last rounded: within 0.004 of it, a fatigue
+        # rounds to it again (its neighbours lie 0.01 away), so round() runs about once in
+        # 30 s of a trial, not every step
+        self._fatigue_rounded = math.nan
 
     def positions(self) -> np.ndarray:
         return self.bank.f[:, POSITION].copy()
@@ -107,7 +114,10 @@ class SimWorld:
         # the user's fatigue reaches the muscles: the spectrum falls (from the next noise
         # segment) and the amplitude per unit of drive rises, which the user, watching the
         # arm, makes up for with less drive (so the controller sees the MAV it always did)
-        fatigue = round(self.user.fatigue, 2)
+        f = self.user.fatigue
+        fatigue = self._fatigue_rounded
+        if not abs(f - fatigue) < 0.004:  # (then round(f, 2) is the value it was)
+            fatigue = self._fatigue_rounded = round(f, 2)
         if fatigue != self.emg.fatigue:
             self.emg.fatigue = fatigue
             self.user.full_mav = self._full_mav * (
@@ -126,15 +136,16 @@ class SimWorld:
         # the true positions and loads as floats (columns of the bank)
         shoulder, elbow, wrist, hand = f[:, POSITION].tolist()
         l0, l1, l2, l3 = f[:, LOAD].tolist()
-        obstacle, self.force_v = self.task.update(
-            shoulder, elbow, wrist, hand, cfg.user.slip_chance * max(0.0, cfg.user.variability)
-        )
-        # the hand's grip load and obstacle (adjacent columns), the payload of elbow and wrist
+        obstacle, self.force_v = self.task.update(shoulder, elbow, wrist, hand, self._slip_chance)
+        # the hand's grip load and obstacle, the payload of elbow and wrist (item writes: a
+        # slice written from a tuple costs several times as much)
         extra = 0.0
         if obstacle is not None and hand >= task.HAND_CONTACT:
             extra = 9.0 * (hand - task.HAND_CONTACT)
-        f[3, EXTRA_LOAD : BLOCK_ABOVE + 1] = (extra, np.nan if obstacle is None else obstacle)
-        self.bank.r[1:3, PAYLOAD] = 1 if self.task.state.held is not None else 0
+        f[3, EXTRA_LOAD] = extra
+        f[3, BLOCK_ABOVE] = np.nan if obstacle is None else obstacle
+        r = self.bank.r
+        r[1, PAYLOAD] = r[2, PAYLOAD] = 1 if self.task.state.held is not None else 0
         # sum() of the four, in order, written out (no generator every 20 ms)
         total = (abs(l0) + abs(l1) + abs(l2) + abs(l3)) / 1023.0
         supply_v = self.supply_v = (
@@ -146,9 +157,6 @@ class SimWorld:
     @property
     def finished(self) -> bool:
         return self.user.finished
-
-
-_new_tuple = tuple.__new__  # builds a ServoReading without the named tuple's keyword path
 
 
 class SimServoBus:
@@ -163,16 +171,10 @@ class SimServoBus:
         for s in self.world.servos:
             s.torque_enabled = True
 
-    def read(self) -> list[ServoReading]:
-        rows = self.world.bank.read()  # the fields of a ServoReading, as ints
-        out = ServoReadings(
-            [_new_tuple(ServoReading, (sid, pos, speed, load, volt, temp, moving == 1, goal,
-                                       moving_speed, 0, 0, True))
-             for sid, pos, speed, load, volt, temp, moving, goal, moving_speed, _, _, _
-             in rows.tolist()]
-        )  # fmt: skip
-        out.rows = rows
-        return out
+    def read(self) -> RowReadings:
+        """The four servos' readings as the bank's array (a bank's rows never carry an
+        error, a retry or a lost reply); the tuples are made only if looked at."""
+        return RowReadings(self.world.bank.read(), fault_free=True)
 
     def command(self, goals: list[int], speeds: list[int]) -> None:
         self.world.bank.command(goals, speeds)
@@ -205,9 +207,10 @@ class SimEmgSource:
 
     def read(self, n_samples: int) -> EmgBlock:
         block = self.world.emg_block(n_samples)
-        out = EmgBlock(block, self.next_index, 0)
-        self.next_index += n_samples
-        return out
+        first = self.next_index
+        self.next_index = first + n_samples
+        # the named tuple made without its keyword path (one every 20 ms)
+        return _new_tuple(EmgBlock, (block, first, 0))
 
     def stop(self) -> None:
         pass
