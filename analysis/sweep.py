@@ -375,6 +375,13 @@ def recorded_subjects(root: Path) -> dict[str, list[Path]]:
     return {d.name: recordings_in([d]) for d in subdirs}
 
 
+def load_slim(path: Path) -> Any:
+    """A recording as cross-validation reads it (a task: the workers read in parallel)."""
+    from ..replay.recording import load
+
+    return slim(load(path))
+
+
 def slim(trial: Any) -> Any:
     """A trial without what cross-validation never reads (EMG, servo registers, events)."""
     return dataclasses.replace(
@@ -573,7 +580,6 @@ def run_sweep(
     """Run (or resume) the sweep into ``out``; ``on_status(done, running, failed, total)``."""
     import polars as pl
 
-    from ..replay.recording import load
     from .provenance import sha256
 
     out = Path(out)
@@ -599,10 +605,16 @@ def run_sweep(
     ]
     todo = [c for c in plan if not (cells_dir / f"{c[3]}.parquet").exists()]
     skipped = len(plan) - len(todo)
+    # the recordings are read by the workers, in parallel (reading is about a fifth of a
+    # small sweep's work, and was the longest part that ran on one core), then shared
+    names = sorted({c[2] for c in todo})
+    paths = [p for name in names for p in subjects[name]]
+    trials = iter(engine.map(load_slim, paths, stop=stop))
     shared: dict[str, Shared] = {}
-    for name in sorted({c[2] for c in todo}):
-        shared[name] = engine.share([slim(load(p)) for p in subjects[name]])
-    cells = [Cell(k, s, name, key, shared[name], spec.cv) for k, s, name, key in todo]
+    if not (stop is not None and stop.is_set()):
+        for name in names:
+            shared[name] = engine.share([next(trials) for _ in subjects[name]])
+    cells = [Cell(k, s, name, key, shared[name], spec.cv) for k, s, name, key in todo if shared]
     failed: list[tuple[str, str]] = []
     finished = skipped
 
