@@ -98,6 +98,31 @@ def check_address(address: str) -> str:
     return a
 
 
+CONNECT_TIMEOUT_S = 10.0
+"""How long joining a cluster waits for its head to accept a connection before giving up."""
+
+
+def check_reachable(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+    """Refuse, in one line, an address whose head accepts no connection. Ray's own join
+    retries for minutes and does not stop for Ctrl-C meanwhile. ``auto`` is checked through
+    ``RAY_ADDRESS`` when that names the cluster (otherwise Ray finds, or fails to find, the
+    cluster this machine started, at once)."""
+    import socket
+
+    if address == "auto":
+        address = os.environ.get("RAY_ADDRESS", "").strip()
+        if not address or address in ("auto", "local"):
+            return
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not port.isdigit():
+        return
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
+            pass
+    except OSError as e:
+        raise ConfigError(f"no Ray cluster answers at {address}: {e}") from None
+
+
 class Engine:
     """The interface; see the module's docstring."""
 
@@ -274,6 +299,8 @@ class RayEngine(Engine):
             kwargs = {"address": address, "logging_level": logging.WARNING}
         if ray.is_initialized():
             raise ConfigError("Ray is already initialised in this process")
+        if address is not None:
+            check_reachable(address)
         try:
             ray.init(**kwargs)
         except (ConnectionError, RuntimeError, ValueError) as e:

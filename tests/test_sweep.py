@@ -204,3 +204,33 @@ def test_cli_sweep_runs_locally_and_refuses_another_spec(population, tmp_path):
     assert r.exit_code != 0 and "no such SPEC" in r.output
     r = runner.invoke(main, [*args, "--address", "auto"])
     assert r.exit_code != 0 and "--local" in r.output
+
+
+@pytest.mark.parametrize("how", ["HOST:PORT", "auto"])
+def test_an_address_nobody_answers_is_refused_at_once(tmp_path, how):
+    """Ray's join retries for minutes, deaf to Ctrl-C; the command refuses in one line."""
+    import os
+    import socket
+    import subprocess
+    import sys
+
+    pytest.importorskip("ray")
+    import dynswitch
+
+    with socket.socket() as s:  # a loopback port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        dead = f"127.0.0.1:{s.getsockname()[1]}"
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0")
+    env["PYTHONPATH"] = os.pathsep.join(
+        [str(Path(dynswitch.__file__).resolve().parent.parent), env.get("PYTHONPATH", "")]
+    )
+    address = dead if how == "HOST:PORT" else "auto"
+    if how == "auto":
+        env["RAY_ADDRESS"] = dead
+    cmd = [sys.executable, "-m", "dynswitch.cli", "sweep", str(_spec(tmp_path)), "--out"]
+    cmd += [str(tmp_path / "out"), "--address", address]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
+    assert r.returncode == 1, r.stderr
+    assert f"no Ray cluster answers at {dead}" in r.stderr
+    assert "Traceback" not in r.stderr
+    assert not (tmp_path / "out" / sw.TABLE).exists()

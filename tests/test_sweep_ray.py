@@ -78,12 +78,15 @@ def undisturbed(big_spec: Path, population: Path, tmp_path_factory: pytest.TempP
     return pl.read_parquet(out / sw.TABLE)
 
 
-def _sweep(spec: Path, data: Path, out: Path, address: str) -> subprocess.Popen:
+def _sweep(
+    spec: Path, data: Path, out: Path, address: str, env: dict[str, str] | None = None
+) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "dynswitch.cli", "sweep", str(spec), "--out", str(out)]
     cmd += ["--data", str(data), "--address", address]
     return subprocess.Popen(
-        cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-    )
+        cmd, env={**_env(), **(env or {})}, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
 
 
 def _cells(out: Path) -> int:
@@ -141,9 +144,12 @@ def test_interrupted_sweep_resumes_to_the_same_table(
     assert partial.equals(undisturbed.filter(pl.col("cell").is_in(sorted(finished))))
     done_before = _cells(out)
     assert done_before == len(finished)
-    proc = _sweep(big_spec, population, out, cluster.address)
+    # resumed through `--address auto`, which finds the cluster as Ray's own tools do (given
+    # no cluster to find, `auto` fails: Ray raises, the command exits 1)
+    proc = _sweep(big_spec, population, out, "auto", env={"RAY_ADDRESS": cluster.address})
     text, err = proc.communicate(timeout=240)
     assert proc.returncode == 0, err
+    assert "on ray," in text
     assert f"({done_before} were already)" in text
     assert pl.read_parquet(out / sw.TABLE).equals(undisturbed)
 
