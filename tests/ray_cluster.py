@@ -64,6 +64,8 @@ class Cluster:
         self.temp = Path(tempfile.mkdtemp(prefix="rc"))
         self.port = free_port()
         self.address = f"{HOST}:{self.port}"
+        self.client_port = free_port()  # Ray Client's server on the head: ray://HOST:PORT
+        self.client_address = f"ray://{HOST}:{self.client_port}"
         self.nodes: list[subprocess.Popen] = []
 
     def _node(self, args: list[str], log: str) -> subprocess.Popen:
@@ -102,7 +104,7 @@ class Cluster:
             "--include-dashboard",
             "false",
             "--ray-client-server-port",
-            str(free_port()),
+            str(self.client_port),
         ]
         self.nodes.append(self._node(head, "head.log"))
         self._wait_nodes(1, timeout_s)

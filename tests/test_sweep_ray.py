@@ -170,10 +170,20 @@ def test_evaluate_and_study_on_cluster_equal_the_local_run(cluster, population, 
     local = pipeline.evaluate(
         [subject], tmp_path / "ev-local", LearnerConfig(), EvalConfig(folds=3, passes=1)
     )
-    on_ray = json.loads((ev / "report.json").read_text())
     drop = ("timing", "versions")
     local = json.loads(json.dumps({k: v for k, v in local.items() if k not in drop}))
+    on_ray = json.loads((ev / "report.json").read_text())
     assert {k: v for k, v in on_ray.items() if k not in drop} == local
+    # the same through Ray Client (ray://HOST:PORT, the head's client server)
+    ev = tmp_path / "ev-client"
+    cmd = [*py, "evaluate", str(subject), "--folds", "3", "--passes", "1", "--out", str(ev)]
+    r = subprocess.run(
+        [*cmd, "--ray", cluster.client_address],
+        env=_env(), capture_output=True, text=True, timeout=180,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    on_client = json.loads((ev / "report.json").read_text())
+    assert {k: v for k, v in on_client.items() if k not in drop} == local
 
     st = tmp_path / "st-ray"
     cmd = [*py, "study", "--subjects", "2", "--trials", "1", "--familiarisation", "1"]
