@@ -28,6 +28,8 @@ import numpy as np
 from numba import njit
 
 from ..schemas import common_pb2, control_pb2, emg_pb2, servos_pb2, signals_pb2
+from ..schemas.wire import key as _key
+from ..schemas.wire import varint as _varint
 from . import ax12
 from .devices import ServoReading
 from .messages import JOINT_ENUM, MODES
@@ -47,19 +49,6 @@ _ORDER_ENUMS: dict[tuple[int, ...], tuple[int, ...]] = {}
 
 # the 12 values of a ServoReading, reordered to ServoState's fixed32 and bool fields
 _READING_ORDER = [0, 7, 8, 1, 2, 3, 4, 5, 6, 9, 10, 11]  # id, goal, speed, pos .. ok
-
-
-def _varint(value: int) -> bytes:
-    out = bytearray()
-    while value >= 0x80:
-        out.append((value & 0x7F) | 0x80)
-        value >>= 7
-    out.append(value)
-    return bytes(out)
-
-
-def _key(number: int, wire_type: int) -> bytes:
-    return _varint((number << 3) | wire_type)
 
 
 def _fields(descriptor) -> dict[str, int]:  # noqa: ANN001
@@ -184,6 +173,21 @@ class _Layout:
         return f
 
 
+def _embed(r: _Row, number: int, body: _Row) -> None:
+    """``body`` as the embedded message of field ``number`` of ``r``."""
+    r.const(_key(number, 2) + _varint(len(body.data)))
+    r.embed(body)
+
+
+def _doubles(numbers: list[int], source: str) -> _Row:
+    """A message of double fields ``numbers``, the values from ``source``'s columns."""
+    body = _Row()
+    for col, number in enumerate(numbers):
+        body.const(_key(number, 1))
+        body.fixed(source, col, "<f8")
+    return body
+
+
 def _signals_row(widths: dict[int, int]) -> _Row:
     fs = _fields(signals_pb2.Signals.DESCRIPTOR)
     ss = sorted(f.number for f in signals_pb2.SignalSet.DESCRIPTOR.fields)
@@ -192,18 +196,8 @@ def _signals_row(widths: dict[int, int]) -> _Row:
     r.const(_key(fs["step"], 0))
     r.varint(_STEP, widths[_STEP])
     for name, source in (("raw", "raw"), ("normalised", "norm")):
-        body = _Row()
-        for col, number in enumerate(ss):
-            body.const(_key(number, 1))
-            body.fixed(source, col, "<f8")
-        r.const(_key(fs[name], 2) + _varint(len(body.data)))
-        r.embed(body)
-    body = _Row()
-    for col, number in enumerate(jv):
-        body.const(_key(number, 1))
-        body.fixed("act", col, "<f8")
-    r.const(_key(fs["activity"], 2) + _varint(len(body.data)))
-    r.embed(body)
+        _embed(r, fs[name], _doubles(ss, source))
+    _embed(r, fs["activity"], _doubles(jv, "act"))
     r.const(_key(fs["valid"], 0))
     r.fixed("ints", _VALID, "u1")
     r.const(_key(fs["status"], 0))
@@ -236,8 +230,7 @@ def _servos_row(widths: dict[int, int], n_servos: int) -> _Row:
             else:  # fixed32
                 body.const(_key(f.number, 5))
                 body.fixed("servo_i", j * len(ints) + ints.index(f.name), "<u4")
-        r.const(_key(fs["servos"], 2) + _varint(len(body.data)))
-        r.embed(body)
+        _embed(r, fs["servos"], body)
     body = _Row()
     for col, f in enumerate(sorted(bus.fields, key=lambda f: f.number)):
         if f.type == f.TYPE_BOOL:
@@ -246,8 +239,7 @@ def _servos_row(widths: dict[int, int], n_servos: int) -> _Row:
         else:
             body.const(_key(f.number, 5))
             body.fixed("bus", col, "<u4")
-    r.const(_key(fs["bus"], 2) + _varint(len(body.data)))
-    r.embed(body)
+    _embed(r, fs["bus"], body)
     return r
 
 
@@ -289,12 +281,7 @@ def _control_row(widths: dict[int, int], n_order: int) -> _Row:
     r.varint(_PRESSES, widths[_PRESSES])
     r.const(_key(fs["switched"], 0))
     r.fixed("ints", _SWITCHED, "u1")
-    body = _Row()
-    for col, number in enumerate(jv):
-        body.const(_key(number, 1))
-        body.fixed("vel", col, "<f8")
-    r.const(_key(fs["commanded_velocity_rad_s"], 2) + _varint(len(body.data)))
-    r.embed(body)
+    _embed(r, fs["commanded_velocity_rad_s"], _doubles(jv, "vel"))
     r.const(_key(fs["mode"], 0))
     r.fixed("ints", _MODE, "u1")
     body = _Row()
@@ -304,8 +291,7 @@ def _control_row(widths: dict[int, int], n_order: int) -> _Row:
     ):  # fmt: skip
         body.const(_key(ts[name], 0))
         body.varint(col, widths[col])
-    r.const(_key(fs["timing"], 2) + _varint(len(body.data)))
-    r.embed(body)
+    _embed(r, fs["timing"], body)
     return r
 
 

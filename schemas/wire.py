@@ -22,7 +22,8 @@ _WIRE_FIXED64 = 1
 _WIRE_LEN = 2
 
 
-def _key(number: int, wire_type: int) -> bytes:
+def key(number: int, wire_type: int) -> bytes:
+    """A field's tag: its number and wire type, as a varint."""
     return varint((number << 3) | wire_type)
 
 
@@ -41,7 +42,7 @@ def varint(value: int) -> bytes:
 
 
 def _length_delimited(number: int, payload: bytes) -> bytes:
-    return _key(number, _WIRE_LEN) + varint(len(payload)) + payload
+    return key(number, _WIRE_LEN) + varint(len(payload)) + payload
 
 
 class _DoubleRun:
@@ -53,7 +54,7 @@ class _DoubleRun:
     """
 
     def __init__(self, numbers: list[int]) -> None:
-        keys = [_key(n, _WIRE_FIXED64) for n in numbers]
+        keys = [key(n, _WIRE_FIXED64) for n in numbers]
         self._buf = np.frombuffer(bytearray(sum(len(k) + 8 for k in keys)), dtype=np.uint8)
         # one view per run of keys of the same width: (values slice, float64 view)
         self._views: list[tuple[slice, np.ndarray]] = []
@@ -87,15 +88,15 @@ assert [f.number for f in signals_pb2.SignalSet.DESCRIPTOR.fields] == list(range
 
 _SIGNAL_SET_SIZE = len(_SIGNAL_SET.encode(np.zeros(32)))
 _JOINT_VALUES_SIZE = len(_JOINT_VALUES.encode(np.zeros(4)))
-_SIG_STEP = _key(_F["step"].number, _WIRE_VARINT)
-_SIG_RAW = _key(_F["raw"].number, _WIRE_LEN) + varint(_SIGNAL_SET_SIZE)
-_SIG_NORM = _key(_F["normalised"].number, _WIRE_LEN) + varint(_SIGNAL_SET_SIZE)
-_SIG_ACT = _key(_F["activity"].number, _WIRE_LEN) + varint(_JOINT_VALUES_SIZE)
+_SIG_STEP = key(_F["step"].number, _WIRE_VARINT)
+_SIG_RAW = key(_F["raw"].number, _WIRE_LEN) + varint(_SIGNAL_SET_SIZE)
+_SIG_NORM = key(_F["normalised"].number, _WIRE_LEN) + varint(_SIGNAL_SET_SIZE)
+_SIG_ACT = key(_F["activity"].number, _WIRE_LEN) + varint(_JOINT_VALUES_SIZE)
 _SIG_VALID = (
-    _key(_F["valid"].number, _WIRE_VARINT) + b"\x00",
-    _key(_F["valid"].number, _WIRE_VARINT) + b"\x01",
+    key(_F["valid"].number, _WIRE_VARINT) + b"\x00",
+    key(_F["valid"].number, _WIRE_VARINT) + b"\x01",
 )
-_SIG_STATUS = _key(_F["status"].number, _WIRE_VARINT)
+_SIG_STATUS = key(_F["status"].number, _WIRE_VARINT)
 
 
 def encode_signals(
@@ -129,7 +130,7 @@ def _fixed_fields(descriptor) -> list[tuple[bytes, str]]:  # noqa: ANN001
     out = []
     for f in sorted(descriptor.fields, key=lambda f: f.number):
         char, wire_type = _FIXED_CHAR[f.type]
-        out.append((_key(f.number, wire_type), char))
+        out.append((key(f.number, wire_type), char))
     return out
 
 
@@ -173,15 +174,15 @@ def _servos_layout(n_servos: int) -> _FixedMessage:
     fs = servos_pb2.Servos.DESCRIPTOR.fields_by_name
     parts: list[tuple[bytes, str]] = []
     for _ in range(n_servos):
-        parts.append((_key(fs["servos"].number, _WIRE_LEN) + varint(_body_size(state)), ""))
+        parts.append((key(fs["servos"].number, _WIRE_LEN) + varint(_body_size(state)), ""))
         parts += state
-    parts.append((_key(fs["bus"].number, _WIRE_LEN) + varint(_body_size(bus)), ""))
+    parts.append((key(fs["bus"].number, _WIRE_LEN) + varint(_body_size(bus)), ""))
     parts += bus
     return _FixedMessage(parts)
 
 
 _SERVOS = {4: _servos_layout(4)}
-_SERVOS_STEP_KEY = _key(servos_pb2.Servos.DESCRIPTOR.fields_by_name["step"].number, _WIRE_VARINT)
+_SERVOS_STEP_KEY = key(servos_pb2.Servos.DESCRIPTOR.fields_by_name["step"].number, _WIRE_VARINT)
 SERVO_STATE_FIELDS = tuple(
     f.name for f in sorted(servos_pb2.ServoState.DESCRIPTOR.fields, key=lambda f: f.number)
 )
@@ -202,7 +203,7 @@ def encode_servos(step: int, states: list[tuple], bus: tuple) -> bytes:
 
 
 _E = emg_pb2.EmgBlock.DESCRIPTOR.fields_by_name
-_EMG_KEYS = {n: _key(_E[n].number, w) for n, w in (
+_EMG_KEYS = {n: key(_E[n].number, w) for n, w in (
     ("step", _WIRE_VARINT), ("first_sample_index", _WIRE_VARINT),
     ("sample_rate_hz", _WIRE_FIXED64), ("samples_per_channel", _WIRE_VARINT),
     ("samples", _WIRE_LEN), ("gap_samples", _WIRE_VARINT),
@@ -223,8 +224,8 @@ def encode_emg_block(
     channel-major, packed)."""
     names = _EMG_NAMES.get(channel_names)
     if names is None:
-        key = _key(_E["channel_names"].number, _WIRE_LEN)
-        names = b"".join(key + varint(len(b)) + b for b in (n.encode() for n in channel_names))
+        tag = key(_E["channel_names"].number, _WIRE_LEN)
+        names = b"".join(tag + varint(len(b)) + b for b in (n.encode() for n in channel_names))
         _EMG_NAMES[channel_names] = names
     data = np.ascontiguousarray(samples, dtype="<f4").tobytes()
     k = _EMG_KEYS
@@ -241,12 +242,12 @@ def encode_emg_block(
 
 _C = control_pb2.Control.DESCRIPTOR.fields_by_name
 _T = control_pb2.LoopTiming.DESCRIPTOR.fields_by_name
-_CTL = {n: _key(_C[n].number, w) for n, w in (
+_CTL = {n: key(_C[n].number, w) for n, w in (
     ("step", _WIRE_VARINT), ("selected_joint", _WIRE_VARINT), ("switching_order", _WIRE_LEN),
     ("switch_presses", _WIRE_VARINT), ("switched", _WIRE_VARINT),
     ("commanded_velocity_rad_s", _WIRE_LEN), ("mode", _WIRE_VARINT), ("timing", _WIRE_LEN),
 )}  # fmt: skip
-_TIMING = [_key(_T[n].number, _WIRE_VARINT) for n in
+_TIMING = [key(_T[n].number, _WIRE_VARINT) for n in
            ("period_ns", "lateness_ns", "compute_ns", "overruns")]  # fmt: skip
 _VELOCITY_HEAD = _CTL["commanded_velocity_rad_s"] + varint(_JOINT_VALUES_SIZE)
 _TIMING_SEEN: dict[tuple[int, int, int, int], bytes] = {}
