@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..outputs import replacing
 from ..schemas.catalogue import JOINTS
 
 COLOURS = {"elbow": "tab:blue", "shoulder": "tab:green", "wrist": "tab:red", "hand": "black"}
@@ -110,13 +111,15 @@ def draw_fig4(summary: dict):  # noqa: ANN201 - a matplotlib Figure
 
 def fig4(summary: dict, path: Path) -> None:
     """:func:`draw_fig4`, written as a PNG to ``path``."""
-    _save(draw_fig4(summary), path)
+    save_png(draw_fig4(summary), path)
 
 
-def _save(fig, path: Path) -> None:  # noqa: ANN001 - a matplotlib Figure
-    plt = _plt()
-    fig.savefig(path, format="png", metadata={"Software": None})
-    plt.close(fig)
+def save_png(fig, path: Path, dpi: float | None = None) -> None:  # noqa: ANN001 - a Figure
+    """``fig`` as a PNG at ``path`` (through a temporary file and a rename, with no software
+    stamp, so the same figure gives the same bytes), then closed."""
+    with replacing(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=dpi, metadata={"Software": None})
+    _plt().close(fig)
 
 
 def sensitivity(levels: list[dict], path: Path) -> None:
@@ -156,8 +159,7 @@ def sensitivity(levels: list[dict], path: Path) -> None:
     axes[0].legend(frameon=False, fontsize=8)
     fig.suptitle("Sensitivity: learned order, best baseline and expert order", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, format="png", metadata={"Software": None})
-    plt.close(fig)
+    save_png(fig, path)
 
 
 def draw_fig5(
@@ -237,7 +239,7 @@ def fig5(
     title: str = "",
 ) -> None:
     """:func:`draw_fig5`, written as a PNG to ``path``."""
-    _save(draw_fig5(activity, normalised_predictions, decisions, start, length, title), path)
+    save_png(draw_fig5(activity, normalised_predictions, decisions, start, length, title), path)
 
 
 def draw_fig7(error_by_pass: list[float], by_fold: list[list[float]] | None = None):  # noqa: ANN201 - a matplotlib Figure
@@ -283,4 +285,4 @@ def draw_fig7(error_by_pass: list[float], by_fold: list[list[float]] | None = No
 
 def fig7(error_by_pass: list[float], path: Path, by_fold: list[list[float]] | None = None) -> None:
     """:func:`draw_fig7`, written as a PNG to ``path``."""
-    _save(draw_fig7(error_by_pass, by_fold), path)
+    save_png(draw_fig7(error_by_pass, by_fold), path)

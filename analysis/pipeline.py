@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ..learn import LearnerConfig, switching_orders
-from ..outputs import check_not_inputs, output_dir, replacing, same_file
+from ..outputs import check_not_inputs, output_dir, same_file
 from ..replay.recording import load
 from ..replay.scan import check_path
 from ..schemas.errors import ReadError
@@ -119,8 +119,7 @@ def evaluate(
     }
     if on_stage:
         on_stage("figures")
-    with replacing(out_dir / "fig4.png") as tmp:
-        figures.fig4(rep["summary"], tmp)
+    figures.fig4(rep["summary"], out_dir / "fig4.png")
     f0 = folds[0]
     i0 = f0.test[0]
     P = f0.predictions[0]
@@ -129,17 +128,15 @@ def evaluate(
     decisions = [(c.decision, int(orders[c.decision][0])) for c in d0.cases]
     # the window of Fig. 5: 30 s around the middle of the held-out trial
     start = max(0, P.shape[0] // 2 - 750)
-    with replacing(out_dir / "fig5.png") as tmp:
-        figures.fig5(
-            d0.R,
-            P * (1.0 - learner.gamma),
-            decisions,
-            tmp,
-            start=start,
-            title=f"Fig. 5: held-out {files[i0].name} after {cfg.passes} passes",
-        )
-    with replacing(out_dir / "fig7.png") as tmp:
-        figures.fig7(rep["error_by_pass"], tmp, by_fold=[f.errors for f in folds])
+    figures.fig5(
+        d0.R,
+        P * (1.0 - learner.gamma),
+        decisions,
+        out_dir / "fig5.png",
+        start=start,
+        title=f"Fig. 5: held-out {files[i0].name} after {cfg.passes} passes",
+    )
+    figures.fig7(rep["error_by_pass"], out_dir / "fig7.png", by_fold=[f.errors for f in folds])
     # the same held-out trial and predictions as a rerun recording, every signal beside them
     views.write_evaluation_view(
         trials[i0], P, learner.gamma, out_dir / "fig5.rrd", merge_steps=cfg.merge_steps

@@ -9,8 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from ..outputs import replacing
-from .figures import _plt
+from .figures import _plt, save_png
 
 COLOURS = {
     "fixed": "tab:red",
@@ -19,11 +18,6 @@ COLOURS = {
     "autonomous": "tab:green",
 }
 FIGURES = ("task_time_by_trial.png", "switching_time.png", "paired.png")
-
-
-def _save(fig: Any, path: Path) -> None:
-    with replacing(path) as tmp:
-        fig.savefig(tmp, format="png", metadata={"Software": None})
 
 
 def task_time_by_trial(rep: dict[str, Any], path: Path) -> None:
@@ -37,8 +31,7 @@ def task_time_by_trial(rep: dict[str, Any], path: Path) -> None:
     ax.set_title("Task time by trial")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
+    save_png(fig, path)
 
 
 def switching_time(rep: dict[str, Any], path: Path) -> None:
@@ -56,8 +49,7 @@ def switching_time(rep: dict[str, Any], path: Path) -> None:
     ax.set_title("Switching time per condition (95% CI over subjects)")
     ax.tick_params(axis="x", labelsize=8)
     fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
+    save_png(fig, path)
 
 
 def paired_plot(rep: dict[str, Any], path: Path) -> None:
@@ -74,8 +66,7 @@ def paired_plot(rep: dict[str, Any], path: Path) -> None:
     ax.set_title("Per subject, paired across conditions")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
+    save_png(fig, path)
 
 
 def sweep(rep: dict[str, Any], path: Path) -> None:
@@ -92,8 +83,7 @@ def sweep(rep: dict[str, Any], path: Path) -> None:
     ax.set_ylabel("task time saved against fixed (s)")
     ax.set_title("Autonomous switching: threshold trade-off")
     fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
+    save_png(fig, path)
 
 
 def draw_all(rep: dict[str, Any], out: Path) -> None:

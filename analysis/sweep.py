@@ -789,13 +789,9 @@ def draw(out: Path, spec: Spec, lines_by: list[dict[str, Any]]) -> list[str]:
     """fig-SETTING.png for each swept setting: each metric of the learned order against the
     setting (a point per configuration, the line through their means), the expert order and
     the best baseline for reference."""
-    import matplotlib
+    from .figures import _plt, save_png
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from ..outputs import replacing
-
+    plt = _plt()
     names = []
     for setting in spec.swept:
         values = [settings_columns(c)[setting] for c in spec.configs]
@@ -823,8 +819,6 @@ def draw(out: Path, spec: Spec, lines_by: list[dict[str, Any]]) -> list[str]:
         axes[0].legend(fontsize=7)
         fig.tight_layout()
         name = f"fig-{setting.replace('.', '-')}.png"
-        with replacing(out / name) as tmp:
-            fig.savefig(tmp, format="png", dpi=100, metadata={"Software": None})
-        plt.close(fig)
+        save_png(fig, out / name, dpi=100)
         names.append(name)
     return names
