@@ -53,7 +53,7 @@ def _message_index(channel_id: int, flat: list[int]) -> bytes:
 class ChunkWriter:
     """Writes one MCAP file to ``stream``; chunks are closed by :meth:`flush` only."""
 
-    def __init__(self, stream: BinaryIO, zstd_level: int = 3) -> None:
+    def __init__(self, stream: BinaryIO, zstd_level: int = 1) -> None:
         self._out = stream
         self._pos = 0
         self._crc = 0
