@@ -44,10 +44,10 @@ _HEADER = struct.Struct("<BQH")  # opcode, record length, channel
     _PERIOD, _LATENESS, _COMPUTE, _OVERRUNS, _N_INTS,
 ) = range(15)  # fmt: skip
 _VARINTS = (_STEP, _STATUS, _FIRST, _SPC, _GAP, _PRESSES, _PERIOD, _LATENESS, _COMPUTE, _OVERRUNS)
-_LIMITS = np.array([1 << (7 * k) for k in range(1, 10)], dtype=np.uint64)
+_VARINT_COLUMNS = np.array(_VARINTS, dtype=np.int64)
 _ORDER_ENUMS: dict[tuple[int, ...], tuple[int, ...]] = {}
 
-# the 12 values of a ServoReading, reordered to ServoState's fixed32 and bool fields
+# the column of a ServoReading (its 12 values) of each of ServoState's fixed32 and bool fields
 _READING_ORDER = [0, 7, 8, 1, 2, 3, 4, 5, 6, 9, 10, 11]  # id, goal, speed, pos .. ok
 
 
@@ -83,21 +83,41 @@ class _Row:
         self.slots += [(s, c, at + shift, d, w) for s, c, at, d, w in other.slots]
 
 
-# the per-row sources of the slots, in this order in a row's bytes, each as the numpy type
-# its values are kept in; a slot takes the first (little-endian, low) bytes of its source's
-# element, which for every slot is the value the slot's own type holds
-_SOURCES = (
-    ("ints", "<u8"), ("raw", "<f8"), ("norm", "<f8"), ("act", "<f8"), ("servo_i", "<u4"),
-    ("servo_f", "<f8"), ("bus", "<u4"), ("emg", "<f4"), ("rate", "<f8"), ("vel", "<f8"),
-    ("order", "<u8"), ("seq", "<u4"), ("times", "<u8"),
-)  # fmt: skip
-_SOURCE_INDEX = {name: k for k, (name, _) in enumerate(_SOURCES)}
-_SOURCE_SIZE = [np.dtype(d).itemsize for _, d in _SOURCES]
+# Where each per-row source of the slots lives in a row of the source bytes: every value a
+# step keeps is written straight into one byte matrix (one row a step) through typed views,
+# so a chunk's encoding needs no gathering. Eight-byte sources come first, so every view is
+# aligned. A slot takes the first (little-endian, low) bytes of its source's element, which
+# for every slot is the value the slot's own type holds: the bus values, the list in force
+# and the times are columns of the integers, the servo ids and registers the readings' own
+# int64 columns.
+_ALIASES = {"times": _N_INTS, "bus": _N_INTS + 2, "order": _N_INTS + 7}
+
+
+def _placement(n_servos: int, n_emg: int, n_order: int) -> dict[str, tuple[int, int, int]]:
+    """(byte offset in a row, element size, columns) of each source, and ``"_width"``."""
+    n_ints = _N_INTS + 7 + n_order  # the integers, log and publish time, bus, list in force
+    out: dict[str, tuple[int, int, int]] = {}
+    at = 0
+    for name, size, cols in (
+        ("ints", 8, n_ints), ("raw", 8, 32), ("norm", 8, 32), ("act", 8, 4), ("vel", 8, 4),
+        ("rate", 8, 1), ("servo_f", 8, 5 * n_servos), ("servo", 8, 12 * n_servos),
+        ("seq", 4, 4), ("emg", 4, n_emg),
+    ):  # fmt: skip
+        out[name] = (at, size, cols)
+        at += size * cols
+    for name, col in _ALIASES.items():
+        out[name] = (col * 8, 8, 0)
+    out["_width"] = (0, 0, -(-at // 8) * 8)
+    return out
 
 
 _FILL_SIGNATURE = (
     "void(uint8[::1], int64[::1], int64[::1], uint8[::1], uint8[:, ::1], int64[:, ::1],"
     " int64[:, ::1], int64[:, ::1])"
+)
+_PREPARE_SIGNATURE = (
+    "boolean(int64[:, :], float64[:, :], uint32[:, :], int64[::1], int64[:, :], int64[::1],"
+    " int64[:, ::1], int64[:, ::1], float64, float64)"
 )
 
 
@@ -130,6 +150,53 @@ def _fill_rows(out, starts, rows, template, src, fixed, var, var_slots):  # noqa
             out[at + w - 1] = v & 0x7F
 
 
+def _prepare_rows(servo, servo_f, seq, seq0, ints, var_cols, var, widths, rad_unit, rad_s_unit):  # noqa: ANN001, ANN202, E501
+    """The values of each row computed at encoding: the servos' doubles from their registers
+    (position and speed in radians, load as a fraction, volts, degrees), the four sequence
+    numbers, and the varint columns of ``ints`` (as int64, the same bits) with the width of
+    each in bytes. Returns whether every row's widths equal the first row's.
+
+    The arithmetic is numpy's, operation for operation (int64 then float64), so the bytes
+    are those of the per-message encoders."""
+    n = servo.shape[0]
+    n_servos = servo.shape[1] // 12
+    for r in range(n):
+        for j in range(n_servos):
+            b = 12 * j
+            pos = servo[r, b + 1]
+            speed = servo[r, b + 2]
+            load = servo[r, b + 3]
+            speed_s = -(speed & 0x3FF) if speed & 1024 else speed & 0x3FF
+            load_s = -(load & 0x3FF) if load & 1024 else load & 0x3FF
+            servo_f[r, 5 * j] = (pos - 512) * rad_unit
+            servo_f[r, 5 * j + 1] = speed_s * rad_s_unit
+            servo_f[r, 5 * j + 2] = load_s / 1023.0
+            servo_f[r, 5 * j + 3] = servo[r, b + 4] / 10.0
+            servo_f[r, 5 * j + 4] = servo[r, b + 5]
+        for k in range(4):
+            seq[r, k] = seq0[k] + r
+    same = True
+    for r in range(n):
+        for c in range(var_cols.shape[0]):
+            v = ints[r, var_cols[c]]
+            var[r, c] = v
+            w = 1
+            v = (v >> 7) & 0x01FFFFFFFFFFFFFF
+            while v != 0:
+                w += 1
+                v = (v >> 7) & 0x01FFFFFFFFFFFFFF
+            widths[r, c] = w
+            if widths[r, c] != widths[0, c]:
+                same = False
+    return same
+
+
+@functools.cache
+def _prepare_kernel() -> Callable[..., bool]:
+    """:func:`_prepare_rows` compiled (or loaded from numba's cache) at its first use."""
+    return njit(_PREPARE_SIGNATURE, cache=True)(_prepare_rows)
+
+
 @functools.cache
 def _fill_kernel() -> Callable[..., None]:
     """:func:`_fill_rows` compiled (or loaded from numba's cache) at its first use."""
@@ -138,9 +205,16 @@ def _fill_kernel() -> Callable[..., None]:
 
 class _Layout:
     """The byte layout of one row (four message records) and its slots; ``message_spans``
-    are (start, end) of each message's data in the row."""
+    are (start, end) of each message's data in the row; ``fixed`` is (at, offset in the row's
+    source bytes, bytes) of each fixed slot, the sources placed as ``placement`` says."""
 
-    def __init__(self, row: _Row, message_spans: list[tuple[int, int]], record_starts: list[int]):
+    def __init__(
+        self,
+        row: _Row,
+        message_spans: list[tuple[int, int]],
+        record_starts: list[int],
+        placement: dict[str, tuple[int, int, int]],
+    ) -> None:
         self.template = np.frombuffer(bytes(row.data), dtype=np.uint8).copy()
         self.size = len(row.data)
         self.slots = row.slots
@@ -149,28 +223,16 @@ class _Layout:
         self.var_slots = np.array(
             [(at, col, w) for src, col, at, _, w in row.slots if src == "var"], dtype=np.int64
         ).reshape(-1, 3)
-        self._fixed: dict[tuple[int, ...], np.ndarray] = {}
-
-    def fixed(self, bases: tuple[int, ...]) -> np.ndarray:
-        """(at, offset in the row's source bytes, bytes) of each fixed slot, sources starting
-        at ``bases`` in a row's bytes."""
-        f = self._fixed.get(bases)
-        if f is None:
-            rows: list[list[int]] = []
-            for src, col, at, _, w in sorted(self.slots, key=lambda slot: slot[2]):
-                if src != "var":
-                    k = _SOURCE_INDEX[src]
-                    off = bases[k] + col * _SOURCE_SIZE[k]
-                    if (
-                        rows
-                        and rows[-1][0] + rows[-1][2] == at
-                        and rows[-1][1] + rows[-1][2] == off
-                    ):
-                        rows[-1][2] += w  # adjacent in the row and in the source: one copy
-                    else:
-                        rows.append([at, off, w])
-            f = self._fixed[bases] = np.array(rows, dtype=np.int64).reshape(-1, 3)
-        return f
+        rows: list[list[int]] = []
+        for src, col, at, _, w in sorted(self.slots, key=lambda slot: slot[2]):
+            if src != "var":
+                base, size, _cols = placement[src]
+                off = base + col * size
+                if rows and rows[-1][0] + rows[-1][2] == at and rows[-1][1] + rows[-1][2] == off:
+                    rows[-1][2] += w  # adjacent in the row and in the source: one copy
+                else:
+                    rows.append([at, off, w])
+        self.fixed = np.array(rows, dtype=np.int64).reshape(-1, 3)
 
 
 def _embed(r: _Row, number: int, body: _Row) -> None:
@@ -226,10 +288,10 @@ def _servos_row(widths: dict[int, int], n_servos: int) -> _Row:
                 body.fixed("servo_f", j * len(doubles) + doubles.index(f.name), "<f8")
             elif f.type == f.TYPE_BOOL:
                 body.const(_key(f.number, 0))
-                body.fixed("servo_i", j * len(ints) + ints.index(f.name), "u1")
+                body.fixed("servo", j * 12 + _READING_ORDER[ints.index(f.name)], "u1")
             else:  # fixed32
                 body.const(_key(f.number, 5))
-                body.fixed("servo_i", j * len(ints) + ints.index(f.name), "<u4")
+                body.fixed("servo", j * 12 + _READING_ORDER[ints.index(f.name)], "<u4")
         _embed(r, fs["servos"], body)
     body = _Row()
     for col, f in enumerate(sorted(bus.fields, key=lambda f: f.number)):
@@ -319,7 +381,7 @@ def _layout(
         row.fixed("times", 1, "<u8")
         spans.append((len(row.data), len(row.data) + len(body.data)))
         row.embed(body)
-    return _Layout(row, spans, starts)
+    return _Layout(row, spans, starts, _placement(n_servos, n_emg, n_order))
 
 
 _RAD_PER_UNIT = ax12.RAD_PER_UNIT
@@ -357,17 +419,40 @@ class StepRecords:
     def __init__(self, channels: tuple[int, int, int, int]) -> None:
         self.channels = channels
         self._layouts: dict[tuple, _Layout] = {}
+        self._shape: tuple | None = None
+        self._cap = 0
         self._reset()
 
     def _reset(self) -> None:
         self.n = 0
-        self._cap = 0
         self._ints: list[tuple[int, ...]] = []  # see _N_INTS; then log, publish, bus, list
         self._floats: list[tuple[float, ...]] = []  # commanded velocity (4), EMG rate
-        self._servos = np.empty((0, 0, 12), dtype=np.int64)  # each step's ServoReadings
-        self._seq0: tuple[int, int, int, int] = (0, 0, 0, 0)
-        self._shape: tuple | None = None
-        self._raw = self._norm = self._act = self._emg = np.empty((0, 0))
+        self._seq0 = np.zeros(4, dtype=np.int64)
+
+    def _allocate(self, cap: int) -> None:
+        """Room for ``cap`` rows of the source bytes of the current shape, and a typed view
+        of each source; the rows kept so far are carried over."""
+        emg_shape, n_servos, n_order, _names = self._shape  # type: ignore[misc]
+        place = _placement(n_servos, math.prod(emg_shape), n_order)
+        src = np.zeros((cap, place["_width"][2]), dtype=np.uint8)
+        if self.n:
+            src[: self.n] = self._src[: self.n]
+        self._src, self._cap = src, cap
+
+        def view(name: str, dtype: str, cols: int | None = None) -> np.ndarray:
+            base, size, n = place[name]
+            return src[:, base : base + size * (n if cols is None else cols)].view(dtype)
+
+        self._ints_v = view("ints", "<u8")
+        self._ints_i = self._ints_v.view(np.int64)
+        self._raw = view("raw", "<f8")
+        self._norm = view("norm", "<f8")
+        self._act = view("act", "<f8")
+        self._floats_v = view("vel", "<f8", 5)  # velocity, then the rate beside it
+        self._servo_f = view("servo_f", "<f8")
+        self._servo = view("servo", "<i8").reshape(cap, n_servos, 12)
+        self._seq = view("seq", "<u4")
+        self._emg = view("emg", "<f4").reshape(cap, *emg_shape)
 
     def add(
         self,
@@ -393,12 +478,14 @@ class StepRecords:
         n_servos = len(readings) if rows is None else rows.shape[0]
         shape = (samples.shape, n_servos, len(in_force), names)
         if n == 0:
-            self._shape = shape
-            self._seq0 = seq
+            if shape != self._shape:
+                self._shape = shape
+                self._allocate(64)
+            self._seq0[:] = seq
         elif shape != self._shape:
             return False
         if n == self._cap:
-            self._grow(samples.shape, n_servos)
+            self._allocate(2 * self._cap)
         self._raw[n] = raw
         self._norm[n] = norm
         self._act[n] = activity
@@ -416,74 +503,27 @@ class StepRecords:
             ) + bus + order
         )  # fmt: skip
         self._floats.append((*velocity, rate_hz))
-        self._servos[n] = readings if rows is None else rows
+        self._servo[n] = readings if rows is None else rows
         self.n = n + 1
         return True
-
-    def _grow(self, emg_shape: tuple[int, ...], n_servos: int) -> None:
-        cap = max(64, 2 * self._cap)
-        n = self.n
-        raw, norm, act, emg, servos = self._raw, self._norm, self._act, self._emg, self._servos
-        self._servos = np.empty((cap, n_servos, 12), dtype=np.int64)
-        self._raw = np.empty((cap, 32))
-        self._norm = np.empty((cap, 32))
-        self._act = np.empty((cap, 4))
-        self._emg = np.empty((cap, *emg_shape), dtype="<f4")
-        if n:
-            self._raw[:n] = raw[:n]
-            self._norm[:n] = norm[:n]
-            self._act[:n] = act[:n]
-            self._emg[:n] = emg[:n]
-            self._servos[:n] = servos[:n]
-        self._cap = cap
 
     def take(self) -> EncodedSteps | None:
         """Encode every step kept, in order, and forget them."""
         n = self.n
         if n == 0:
             return None
-        (emg_shape, n_servos, n_order, names) = self._shape  # type: ignore[misc]
-        ints = np.array(self._ints, dtype=np.uint64)
-        floats = np.array(self._floats, dtype=np.float64)
-        readings = self._servos[:n]
-        servo_i = readings[:, :, _READING_ORDER]
-        pos, speed, load = readings[:, :, 1], readings[:, :, 2], readings[:, :, 3]
-        speed_s = np.where(speed & 1024, -(speed & 0x3FF), speed & 0x3FF)
-        load_s = np.where(load & 1024, -(load & 0x3FF), load & 0x3FF)
-        servo_f = np.empty((n, n_servos, 5))
-        servo_f[:, :, 0] = (pos - ax12.CENTRE) * _RAD_PER_UNIT
-        servo_f[:, :, 1] = speed_s * _RAD_S_PER_SPEED_UNIT
-        servo_f[:, :, 2] = load_s / 1023.0
-        servo_f[:, :, 3] = readings[:, :, 4] / 10.0
-        servo_f[:, :, 4] = readings[:, :, 5]
-        seq = (
-            np.asarray(self._seq0, dtype=np.uint64)[None, :]
-            + np.arange(n, dtype=np.uint64)[:, None]
-        )
-        sources = {
-            "ints": ints,
-            "raw": self._raw[:n],
-            "norm": self._norm[:n],
-            "act": self._act[:n],
-            "servo_i": servo_i.reshape(n, -1),
-            "servo_f": servo_f.reshape(n, -1),
-            "bus": ints[:, _N_INTS + 2 : _N_INTS + 7],
-            "emg": self._emg[:n].reshape(n, -1),
-            "rate": floats[:, 4:5],
-            "vel": floats[:, :4],
-            "order": ints[:, _N_INTS + 7 :],
-            "seq": seq,
-            "times": ints[:, _N_INTS : _N_INTS + 2],
-        }
+        emg_shape, n_servos, n_order, names = self._shape  # type: ignore[misc]
         n_emg = math.prod(emg_shape)
-        # every source's values as bytes, one row of them a step
-        parts = [np.ascontiguousarray(sources[name], dtype=d) for name, d in _SOURCES]
-        src = np.concatenate([a.view(np.uint8).reshape(n, -1) for a in parts], axis=1)
-        bases = tuple(np.cumsum([0] + [a.shape[1] * a.itemsize for a in parts[:-1]]).tolist())
-        # varint widths of every row; rows of equal widths share a layout
-        varints = np.ascontiguousarray(ints[:, _VARINTS])
-        widths = 1 + np.searchsorted(_LIMITS, varints, side="right")
-        if n == 1 or not (widths[1:] != widths[:-1]).any():
+        self._ints_v[:n] = self._ints
+        self._floats_v[:n] = self._floats
+        var = np.empty((n, len(_VARINTS)), dtype=np.int64)
+        widths = np.empty((n, len(_VARINTS)), dtype=np.int64)
+        same = _prepare_kernel()(
+            self._servo[:n].reshape(n, -1), self._servo_f[:n], self._seq[:n], self._seq0,
+            self._ints_i[:n], _VARINT_COLUMNS, var, widths, _RAD_PER_UNIT, _RAD_S_PER_SPEED_UNIT,
+        )  # fmt: skip
+        # rows of equal varint widths share a layout
+        if same:
             keys, which = widths[:1], np.zeros(n, dtype=np.intp)
         else:  # (a paced loop's timing varies in width from step to step)
             keys, which = np.unique(widths, axis=0, return_inverse=True)
@@ -503,20 +543,27 @@ class StepRecords:
                     n_order,
                 )
             layouts.append(layout)
-        row_layouts = [layouts[u] for u in which.tolist()] if len(keys) > 1 else [layouts[0]] * n
-        sizes = np.array([lay.size for lay in layouts])[which]
-        starts = np.concatenate(([0], np.cumsum(sizes[:-1]))).astype(np.int64)
-        record_starts = np.array([lay.record_starts for lay in layouts])[which]
-        offsets = starts[:, None] + record_starts
-        out = np.empty(int(sizes.sum()), dtype=np.uint8)
         fill = _fill_kernel()
-        for u, layout in enumerate(layouts):
-            rows = np.arange(n, dtype=np.int64) if len(keys) == 1 else np.flatnonzero(which == u)
-            fill(
-                out, starts, rows.astype(np.int64), layout.template, src, layout.fixed(bases),
-                varints.view(np.int64), layout.var_slots,
-            )  # fmt: skip
+        src = self._src[:n]
+        if same:
+            layout = layouts[0]
+            starts = np.arange(0, n * layout.size, layout.size, dtype=np.int64)
+            offsets = starts[:, None] + np.array(layout.record_starts, dtype=np.int64)
+            out = np.empty(n * layout.size, dtype=np.uint8)
+            fill(out, starts, np.arange(n, dtype=np.int64), layout.template, src, layout.fixed,
+                 var, layout.var_slots)  # fmt: skip
+            row_layouts = [layout] * n
+        else:
+            sizes = np.array([lay.size for lay in layouts])[which]
+            starts = np.concatenate(([0], np.cumsum(sizes[:-1]))).astype(np.int64)
+            offsets = starts[:, None] + np.array([lay.record_starts for lay in layouts])[which]
+            out = np.empty(int(sizes.sum()), dtype=np.uint8)
+            for u, layout in enumerate(layouts):
+                rows = np.flatnonzero(which == u).astype(np.int64)
+                fill(out, starts, rows, layout.template, src, layout.fixed, var,
+                     layout.var_slots)  # fmt: skip
+            row_layouts = [layouts[u] for u in which.tolist()]
         data = out.tobytes()
-        log_times = ints[:, _N_INTS].astype(np.int64)
+        log_times = self._ints_i[:n, _N_INTS].copy()
         self._reset()
         return EncodedSteps(data, log_times, offsets, starts.tolist(), row_layouts)
