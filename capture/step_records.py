@@ -357,14 +357,19 @@ def _control_row(widths: dict[int, int], n_order: int) -> _Row:
     return r
 
 
+@functools.lru_cache(maxsize=256)
 def _layout(
-    widths: dict[int, int],
+    widths: tuple[int, ...],
     channels: tuple[int, int, int, int],
     n_servos: int,
     names: tuple[str, ...],
     n_emg: int,
     n_order: int,
 ) -> _Layout:
+    """The layout of a row of the given varint widths (one per ``_VARINTS`` column) and
+    shape; layouts are shared by every recorder of the process (each trial's recorder would
+    otherwise build the same few again)."""
+    widths = dict(zip(_VARINTS, widths, strict=True))
     bodies = (
         _signals_row(widths),
         _servos_row(widths, n_servos),
@@ -418,7 +423,6 @@ class StepRecords:
 
     def __init__(self, channels: tuple[int, int, int, int]) -> None:
         self.channels = channels
-        self._layouts: dict[tuple, _Layout] = {}
         self._shape: tuple | None = None
         self._cap = 0
         self._reset()
@@ -531,18 +535,7 @@ class StepRecords:
         layouts: list[_Layout] = []
         for w_row in keys:
             w = tuple(w_row.tolist())
-            key = (w, n_servos, names, n_emg, n_order)
-            layout = self._layouts.get(key)
-            if layout is None:
-                layout = self._layouts[key] = _layout(
-                    dict(zip(_VARINTS, w, strict=True)),
-                    self.channels,
-                    n_servos,
-                    names,
-                    n_emg,
-                    n_order,
-                )
-            layouts.append(layout)
+            layouts.append(_layout(w, self.channels, n_servos, names, n_emg, n_order))
         fill = _fill_kernel()
         src = self._src[:n]
         if same:
