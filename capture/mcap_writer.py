@@ -4,11 +4,13 @@ The recorder writes about 200 messages per second of rig time; through the mcap 
 writer each costs around 18 us of Python bookkeeping (measured), more than all the simulation
 of a step. This writer keeps the hot path minimal: a message becomes its record bytes
 appended to the open chunk, and the chunk's message index is a list of (log time, offset)
-pairs. Everything else (chunk, message index, summary, footer records) is written through
-the mcap library's own record classes, so the file layout is the library's: a data section of
-header, schemas, channels, metadata, chunks each followed by its message indexes, data end
-with the data-section CRC; then a summary of schemas, channels, statistics, chunk and
-metadata indexes, summary offsets and a footer with the summary CRC.
+pairs. The chunk and message index records are packed here, laid out byte for byte as the
+mcap library's record classes lay them out (``tests/test_recorder.py`` compares them), so a
+chunk's compressed bytes are written as they are, never copied into a record; everything
+else (summary, footer) is written through those classes. The file layout is the library's:
+a data section of header, schemas, channels, metadata, chunks each followed by its message
+indexes, data end with the data-section CRC; then a summary of schemas, channels,
+statistics, chunk and metadata indexes, summary offsets and a footer with the summary CRC.
 """
 
 from __future__ import annotations
@@ -23,7 +25,6 @@ from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
     Channel,
-    Chunk,
     ChunkIndex,
     DataEnd,
     Footer,
@@ -40,6 +41,18 @@ _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log ti
 _MESSAGE_FIXED = 2 + 4 + 8 + 8
 _OP_MESSAGE = int(Opcode.MESSAGE)
 _INDEX_HEAD = struct.Struct("<BQHI")  # opcode, length, channel, byte length of the entries
+# opcode, length, start and end time, uncompressed size and CRC, "zstd", records' length
+_CHUNK_HEAD = struct.Struct("<BQQQQII4sQ")
+_CHUNK_FIXED = _CHUNK_HEAD.size - 9
+
+
+def _chunk_head(t0: int, t1: int, raw: bytes, compressed_size: int) -> bytes:
+    """The head of a zstd Chunk record, laid out as ``mcap.records.Chunk.write`` lays it
+    out, its records (``compressed_size`` bytes) to follow (``tests/test_recorder.py``)."""
+    return _CHUNK_HEAD.pack(
+        Opcode.CHUNK, _CHUNK_FIXED + compressed_size, t0, t1, len(raw), zlib.crc32(raw), 4,
+        b"zstd", compressed_size,
+    )  # fmt: skip
 
 
 def _message_index(channel_id: int, flat: list[int]) -> bytes:
@@ -186,16 +199,10 @@ class ChunkWriter:
         t0 = min(min(idx[0::2]) for idx in self._index.values())
         t1 = max(max(idx[0::2]) for idx in self._index.values())
         compressed = self._zstd.compress(raw)
-        chunk = Chunk(
-            message_start_time=t0,
-            message_end_time=t1,
-            uncompressed_size=len(raw),
-            uncompressed_crc=zlib.crc32(raw),
-            compression="zstd",
-            data=compressed,
-        )
         chunk_at = self._pos
-        self._record(chunk)
+        # the chunk's head, then its compressed records as they are (no copy into a record)
+        self._write(_chunk_head(t0, t1, raw, len(compressed)))
+        self._write(compressed)
         chunk_length = self._pos - chunk_at
         offsets: dict[int, int] = {}
         index_at = self._pos

@@ -1,6 +1,7 @@
 import hashlib
 import json
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
@@ -87,3 +88,29 @@ def test_message_index_records_are_laid_out_as_the_mcap_library_writes_them():
     MessageIndex(channel_id=3, records=entries).write(b)
     flat = [v for pair in entries for v in pair]
     assert _message_index(3, flat) == b.end()
+
+
+def test_chunk_records_are_laid_out_as_the_mcap_library_writes_them():
+    import zlib
+
+    import zstandard
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import Chunk
+
+    from dynswitch.capture.mcap_writer import _chunk_head
+
+    rng = np.random.default_rng(4)
+    for size in (0, 1, 1000, 70_000):
+        raw = rng.integers(0, 256, size, dtype=np.uint8).tobytes()
+        packed = zstandard.ZstdCompressor(level=1).compress(raw)
+        t0, t1 = 1_341_100_800_000_000_000 + size, 1_341_100_801_000_000_000 + 7 * size
+        b = RecordBuilder()
+        Chunk(
+            message_start_time=t0,
+            message_end_time=t1,
+            uncompressed_size=len(raw),
+            uncompressed_crc=zlib.crc32(raw),
+            compression="zstd",
+            data=packed,
+        ).write(b)
+        assert _chunk_head(t0, t1, raw, len(packed)) + packed == b.end()
