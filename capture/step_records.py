@@ -113,7 +113,7 @@ def _placement(n_servos: int, n_emg: int, n_order: int) -> dict[str, tuple[int, 
 
 _FILL_SIGNATURE = (
     "void(uint8[::1], int64[::1], int64[::1], uint8[::1], uint8[:, ::1], int64[:, ::1],"
-    " int64[:, ::1], int64[:, ::1])"
+    " int64[:, ::1], int64[:, ::1], boolean)"
 )
 _PREPARE_SIGNATURE = (
     "boolean(int64[:, :], float64[:, :], uint32[:, :], int64[::1], int64[:, :], int64[::1],"
@@ -121,10 +121,11 @@ _PREPARE_SIGNATURE = (
 )
 
 
-def _fill_rows(out, starts, rows, template, src, fixed, var, var_slots):  # noqa: ANN001, ANN202
-    """Rows ``rows`` of one layout into ``out`` at ``starts[row]``: the template, then each
-    fixed slot (at, offset in the row's source bytes, bytes) and each varint slot (at,
-    column of ``var``, width in bytes: 7 bits a byte, the high bit on all but the last).
+def _fill_rows(out, starts, rows, template, src, fixed, var, var_slots, with_template):  # noqa: ANN001, ANN202, E501
+    """Rows ``rows`` of one layout into ``out`` at ``starts[row]``: the template (unless the
+    caller has laid it already), then each fixed slot (at, offset in the row's source
+    bytes, bytes) and each varint slot (at, column of ``var``, width in bytes: 7 bits a
+    byte, the high bit on all but the last).
 
     ``var`` holds the uint64 varint values as int64 (the same bits): a shift by 7 is made
     logical by clearing the 7 bits an arithmetic shift copies in. (Loops, not slices and
@@ -133,13 +134,26 @@ def _fill_rows(out, starts, rows, template, src, fixed, var, var_slots):  # noqa
     for i in range(rows.shape[0]):
         r = rows[i]
         o = starts[r]
-        for b in range(size):
-            out[o + b] = template[b]
+        if with_template:
+            for b in range(size):
+                out[o + b] = template[b]
+        row = src[r]
         for s in range(fixed.shape[0]):
             at = o + fixed[s, 0]
             off = fixed[s, 1]
-            for b in range(fixed[s, 2]):
-                out[at + b] = src[r, off + b]
+            w = fixed[s, 2]
+            if w == 8:  # a double or a 64-bit integer, most slots
+                out[at] = row[off]
+                out[at + 1] = row[off + 1]
+                out[at + 2] = row[off + 2]
+                out[at + 3] = row[off + 3]
+                out[at + 4] = row[off + 4]
+                out[at + 5] = row[off + 5]
+                out[at + 6] = row[off + 6]
+                out[at + 7] = row[off + 7]
+            else:
+                for b in range(w):
+                    out[at + b] = row[off + b]
         for s in range(var_slots.shape[0]):
             at = o + var_slots[s, 0]
             v = var[r, var_slots[s, 1]]
@@ -542,9 +556,11 @@ class StepRecords:
             layout = layouts[0]
             starts = np.arange(0, n * layout.size, layout.size, dtype=np.int64)
             offsets = starts[:, None] + np.array(layout.record_starts, dtype=np.int64)
-            out = np.empty(n * layout.size, dtype=np.uint8)
+            out = np.empty((n, layout.size), dtype=np.uint8)
+            out[:] = layout.template  # every row's constants in one copy, then the slots
+            out = out.reshape(-1)
             fill(out, starts, np.arange(n, dtype=np.int64), layout.template, src, layout.fixed,
-                 var, layout.var_slots)  # fmt: skip
+                 var, layout.var_slots, False)  # fmt: skip
             row_layouts = [layout] * n
         else:
             sizes = np.array([lay.size for lay in layouts])[which]
@@ -554,7 +570,7 @@ class StepRecords:
             for u, layout in enumerate(layouts):
                 rows = np.flatnonzero(which == u).astype(np.int64)
                 fill(out, starts, rows, layout.template, src, layout.fixed, var,
-                     layout.var_slots)  # fmt: skip
+                     layout.var_slots, True)  # fmt: skip
             row_layouts = [layouts[u] for u in which.tolist()]
         data = out.tobytes()
         log_times = self._ints_i[:n, _N_INTS].copy()
