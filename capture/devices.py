@@ -94,7 +94,9 @@ class RowReadings(Sequence[ServoReading]):
 
 
 class EmgBlock(NamedTuple):
-    """``samples`` (channels, n) volts; ``first_index`` of samples[:, 0]; ``gap`` lost before.
+    """``samples`` (channels, n) volts; ``first_index`` of samples[:, 0]; ``gap`` lost before;
+    ``mav``, if the source computed it as it made the samples, their
+    :func:`dynswitch.capture.emg.mav` (the loop computes it otherwise).
 
     A named tuple, like :class:`ServoReading`: one is made every 20 ms.
     """
@@ -102,6 +104,7 @@ class EmgBlock(NamedTuple):
     samples: np.ndarray
     first_index: int
     gap: int
+    mav: np.ndarray | None = None
 
 
 @dataclass

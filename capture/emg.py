@@ -64,6 +64,11 @@ def _mav(block, out):  # noqa: ANN001, ANN202
         out[c] = (0.0 + s) / n
 
 
+mav_into = njit(cache=True)(_mav)
+""":func:`_mav` compiled at its first use, for kernels that make a block and its MAV at
+once (the simulated EMG's): ``mav_into(block, out)``, 8 to 128 samples a channel."""
+
+
 @functools.cache
 def _mav_kernel() -> Callable[..., None]:
     """:func:`_mav` compiled (or loaded from numba's cache) at its first use."""

@@ -239,7 +239,9 @@ class RigLoop:
                     period = topics.STEP_NS
 
                 block = read_emg(n_block)
-                m = mav(block.samples)
+                m = block.mav
+                if m is None:
+                    m = mav(block.samples)
                 m_ext, m_flex, m_switch = m.tolist()
                 presses = detect_press(m_switch, t_s)
                 before = sw.selected

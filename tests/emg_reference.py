@@ -40,9 +40,19 @@ class ReferenceEmgSynth(EmgSynth):
         b = cfg.baseline_rms_v
         scale = [g * p0, g * p1, g * p2, g * (a0 - p0), g * (a1 - p1), g * (a2 - p2)]
         coef = np.multiply(self._weights, scale + [b, b, b, art], out=self._coef)
-        out = coef @ self.noise.take(n_samples)
+        rows = self.noise.take(n_samples)
+        # each sample the sum over the ten rows in order, a product and an addition at a time
+        out = np.empty((3, n_samples))
+        for c in range(3):
+            s = coef[c, 0] * rows[0]
+            for k in range(1, rows.shape[0]):
+                s = s + coef[c, k] * rows[k]
+            out[c] = s
         if cfg.mains_rms_v:
-            t = (self._sample + np.arange(n_samples)) / cfg.sample_rate_hz
-            out += (cfg.mains_rms_v * math.sqrt(2.0)) * np.sin(2.0 * math.pi * cfg.mains_hz * t)
+            peak, w = cfg.mains_rms_v * math.sqrt(2.0), 2.0 * math.pi * cfg.mains_hz
+            rate = cfg.sample_rate_hz
+            hum = [peak * math.sin(w * ((self._sample + i) / rate)) for i in range(n_samples)]
+            out += np.array(hum)
         self._sample += n_samples
+        self.mav = np.abs(out).mean(axis=1)
         return out

@@ -221,6 +221,7 @@ def test_emg_blocks_are_the_python_synths(seed, config):
             fast.fatigue = ref.fatigue = float(rng.uniform(0, 1))
         a, b = fast.block(act, n, speed), ref.block(act, n, speed)
         assert np.array_equal(a, b, equal_nan=True), k
+        assert np.array_equal(fast.mav, ref.mav, equal_nan=True), k  # numpy's mean, exactly
 
 
 def test_row_readings_are_the_readings_of_their_rows_made_when_looked_at():

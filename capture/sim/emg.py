@@ -34,6 +34,7 @@ import numpy as np
 from numba import njit
 
 from ...schemas.topics import EMG_BLOCK
+from ..emg import mav, mav_into
 
 
 @dataclass(frozen=True)
@@ -74,7 +75,9 @@ def shape(config: EmgSynthConfig, f_hz: np.ndarray, fatigue: float = 0.0) -> np.
     scale = 1.0 - config.fatigue_frequency_drop * min(max(fatigue, 0.0), 1.0)
     fl, fh = config.spectrum_hz[0] * scale, config.spectrum_hz[1] * scale
     f2 = f_hz * f_hz
-    p = fh**4 * f2 / ((f2 + fl * fl) * (f2 + fh * fh) ** 2)
+    fh2 = fh * fh
+    d = f2 + fh2
+    p = (fh2 * fh2) * f2 / ((f2 + fl * fl) * (d * d))
     return np.sqrt(p) * amplifier_band(config, f_hz)
 
 
@@ -82,8 +85,11 @@ def amplifier_band(config: EmgSynthConfig, f_hz: np.ndarray) -> np.ndarray:
     """Magnitude response of the amplifier: 2nd-order high-pass, 4th-order low-pass."""
     lo, hi = config.band_hz
     x = f_hz / lo
-    hp = x * x / np.sqrt(1.0 + x**4)
-    return hp / np.sqrt(1.0 + (f_hz / hi) ** 8)
+    x2 = x * x
+    hp = x2 / np.sqrt(1.0 + x2 * x2)
+    y2 = (f_hz / hi) * (f_hz / hi)
+    y4 = y2 * y2
+    return hp / np.sqrt(1.0 + y4 * y4)
 
 
 class ShapedNoise:
@@ -113,7 +119,8 @@ class ShapedNoise:
         n = self._n = int(config.segment_samples)
         f = np.fft.rfftfreq(n, 1.0 / config.sample_rate_hz)
         self._f = f
-        lp = 1.0 / np.sqrt(1.0 + (f / config.artefact_hz) ** 4)
+        y2 = (f / config.artefact_hz) * (f / config.artefact_hz)
+        lp = 1.0 / np.sqrt(1.0 + y2 * y2)
         self._artefact_filter = amplifier_band(config, f) * lp
         self._emg_filters: dict[float, np.ndarray] = {}
         # spectral bins drawn: up to where a response (the EMG's at no fatigue, its widest)
@@ -207,9 +214,10 @@ def _support(response: np.ndarray) -> int:
 # _consts of EmgSynth: co-contraction, gain (V RMS at activation 1, with the fatigue),
 # motion artefact per rad/s, press artefact, baseline noise
 _COCONTRACTION, _GAIN, _MOTION, _PRESS, _BASELINE = range(5)
-_COEFFICIENTS_SIGNATURE = (
+_BLOCK_SIGNATURE = (
     "void(float64, float64, float64, float64, float64, float64[::1], float64[::1],"
-    " float64[:, ::1], float64[:, ::1])"
+    " float64[:, ::1], float64[:, ::1], float64[:, :], float64, float64, int64, float64,"
+    " float64[:, ::1], float64[::1])"
 )
 
 
@@ -241,10 +249,39 @@ def _coefficients(x0, x1, x2, arm_speed, decay, state, consts, weights, coef):  
             coef[c, i] = weights[c, i] * scale[i]
 
 
+_coefficients_into = njit(cache=True)(_coefficients)  # compiled with the block kernel
+
+
+def _block(x0, x1, x2, arm_speed, decay, state, consts, weights, coef, rows, hum_v, hum_w,  # noqa: ANN001, ANN202, E501
+           sample, rate_hz, out, mav_out):  # fmt: skip
+    """One block of volts into ``out`` (3, n) from ``rows`` (10, n), the rows of
+    :meth:`ShapedNoise.take`: the coefficients of :func:`_coefficients`, then each sample
+    the sum over the ten rows in their order, one product and one addition at a time (no
+    fused multiply-add, no reassociation: the same bits on every CPU, which a BLAS product,
+    whose kernel is chosen for the CPU it runs on, does not give), plus the mains hum
+    (``hum_v`` volts peak, ``hum_w`` rad/s; none at 0), whose phase counts from sample
+    ``sample``. With 8 to 128 samples ``mav_out`` gets the block's MAV (``capture.emg.mav``)."""
+    _coefficients_into(x0, x1, x2, arm_speed, decay, state, consts, weights, coef)
+    n = rows.shape[1]
+    for c in range(out.shape[0]):
+        for i in range(n):
+            s = coef[c, 0] * rows[0, i]
+            for k in range(1, rows.shape[0]):
+                s += coef[c, k] * rows[k, i]
+            out[c, i] = s
+    if hum_v != 0.0:
+        for i in range(n):
+            h = hum_v * math.sin(hum_w * ((sample + i) / rate_hz))
+            for c in range(out.shape[0]):
+                out[c, i] += h
+    if 8 <= n <= 128:
+        mav_into(out, mav_out)
+
+
 @functools.cache
-def _coefficients_kernel() -> Callable[..., None]:
-    """:func:`_coefficients` compiled (or loaded from numba's cache) at its first use."""
-    return njit(_COEFFICIENTS_SIGNATURE, cache=True)(_coefficients)
+def _block_kernel() -> Callable[..., None]:
+    """:func:`_block` compiled (or loaded from numba's cache) at its first use."""
+    return njit(_BLOCK_SIGNATURE, cache=True)(_block)
 
 
 class EmgSynth:
@@ -270,7 +307,10 @@ class EmgSynth:
             [config.cocontraction, 0.0, config.motion_artefact_v_per_rad_s,
              config.press_artefact_v, config.baseline_rms_v]
         )  # fmt: skip
-        self._kernel = _coefficients_kernel()
+        self._kernel = _block_kernel()
+        # the mains hum: volts peak and rad/s (0: none)
+        self._hum = (config.mains_rms_v * math.sqrt(2.0), 2.0 * math.pi * config.mains_hz)
+        self.mav: np.ndarray | None = None  # the last block's MAV (capture.emg.mav), (3,)
         self._sample = 0  # index of the next sample (for the mains phase)
         # block: coefficients = weights * (gains per row of ShapedNoise.take)
         eye = np.eye(n_channels)
@@ -310,14 +350,15 @@ class EmgSynth:
                 -n_samples / cfg.sample_rate_hz / cfg.artefact_decay_s
             )
         # the envelopes and the artefact into the (3, 10) coefficients of ShapedNoise.take's
-        # rows (one kernel: see _coefficients); volts are one (3, 10) @ (10, n) product
+        # rows, the volts their sum over the rows, the hum and the MAV: one kernel (_block)
+        out = np.empty((3, n_samples))
+        m = np.empty(3)
+        hum_v, hum_w = self._hum
         self._kernel(
             float(x0), float(x1), float(x2), float(arm_speed_rad_s), decay, self._state,
-            self._consts, self._weights, self._coef,
+            self._consts, self._weights, self._coef, self.noise.take(n_samples), hum_v, hum_w,
+            self._sample, cfg.sample_rate_hz, out, m,
         )  # fmt: skip
-        out = self._coef @ self.noise.take(n_samples)
-        if cfg.mains_rms_v:
-            t = (self._sample + np.arange(n_samples)) / cfg.sample_rate_hz
-            out += (cfg.mains_rms_v * math.sqrt(2.0)) * np.sin(2.0 * math.pi * cfg.mains_hz * t)
+        self.mav = m if 8 <= n_samples <= 128 else mav(out)
         self._sample += n_samples
         return out

@@ -209,8 +209,9 @@ class SimEmgSource:
         block = self.world.emg_block(n_samples)
         first = self.next_index
         self.next_index = first + n_samples
-        # the named tuple made without its keyword path (one every 20 ms)
-        return _new_tuple(EmgBlock, (block, first, 0))
+        # the named tuple made without its keyword path (one every 20 ms); the synth made
+        # the block's MAV with it
+        return _new_tuple(EmgBlock, (block, first, 0, self.world.emg.mav))
 
     def stop(self) -> None:
         pass
