@@ -116,6 +116,7 @@ class RigLoop:
         self.detector = SwitchDetector(config.control)
         self.frames = FrameBuilder()
         self.stop_requested = False
+        self._stop_events: list[Any] = []  # threading.Events that end the loop (stop_when)
         self._events_seen = 0
         self._late = 0  # servo replies an emulated bus lost to its own lateness
         self._shown_state: tuple[int, tuple[int, ...]] | None = None
@@ -134,15 +135,7 @@ class RigLoop:
     def stop_when(self, event: Any) -> None:
         """End the loop after the step in progress once ``event`` (a threading.Event) is
         set; the trial then ends like any other and its file is finished."""
-        inner = self.on_step
-
-        def step_and_check(step: int) -> None:
-            if inner is not None:
-                inner(step)
-            if event.is_set():
-                self.request_stop()
-
-        self.on_step = step_and_check
+        self._stop_events.append(event)
 
     def request_stop(self) -> None:
         """Ask the loop to end after the current step (signal handlers call this)."""
@@ -157,7 +150,7 @@ class RigLoop:
         rec = self.recorder
         res = LoopResult()
         limits = self.bus.limits
-        driven = [False] * 4
+        driven = -1  # the joint last driven and not yet held (only the selected one moves)
         velocity = [0.0, 0.0, 0.0, 0.0]  # commanded joint velocities, rad/s
         prev_activity = np.zeros(4)
         max_steps = int(round((cfg.duration_s or cfg.max_duration_s) / dt_s))
@@ -220,6 +213,8 @@ class RigLoop:
         advance_world = world.advance if world is not None else None
         until_done = world is not None and cfg.duration_s is None  # the task's end ends it
         realtime = cfg.realtime
+        on_step, stop_events = self.on_step, self._stop_events
+        disp_selected, disp_order = -1, None  # the selection and list last shown: none yet
         try:
             while step < max_steps and not self.stop_requested:
                 log_ns = start_ns + step * topics.STEP_NS
@@ -270,18 +265,17 @@ class RigLoop:
                 v = proportional_velocity(m_ext, m_flex, sel, ctl)
                 velocity = [0.0, 0.0, 0.0, 0.0]
                 velocity[sel] = v
-                for j in range(4):
-                    if driven[j] and (j != sel or v == 0.0):
-                        # a joint that stops, or is deselected, holds where it is now
-                        hold_goal[j] = positions[j]
-                        driven[j] = False
+                if driven >= 0 and (driven != sel or v == 0.0):
+                    # a joint that stops, or is deselected, holds where it is now
+                    hold_goal[driven] = positions[driven]
+                    driven = -1
                 goals = list(hold_goal)
                 speeds = [ctl.hold_speed] * 4
                 if v != 0.0:
                     goals[sel], speeds[sel] = servo_command(
                         v, positions[sel], *limits[sel], ctl.hold_speed
                     )
-                    driven[sel] = True
+                    driven = sel
                 command(goals, speeds)
                 if advance_world is not None:
                     advance_world(dt_s)
@@ -338,7 +332,9 @@ class RigLoop:
                         log_ns,
                     )
                 prev_activity = activity
-                self._update_display()
+                if sw.selected != disp_selected or sw.order is not disp_order:
+                    self._update_display()  # (it compares the lists' values)
+                    disp_selected, disp_order = sw.selected, sw.order
                 if self.on_display is not None:
                     now_shown = (sw.selected, sw.in_force())
                     if now_shown != shown:
@@ -376,8 +372,10 @@ class RigLoop:
                     res.lateness_ns.append(lateness)
                     res.max_lateness_ns = max(res.max_lateness_ns, lateness)
                 step += 1
-                if self.on_step is not None:
-                    self.on_step(step)
+                if on_step is not None:
+                    on_step(step)
+                if stop_events and any([e.is_set() for e in stop_events]):
+                    self.request_stop()
                 if until_done and world.finished:  # type: ignore[union-attr]
                     if finish_at is None:
                         finish_at = step + tail_steps

@@ -115,6 +115,10 @@ _FILL_SIGNATURE = (
     "void(uint8[::1], int64[::1], int64[::1], uint8[::1], uint8[:, ::1], int64[:, ::1],"
     " int64[:, ::1], int64[:, ::1], boolean)"
 )
+_KEEP_SIGNATURE = (
+    "boolean(int64, float64[::1], float64[::1], float64[::1], float64[:, ::1], int64[:, ::1],"
+    " float64[:, :], float64[:, :], float64[:, :], float32[:, :, :], int64[:, :, :])"
+)
 _PREPARE_SIGNATURE = (
     "boolean(int64[:, :], float64[:, :], uint32[:, :], int64[::1], int64[:, :], int64[::1],"
     " int64[:, ::1], int64[:, ::1], float64, float64)"
@@ -164,6 +168,34 @@ def _fill_rows(out, starts, rows, template, src, fixed, var, var_slots, with_tem
             out[at + w - 1] = v & 0x7F
 
 
+def _keep_row(n, raw, norm, act, emg, servo, raw_v, norm_v, act_v, emg_v, servo_v):  # noqa: ANN001, ANN202, E501
+    """One step's arrays into row ``n`` of their views of the source bytes (the EMG block
+    rounded to float32, as numpy's assignment rounds it). Returns False, writing nothing,
+    when a shape is not its view's."""
+    if (
+        raw.shape[0] != raw_v.shape[1]
+        or norm.shape[0] != norm_v.shape[1]
+        or act.shape[0] != act_v.shape[1]
+        or emg.shape[0] != emg_v.shape[1]
+        or emg.shape[1] != emg_v.shape[2]
+        or servo.shape[0] != servo_v.shape[1]
+        or servo.shape[1] != servo_v.shape[2]
+    ):
+        return False
+    for i in range(raw.shape[0]):
+        raw_v[n, i] = raw[i]
+        norm_v[n, i] = norm[i]
+    for i in range(act.shape[0]):
+        act_v[n, i] = act[i]
+    for c in range(emg.shape[0]):
+        for i in range(emg.shape[1]):
+            emg_v[n, c, i] = emg[c, i]
+    for j in range(servo.shape[0]):
+        for k in range(servo.shape[1]):
+            servo_v[n, j, k] = servo[j, k]
+    return True
+
+
 def _prepare_rows(servo, servo_f, seq, seq0, ints, var_cols, var, widths, rad_unit, rad_s_unit):  # noqa: ANN001, ANN202, E501
     """The values of each row computed at encoding: the servos' doubles from their registers
     (position and speed in radians, load as a fraction, volts, degrees), the four sequence
@@ -203,6 +235,12 @@ def _prepare_rows(servo, servo_f, seq, seq0, ints, var_cols, var, widths, rad_un
             if widths[r, c] != widths[0, c]:
                 same = False
     return same
+
+
+@functools.cache
+def _keep_kernel() -> Callable[..., None]:
+    """:func:`_keep_row` compiled (or loaded from numba's cache) at its first use."""
+    return njit(_KEEP_SIGNATURE, cache=True)(_keep_row)
 
 
 @functools.cache
@@ -439,6 +477,7 @@ class StepRecords:
         self.channels = channels
         self._shape: tuple | None = None
         self._cap = 0
+        self._keep = _keep_kernel()
         self._reset()
 
     def _reset(self) -> None:
@@ -504,10 +543,19 @@ class StepRecords:
             return False
         if n == self._cap:
             self._allocate(2 * self._cap)
-        self._raw[n] = raw
-        self._norm[n] = norm
-        self._act[n] = activity
-        self._emg[n] = samples
+        try:  # the arrays as the loop makes them (float64, int64, C order): in one call
+            kept = rows is not None and self._keep(
+                n, raw, norm, activity, samples, rows, self._raw, self._norm, self._act,
+                self._emg, self._servo,
+            )  # fmt: skip
+        except TypeError:  # (other types or layouts: the kernel checks them before it runs)
+            kept = False
+        if not kept:
+            self._raw[n] = raw
+            self._norm[n] = norm
+            self._act[n] = activity
+            self._emg[n] = samples
+            self._servo[n] = readings if rows is None else rows
         order = _ORDER_ENUMS.get(in_force)
         if order is None:
             order = _ORDER_ENUMS[in_force] = tuple(JOINT_ENUM[j] for j in in_force)
@@ -521,7 +569,6 @@ class StepRecords:
             ) + bus + order
         )  # fmt: skip
         self._floats.append((*velocity, rate_hz))
-        self._servo[n] = readings if rows is None else rows
         self.n = n + 1
         return True
 

@@ -166,11 +166,32 @@ def _read(f, r, p, noise, taken, drawn, lo, hi, out):  # noqa: ANN001, ANN202
     return 0
 
 
+_step_into = njit(cache=True)(_step)  # compiled with the step-and-read kernel
+_read_into = njit(cache=True)(_read)
+_STEP_READ_SIGNATURE = (
+    "int64(float64[:, ::1], int64[:, ::1], float64[:, ::1], float64, float64, float64,"
+    " float64[:, ::1], int64[::1], int64[::1], int64[:, ::1])"
+)
+
+
+def _step_read(f, r, p, dt_s, ambient_c, supply_v, noise, taken, drawn, out):  # noqa: ANN001, ANN202
+    """:func:`_step` then :func:`_read` of every servo, in one call (what a step of the
+    simulated rig does); returns what the read returns (-1: refill, then read again)."""
+    n = f.shape[0]
+    _step_into(f, r, p, dt_s, ambient_c, supply_v, 0, n)
+    return _read_into(f, r, p, noise, taken, drawn, 0, n, out)
+
+
 @functools.cache
-def kernels() -> tuple[Callable[..., None], Callable[..., int]]:
-    """The compiled (step, read) kernels: compiled, or loaded from numba's cache, at the
-    first bank made, not at import (what imports the simulator's settings never pays)."""
-    return njit(_STEP_SIGNATURE, cache=True)(_step), njit(_READ_SIGNATURE, cache=True)(_read)
+def kernels() -> tuple[Callable[..., None], Callable[..., int], Callable[..., int]]:
+    """The compiled (step, read, step-and-read) kernels: compiled, or loaded from numba's
+    cache, at the first bank made, not at import (what imports the simulator's settings
+    never pays)."""
+    return (
+        njit(_STEP_SIGNATURE, cache=True)(_step),
+        njit(_READ_SIGNATURE, cache=True)(_read),
+        njit(_STEP_READ_SIGNATURE, cache=True)(_step_read),
+    )
 
 
 class ServoBank:
@@ -213,7 +234,7 @@ class ServoBank:
         self._out = np.zeros((n, 12), dtype=np.int64)
         self._out[:, 0] = [q.servo_id for q in params]
         self._out[:, 11] = 1
-        self._step, self._read = kernels()
+        self._step, self._read, self._step_read = kernels()
         self.servos = [SimServo(q, bank=self, index=j) for j, q in enumerate(params)]
 
     def command(self, goals: Sequence[int], speeds: Sequence[int]) -> None:
@@ -230,6 +251,17 @@ class ServoBank:
     def step(self, dt_s: float, ambient_c: float, supply_v: float = math.nan) -> None:
         """Advance every servo by ``dt_s`` (at ``supply_v`` volts, when given)."""
         self._step(self.f, self.r, self.p, dt_s, ambient_c, supply_v, 0, self.f.shape[0])
+
+    def step_and_read(self, dt_s: float, ambient_c: float, supply_v: float) -> np.ndarray:
+        """:meth:`step` then :meth:`read` of every servo, in one compiled call."""
+        out = self._out
+        if self._step_read(self.f, self.r, self.p, dt_s, ambient_c, supply_v, self.noise,
+                           self.taken, self.drawn, out):  # fmt: skip
+            n = self.f.shape[0]
+            while self._read(self.f, self.r, self.p, self.noise, self.taken, self.drawn, 0, n,
+                             out):  # fmt: skip
+                self._refill(0, n)
+        return out.copy()
 
     def read(self, lo: int = 0, hi: int | None = None) -> np.ndarray:
         """Servos ``lo .. hi-1`` as read over the bus, (servos, 12) ints in the fields of a

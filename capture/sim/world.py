@@ -102,6 +102,10 @@ class SimWorld:
         # rounds to it again (its neighbours lie 0.01 away), so round() runs about once in
         # 30 s of a trial, not every step
         self._fatigue_rounded = math.nan
+        # a bus that reads every servo after every step (SimServoBus) has the world read
+        # them as it steps them, in one call: the rows read, until the bus takes them
+        self.read_with_step = False
+        self.rows_read: np.ndarray | None = None
 
     def positions(self) -> np.ndarray:
         return self.bank.f[:, POSITION].copy()
@@ -151,7 +155,10 @@ class SimWorld:
         supply_v = self.supply_v = (
             cfg.supply_v + cfg.battery_drift_v_per_s * self.t_s - cfg.supply_sag_v * total / 4.0
         )
-        self.bank.step(dt_s, cfg.ambient_c, supply_v)
+        if self.read_with_step:
+            self.rows_read = self.bank.step_and_read(dt_s, cfg.ambient_c, supply_v)
+        else:
+            self.bank.step(dt_s, cfg.ambient_c, supply_v)
         self.t_s += dt_s
 
     @property
@@ -166,6 +173,7 @@ class SimServoBus:
         self.world = world
         self.ids = SERVO_IDS
         self.limits = tuple(JOINT_LIMITS[j] for j in JOINTS)
+        world.read_with_step = True  # each step's read is made as the world steps
 
     def start(self) -> None:
         for s in self.world.servos:
@@ -173,8 +181,15 @@ class SimServoBus:
 
     def read(self) -> RowReadings:
         """The four servos' readings as the bank's array (a bank's rows never carry an
-        error, a retry or a lost reply); the tuples are made only if looked at."""
-        return RowReadings(self.world.bank.read(), fault_free=True)
+        error, a retry or a lost reply); the tuples are made only if looked at. After a
+        step these are the rows the world read as it stepped the servos."""
+        world = self.world
+        rows = world.rows_read
+        if rows is None:
+            rows = world.bank.read()
+        else:
+            world.rows_read = None
+        return RowReadings(rows, fault_free=True)
 
     def command(self, goals: list[int], speeds: list[int]) -> None:
         self.world.bank.command(goals, speeds)
