@@ -10,12 +10,13 @@ from frame_reference import ReferenceFrameBuilder
 from servo_reference import ReferenceServo
 
 from dynswitch.capture.config import RecordConfig
+from dynswitch.capture.control import ControlConfig
 from dynswitch.capture.devices import RowReadings, ServoReading, ServoReadings
 from dynswitch.capture.emg import _mav_kernel, mav
 from dynswitch.capture.frame import FrameBuilder
 from dynswitch.capture.sim.emg import EmgSynth, EmgSynthConfig
 from dynswitch.capture.sim.servo import ServoBank, ServoParams, SimServo
-from dynswitch.capture.sim.world import SimServoBus, SimWorld, servo_params
+from dynswitch.capture.sim.world import SimConfig, SimServoBus, SimWorld, servo_params
 from dynswitch.schemas import catalogue
 
 LOW = np.array([s.low for s in catalogue.SIGNALS])
@@ -103,6 +104,36 @@ def test_supply_voltage_is_set_by_the_bank_step_before_the_physics():
             s.step(0.02, 24.0)
     for j, s in enumerate(ref):
         assert bank.f[j].tolist()[:5] == [s.position, s.velocity, s.load, s.temperature_c, 11.3]
+
+
+def test_a_bank_stepped_and_read_in_one_call_is_stepped_then_read():
+    """Over refills of the noise ring (3 draws a read, blocks of NOISE_BLOCK), with goals
+    that move and a supply that sags: the same rows, state and draws as step() then read()."""
+    params = servo_params()
+    a, b = (ServoBank(params, [400.0] * 4, [30.0] * 4, np.random.default_rng(8)) for _ in "ab")
+    rng = np.random.default_rng(9)
+    for k in range(3000):
+        goals = rng.integers(0, 1024, 4).tolist()
+        speeds = rng.integers(0, 300, 4).tolist()
+        supply = 12.0 - 0.3 * rng.random()
+        a.command(goals, speeds)
+        b.command(goals, speeds)
+        rows = a.step_and_read(0.02, 24.0, supply)
+        b.step(0.02, 24.0, supply)
+        assert rows.tolist() == b.read().tolist(), k
+        assert np.array_equal(a.f, b.f, equal_nan=True) and a.taken.tolist() == b.taken.tolist()
+
+
+def test_the_simulated_bus_reads_what_the_world_read_as_it_stepped():
+    world = SimWorld(SimConfig(), ControlConfig(), 3, 1)
+    bus = SimServoBus(world)
+    other = SimWorld(SimConfig(), ControlConfig(), 3, 1)
+    assert bus.read().rows.tolist() == other.bank.read().tolist()  # before any step
+    for _ in range(200):
+        world.advance(0.02)
+        other.advance(0.02)
+        assert bus.read().rows.tolist() == other.bank.read().tolist()
+        assert world.rows_read is None  # taken
 
 
 def test_a_servo_of_its_own_reads_one_servo_at_a_time_as_the_reference():

@@ -5,7 +5,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dynswitch.capture import messages
-from dynswitch.capture.devices import ServoReading
+from dynswitch.capture.devices import RowReadings, ServoReading
 from dynswitch.capture.recorder import Recorder
 from dynswitch.capture.step_records import StepRecords
 from dynswitch.schemas import control_pb2, emg_pb2, servos_pb2, signals_pb2, topics
@@ -113,14 +113,21 @@ def _record(path, rows, batched: bool, observed: list | None = None) -> bytes:
     return path.read_bytes()
 
 
-def _rows(seed: int, n: int, varied: bool, events: float) -> list:
+def _rows(seed: int, n: int, varied: bool, events: float, as_rows: bool = False) -> list:
+    """``as_rows``: the readings as the simulated bus hands them over (an int64 array of
+    rows), so the recorder keeps the step's arrays in one compiled call."""
     rng = np.random.default_rng(seed)
     first = int(rng.integers(0, 20_000))  # step numbers across the varint widths
     rows = []
     for k in range(n):
         step = first + k
         event = f"event {k}" if rng.random() < events else ""
-        rows.append((T0 + step * topics.STEP_NS, _step_values(rng, step, varied), event))
+        v = _step_values(rng, step, varied)
+        if as_rows:
+            v["readings"] = RowReadings(
+                np.array(v["readings"], dtype=np.int64), fault_free=not varied
+            )
+        rows.append((T0 + step * topics.STEP_NS, v, event))
     return rows
 
 
@@ -130,12 +137,13 @@ def _rows(seed: int, n: int, varied: bool, events: float) -> list:
     n=st.integers(1, 130),
     varied=st.booleans(),
     events=st.sampled_from([0.0, 0.05, 0.5]),
+    as_rows=st.booleans(),
 )
 def test_batched_steps_make_the_same_file_as_the_per_message_encoders(
-    tmp_path_factory, seed, n, varied, events
+    tmp_path_factory, seed, n, varied, events, as_rows
 ):
     d = tmp_path_factory.mktemp("rec")
-    rows = _rows(seed, n, varied, events)  # 130 steps: chunks close at 1 s of log time
+    rows = _rows(seed, n, varied, events, as_rows)  # 130 steps: chunks close at 1 s of log time
     assert _record(d / "batched.mcap", rows, True) == _record(d / "each.mcap", rows, False)
 
 
