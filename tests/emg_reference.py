@@ -40,7 +40,11 @@ class ReferenceEmgSynth(EmgSynth):
         b = cfg.baseline_rms_v
         scale = [g * p0, g * p1, g * p2, g * (a0 - p0), g * (a1 - p1), g * (a2 - p2)]
         coef = np.multiply(self._weights, scale + [b, b, b, art], out=self._coef)
-        rows = self.noise.take(n_samples)
+        sources, white = self.noise.take(n_samples)
+        ramp = np.arange(1, n_samples + 1) / n_samples
+        # the ten rows: the sources, the sources times the block's rising ramp, the amplifier
+        # noise, the artefact
+        rows = np.concatenate((sources[:3], sources[:3] * ramp, white, sources[3:]))
         # each sample the sum over the ten rows in order, a product and an addition at a time
         out = np.empty((3, n_samples))
         for c in range(3):

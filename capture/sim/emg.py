@@ -33,7 +33,6 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ...schemas.topics import EMG_BLOCK
 from ..emg import mav, mav_into
 
 
@@ -98,20 +97,11 @@ class ShapedNoise:
     A segment holds a muscle source per channel with the EMG spectrum of :func:`shape`, the
     amplifier's own noise per channel (white) and one low-frequency artefact source (cable
     and skin movement, seen by every electrode), drawn in order from ``rng``, so the stream
-    is a deterministic function of the seed. :meth:`take` returns ten rows: the three
-    sources, the sources times the rising ramp (1..n)/n of each block of ``ramp_block``
-    samples (a block's envelope is then one product), three amplifier noises, the artefact.
+    is a deterministic function of the seed. :meth:`take` returns the sources and the
+    artefact (four rows) and the three amplifier noises, as views of the segment.
     """
 
-    ROWS = 10
-
-    def __init__(
-        self,
-        config: EmgSynthConfig,
-        n_channels: int,
-        rng: np.random.Generator,
-        ramp_block: int = EMG_BLOCK,
-    ) -> None:
+    def __init__(self, config: EmgSynthConfig, n_channels: int, rng: np.random.Generator) -> None:
         self.config = config
         self.n_channels = n_channels
         self.rng = rng
@@ -127,12 +117,10 @@ class ShapedNoise:
         # falls below 1% of its peak (power 1e-4) for good; the rest are zero
         self._emg_bins = _support(shape(config, f, 0.0))
         self._artefact_bins = _support(self._artefact_filter)
-        self.ramp_block = ramp_block
-        ramp = np.arange(1, ramp_block + 1) / ramp_block
-        self._ramp_rows = np.tile(ramp, -(-n // ramp_block))[:n]
-        self._segment = np.zeros((self.ROWS, 0))
+        self._segment = (np.zeros((n_channels + 1, 0)), np.zeros((n_channels, 0)))
         self._pos = 0
-        self._ahead: list[tuple[tuple[np.ndarray, np.ndarray], float, np.ndarray]] = []
+        Segment = tuple[np.ndarray, np.ndarray]
+        self._ahead: list[tuple[Segment, float, Segment]] = []
 
     def _filters(self, fatigue: float) -> np.ndarray:
         """(4, bins) amplitude responses: the muscle sources (at ``fatigue``), the artefact."""
@@ -152,26 +140,23 @@ class ShapedNoise:
         z[c, : self._artefact_bins] = self.rng.standard_normal((self._artefact_bins, 2))
         return z, self.rng.standard_normal((c, self._n))
 
-    def _shaped(self, draws: tuple[np.ndarray, np.ndarray], fatigue: float) -> np.ndarray:
+    def _shaped(
+        self, draws: tuple[np.ndarray, np.ndarray], fatigue: float
+    ) -> tuple[np.ndarray, np.ndarray]:
         """White Gaussian noise has independent Gaussian Fourier coefficients: coloured
         noise is their product with the response, transformed back once (a circular
-        segment), each row scaled to unit RMS."""
+        segment), each row scaled to unit RMS. -> (the three sources and the artefact,
+        the amplifier noise), (4, n) and (3, n)."""
         z, white = draws
-        c = self.n_channels
         spectrum = z.view(np.complex128)[..., 0] * self._filters(fatigue)  # (re, im) pairs
         coloured = np.fft.irfft(spectrum, n=self._n, axis=1)
         coloured /= np.sqrt(np.einsum("ij,ij->i", coloured, coloured) / self._n)[:, None]
-        seg = np.empty((self.ROWS, self._n))
-        seg[:c] = coloured[:c]
-        np.multiply(coloured[:c], self._ramp_rows, out=seg[c : 2 * c])
-        seg[2 * c : 3 * c] = white
-        seg[3 * c] = coloured[c]
-        return seg
+        return coloured, white
 
     def prefill(self, duration_s: float) -> None:
         """Draw and shape the segments for the next ``duration_s`` seconds now (the same
         numbers as when needed), so a real-time loop never waits for one."""
-        have = len(self._ahead) * self._n + self._segment.shape[1] - self._pos
+        have = len(self._ahead) * self._n + self._segment[0].shape[1] - self._pos
         while have < duration_s * self.config.sample_rate_hz:
             draws = self._draw()
             self._ahead.append((draws, self.fatigue, self._shaped(draws, self.fatigue)))
@@ -186,24 +171,27 @@ class ShapedNoise:
             self._segment = self._shaped(self._draw(), self.fatigue)
         self._pos = 0
 
-    def take(self, n: int) -> np.ndarray:
-        """The next ``n`` samples of every row, (10, n) for three channels (see the class)."""
+    def take(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """The next ``n`` samples: (4, n) the sources and the artefact, (3, n) the amplifier
+        noise (views of the segment, or copies where a block spans two segments)."""
+        sources, white = self._segment
         a = self._pos
-        if a + n <= self._segment.shape[1] and n == self.ramp_block and a % n == 0:
-            self._pos += n  # the common case: one slice, the ramp rows already made
-            return self._segment[:, a : a + n]
-        out = np.empty((self.ROWS, n))
+        if a + n <= sources.shape[1]:
+            self._pos = a + n  # the common case: slices of the segment
+            return sources[:, a : a + n], white[:, a : a + n]
+        out_s = np.empty((sources.shape[0], n))
+        out_w = np.empty((white.shape[0], n))
         filled = 0
         while filled < n:
-            if self._pos >= self._segment.shape[1]:
+            if self._pos >= self._segment[0].shape[1]:
                 self._refill()
-            k = min(n - filled, self._segment.shape[1] - self._pos)
-            out[:, filled : filled + k] = self._segment[:, self._pos : self._pos + k]
+            sources, white = self._segment
+            k = min(n - filled, sources.shape[1] - self._pos)
+            out_s[:, filled : filled + k] = sources[:, self._pos : self._pos + k]
+            out_w[:, filled : filled + k] = white[:, self._pos : self._pos + k]
             self._pos += k
             filled += k
-        c = self.n_channels
-        out[c : 2 * c] = out[:c] * (np.arange(1, n + 1) / n)
-        return out
+        return out_s, out_w
 
 
 def _support(response: np.ndarray) -> int:
@@ -216,8 +204,8 @@ def _support(response: np.ndarray) -> int:
 _COCONTRACTION, _GAIN, _MOTION, _PRESS, _BASELINE = range(5)
 _BLOCK_SIGNATURE = (
     "void(float64, float64, float64, float64, float64, float64[::1], float64[::1],"
-    " float64[:, ::1], float64[:, ::1], float64[:, :], float64, float64, int64, float64,"
-    " float64[:, ::1], float64[::1])"
+    " float64[:, ::1], float64[:, ::1], float64[:, :], float64[:, :], float64, float64, int64,"
+    " float64, float64[:, ::1], float64[::1])"
 )
 
 
@@ -252,22 +240,34 @@ def _coefficients(x0, x1, x2, arm_speed, decay, state, consts, weights, coef):  
 _coefficients_into = njit(cache=True)(_coefficients)  # compiled with the block kernel
 
 
-def _block(x0, x1, x2, arm_speed, decay, state, consts, weights, coef, rows, hum_v, hum_w,  # noqa: ANN001, ANN202, E501
-           sample, rate_hz, out, mav_out):  # fmt: skip
-    """One block of volts into ``out`` (3, n) from ``rows`` (10, n), the rows of
-    :meth:`ShapedNoise.take`: the coefficients of :func:`_coefficients`, then each sample
-    the sum over the ten rows in their order, one product and one addition at a time (no
-    fused multiply-add, no reassociation: the same bits on every CPU, which a BLAS product,
-    whose kernel is chosen for the CPU it runs on, does not give), plus the mains hum
-    (``hum_v`` volts peak, ``hum_w`` rad/s; none at 0), whose phase counts from sample
-    ``sample``. With 8 to 128 samples ``mav_out`` gets the block's MAV (``capture.emg.mav``)."""
+def _block(x0, x1, x2, arm_speed, decay, state, consts, weights, coef, sources, white, hum_v,  # noqa: ANN001, ANN202, E501
+           hum_w, sample, rate_hz, out, mav_out):  # fmt: skip
+    """One block of volts into ``out`` (3, n) from the rows of :meth:`ShapedNoise.take`
+    (``sources`` (4, n): three muscles' sources then the artefact; ``white`` (3, n)). The
+    coefficients of :func:`_coefficients` weigh ten rows: the three sources, the sources
+    times the rising ramp (i + 1) / n of the block (the envelope from the last block's
+    activation to this one's), the three amplifier noises and the artefact. Each sample is
+    the sum over the ten in that order, one product and one addition at a time (no fused
+    multiply-add, no reassociation: the same bits on every CPU, which a BLAS product, whose
+    kernel is chosen for the CPU it runs on, does not give), plus the mains hum (``hum_v``
+    volts peak, ``hum_w`` rad/s; none at 0), whose phase counts from sample ``sample``. With
+    8 to 128 samples ``mav_out`` gets the block's MAV (``capture.emg.mav``)."""
     _coefficients_into(x0, x1, x2, arm_speed, decay, state, consts, weights, coef)
-    n = rows.shape[1]
+    n = sources.shape[1]
     for c in range(out.shape[0]):
         for i in range(n):
-            s = coef[c, 0] * rows[0, i]
-            for k in range(1, rows.shape[0]):
-                s += coef[c, k] * rows[k, i]
+            ramp = (i + 1) / n
+            s0, s1, s2 = sources[0, i], sources[1, i], sources[2, i]
+            s = coef[c, 0] * s0
+            s += coef[c, 1] * s1
+            s += coef[c, 2] * s2
+            s += coef[c, 3] * (s0 * ramp)
+            s += coef[c, 4] * (s1 * ramp)
+            s += coef[c, 5] * (s2 * ramp)
+            s += coef[c, 6] * white[0, i]
+            s += coef[c, 7] * white[1, i]
+            s += coef[c, 8] * white[2, i]
+            s += coef[c, 9] * sources[3, i]
             out[c, i] = s
     if hum_v != 0.0:
         for i in range(n):
@@ -312,7 +312,7 @@ class EmgSynth:
         self._hum = (config.mains_rms_v * math.sqrt(2.0), 2.0 * math.pi * config.mains_hz)
         self.mav: np.ndarray | None = None  # the last block's MAV (capture.emg.mav), (3,)
         self._sample = 0  # index of the next sample (for the mains phase)
-        # block: coefficients = weights * (gains per row of ShapedNoise.take)
+        # block: coefficients = weights * (gains of the ten rows of _block)
         eye = np.eye(n_channels)
         self._weights = np.concatenate((mix, mix, eye, np.ones((n_channels, 1))), axis=1)
         self._coef = np.empty_like(self._weights)
@@ -354,9 +354,10 @@ class EmgSynth:
         out = np.empty((3, n_samples))
         m = np.empty(3)
         hum_v, hum_w = self._hum
+        sources, white = self.noise.take(n_samples)
         self._kernel(
             float(x0), float(x1), float(x2), float(arm_speed_rad_s), decay, self._state,
-            self._consts, self._weights, self._coef, self.noise.take(n_samples), hum_v, hum_w,
+            self._consts, self._weights, self._coef, sources, white, hum_v, hum_w,
             self._sample, cfg.sample_rate_hz, out, m,
         )  # fmt: skip
         self.mav = m if 8 <= n_samples <= 128 else mav(out)
