@@ -12,8 +12,14 @@ less than the wall time) as microseconds a step and x real time of CPU.
 The first run of a fresh install also compiles the simulator's numba kernels (one to two
 seconds, then cached); run the script twice, or read the later repeats.
 
+On a machine whose speed drifts (a shared host), compare two versions of the code in the
+same run: ``--against DIR`` (DIR holds another checkout's ``dynswitch`` package, e.g. a git
+worktree of an older commit) alternates fresh processes of this code and that one, one
+worker each, and prints each round's x real time per core and their ratio.
+
     python benchmarks/record.py            # a table for people
     python benchmarks/record.py --json     # one JSON object for scripts
+    git worktree add /tmp/old/dynswitch v1.2 && python benchmarks/record.py --against /tmp/old
 """
 
 from __future__ import annotations
@@ -22,6 +28,8 @@ import argparse
 import json
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -43,6 +51,47 @@ def raw_numpy_baseline(steps: list[int], out: Path) -> float:
     return time.perf_counter() - t0
 
 
+def against(args: argparse.Namespace) -> int:
+    """Rounds of this code and the code under ``args.against``, each in a fresh process
+    with one worker, in turn; each round's figures and the ratio of this to that."""
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--json", "--repeats", "1",
+           "--jobs", "1", "--trials", str(args.trials), "--seed", str(args.seed)]  # fmt: skip
+    other_path = str(Path(args.against).resolve())
+    rows = []
+    for k in range(args.repeats):
+        row: dict[str, float] = {}
+        for name, path in (("this", ""), ("other", other_path)):
+            env = dict(os.environ)
+            if path:
+                env["PYTHONPATH"] = os.pathsep.join(p for p in (path, env.get("PYTHONPATH")) if p)
+            done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+            row[name] = json.loads(done.stdout)["x_real_time_per_core"]
+        row["ratio"] = row["this"] / row["other"]
+        rows.append(row)
+        if not args.json:
+            print(
+                f"round {k + 1}: this {row['this']:.0f}x, {other_path}: {row['other']:.0f}x "
+                f"real time per core, ratio {row['ratio']:.2f}"
+            )
+    out = {
+        "against": other_path,
+        "rounds": rows,
+        **{
+            f"median_{key}": round(float(np.median([r[key] for r in rows])), 2)
+            for key in ("this", "other", "ratio")
+        },
+    }
+    if args.json:
+        print(json.dumps(out, sort_keys=True))
+    else:
+        print(
+            f"median of {len(rows)} rounds: this {out['median_this']:.0f}x, other "
+            f"{out['median_other']:.0f}x real time per core, ratio {out['median_ratio']:.2f} "
+            f"(rounds {min(r['ratio'] for r in rows):.2f}-{max(r['ratio'] for r in rows):.2f})"
+        )
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=10)
@@ -50,7 +99,10 @@ def main() -> int:
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--against", metavar="DIR", help="compare with the dynswitch under DIR")
     args = ap.parse_args()
+    if args.against:
+        return against(args)
     walls, walls_one, cpus_one, bases = [], [], [], []
     steps: list[int] = []
     configs = [RecordConfig(seed=args.seed, trial=i + 1) for i in range(args.trials)]
@@ -61,9 +113,12 @@ def main() -> int:
             results = record_sim_trials(configs, d / "one", jobs=1)
             walls_one.append(time.perf_counter() - t0)
             cpus_one.append(time.process_time() - c0)
-            t0 = time.perf_counter()
-            record_sim_trials(configs, d / "rec", jobs=args.jobs)
-            walls.append(time.perf_counter() - t0)
+            if args.jobs > 1:
+                t0 = time.perf_counter()
+                record_sim_trials(configs, d / "rec", jobs=args.jobs)
+                walls.append(time.perf_counter() - t0)
+            else:  # one worker: the run above
+                walls.append(walls_one[-1])
             steps = [r.steps for _, r in results]
             (d / "raw").mkdir()
             bases.append(raw_numpy_baseline(steps, d / "raw"))

@@ -200,15 +200,18 @@ class ChunkWriter:
         t1 = max(max(idx[0::2]) for idx in self._index.values())
         compressed = self._zstd.compress(raw)
         chunk_at = self._pos
-        # the chunk's head, then its compressed records as they are (no copy into a record)
-        self._write(_chunk_head(t0, t1, raw, len(compressed)))
-        self._write(compressed)
-        chunk_length = self._pos - chunk_at
+        # the chunk's head, its compressed records as they are (no copy into a record) and
+        # its message indexes, handed to the file in one write
+        head = _chunk_head(t0, t1, raw, len(compressed))
+        out = [head, compressed]
+        chunk_length = len(head) + len(compressed)
         offsets: dict[int, int] = {}
-        index_at = self._pos
+        index_at = at = chunk_at + chunk_length
         for cid in sorted(self._index):
-            offsets[cid] = self._pos
-            self._write(_message_index(cid, self._index[cid]))
+            offsets[cid] = at
+            out.append(_message_index(cid, self._index[cid]))
+            at += len(out[-1])
+        self._write(b"".join(out))
         self._chunk_indexes.append(
             ChunkIndex(
                 message_start_time=t0,
