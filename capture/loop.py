@@ -213,7 +213,16 @@ class RigLoop:
         advance_world = world.advance if world is not None else None
         until_done = world is not None and cfg.duration_s is None  # the task's end ends it
         realtime = cfg.realtime
-        on_step, stop_events = self.on_step, self._stop_events
+        on_step = self.on_step
+        events = self._stop_events
+        # whether a stop event is set: one event's own method (the usual case), looked up once
+        stop_set = (
+            None
+            if not events
+            else events[0].is_set
+            if len(events) == 1
+            else (lambda: any(e.is_set() for e in events))
+        )
         disp_selected, disp_order = -1, None  # the selection and list last shown: none yet
         try:
             while step < max_steps and not self.stop_requested:
@@ -374,7 +383,7 @@ class RigLoop:
                 step += 1
                 if on_step is not None:
                     on_step(step)
-                if stop_events and any([e.is_set() for e in stop_events]):
+                if stop_set is not None and stop_set():
                     self.request_stop()
                 if until_done and world.finished:  # type: ignore[union-attr]
                     if finish_at is None:
