@@ -145,13 +145,20 @@ class FrameBuilder:
         rows = getattr(servos, "rows", None)  # a bus may hand its registers over as an array
         if rows is None:
             rows = np.array(servos, dtype=np.int64).reshape(len(servos), -1)
-        mav_v = np.ascontiguousarray(mav_v, dtype=np.float64)
+        if type(mav_v) is not np.ndarray or mav_v.dtype != np.float64:  # noqa: E721
+            mav_v = np.ascontiguousarray(mav_v, dtype=np.float64)
         raw = np.empty(N_SIGNALS)
         norm = np.empty(N_SIGNALS)
         activity = np.zeros(_N_JOINTS)
         flags = self._flags
-        self._kernel(
-            rows, self._last, float(force_v), mav_v, int(selected), self._traces, self.tau,
-            _LOW, _HIGH, _SPAN, raw, norm, activity, flags,
-        )  # fmt: skip
+        try:
+            self._kernel(
+                rows, self._last, float(force_v), mav_v, int(selected), self._traces, self.tau,
+                _LOW, _HIGH, _SPAN, raw, norm, activity, flags,
+            )  # fmt: skip
+        except TypeError:  # a strided MAV array (the kernel checks before it runs)
+            self._kernel(
+                rows, self._last, float(force_v), np.ascontiguousarray(mav_v), int(selected),
+                self._traces, self.tau, _LOW, _HIGH, _SPAN, raw, norm, activity, flags,
+            )  # fmt: skip
         return raw, norm, activity, bool(flags[1])

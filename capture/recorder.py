@@ -203,10 +203,10 @@ class Recorder:
             return
         if self._next_flush_ns is None or log_time_ns >= self._next_flush_ns:
             self._roll_chunk(log_time_ns)
-        seq = self._seq
-        t0, t1, t2, t3 = self._step_topics
-        seqs = (seq[t0], seq[t1], seq[t2], seq[t3])
-        seq[t0], seq[t1], seq[t2], seq[t3] = seqs[0] + 1, seqs[1] + 1, seqs[2] + 1, seqs[3] + 1
+        # the four topics' sequence numbers: those of the first step kept (the rest follow
+        # on); the numbers are counted on when the steps are encoded (_drain_steps)
+        steps = self._steps
+        seqs = self._step_seqs() if steps.n == 0 else None
         seen, bus_values = self._bus_seen
         if bus != seen:
             bus_values = (
@@ -214,13 +214,18 @@ class Recorder:
                 bus.get("checksum_errors", 0), 1 if bus.get("connected", 1) else 0,
             )  # fmt: skip
             self._bus_seen = (dict(bus), bus_values)
-        add = self._steps.add
+        add = steps.add
         if not add(seqs, log_time_ns, publish_time_ns, step, signals, readings, bus_values, emg,
                    control):  # fmt: skip
             self._drain_steps()  # a step of another shape: encode those kept first
-            add(seqs, log_time_ns, publish_time_ns, step, signals, readings, bus_values, emg,
-                control)  # fmt: skip
+            add(self._step_seqs(), log_time_ns, publish_time_ns, step, signals, readings,
+                bus_values, emg, control)  # fmt: skip
         self.messages += 4
+
+    def _step_seqs(self) -> tuple[int, int, int, int]:
+        seq = self._seq
+        t0, t1, t2, t3 = self._step_topics
+        return seq[t0], seq[t1], seq[t2], seq[t3]
 
     def _write_step_each(
         self,
@@ -251,6 +256,8 @@ class Recorder:
         enc = self._steps.take()
         if enc is None:
             return
+        for topic in self._step_topics:
+            self._seq[topic] += len(enc.log_times)
         self._writer.add_encoded(self._steps.channels, enc.data, enc.log_times, enc.offsets)
         if self.observer is not None:
             data, t = enc.data, enc.log_times.tolist()

@@ -513,7 +513,7 @@ class StepRecords:
 
     def add(
         self,
-        seq: tuple[int, int, int, int],
+        seq: tuple[int, int, int, int] | None,
         log_time_ns: int,
         publish_time_ns: int,
         step: int,
@@ -524,7 +524,8 @@ class StepRecords:
         control: tuple[int, tuple[int, ...], int, bool, Sequence[float], str, tuple[int, ...]],
     ) -> bool:
         """Keep one step (the values of :meth:`dynswitch.capture.recorder.Recorder.write_step`,
-        ``bus`` as the five ``BusStatus`` values, ``seq`` the four topics' sequence numbers).
+        ``bus`` as the five ``BusStatus`` values, ``seq`` the four topics' sequence numbers,
+        needed for the first step kept only: the others' follow on).
         Returns False (and keeps nothing) when the step's shape (EMG block, servo count, list
         length, channel names) differs from the steps kept: :meth:`take` those first."""
         raw, norm, activity, valid, status = signals
@@ -535,6 +536,8 @@ class StepRecords:
         n_servos = len(readings) if rows is None else rows.shape[0]
         shape = (samples.shape, n_servos, len(in_force), names)
         if n == 0:
+            if seq is None:
+                raise ValueError("the first step kept needs its sequence numbers")
             if shape != self._shape:
                 self._shape = shape
                 self._allocate(64)

@@ -109,7 +109,10 @@ def _record(path, rows, batched: bool, observed: list | None = None) -> bytes:
             else:
                 _write_per_message(rec, t, v)
             if event:
-                rec.write(topics.EVENTS, messages.event(v["step"], "note", text=event), t, t)
+                # on the events topic, or (every other one) on a topic of the steps', whose
+                # sequence numbers then go on from the steps kept
+                topic = topics.SERVOS if v["step"] % 2 else topics.EVENTS
+                rec.write(topic, messages.event(v["step"], "note", text=event), t, t)
     return path.read_bytes()
 
 
