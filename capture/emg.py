@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 
 import numpy as np
@@ -65,11 +64,11 @@ def _mav(block, out):  # noqa: ANN001, ANN202
 
 
 mav_into = njit(cache=True)(_mav)
-""":func:`_mav` compiled at its first use, for kernels that make a block and its MAV at
-once (the simulated EMG's): ``mav_into(block, out)``, 8 to 128 samples a channel."""
+""":func:`_mav` compiled at its first call (or loaded from numba's cache): ``mav_into(block,
+out)`` for a C-ordered float64 block of 8 to 128 samples a channel. The simulated EMG's
+kernel, which makes a block and its MAV at once, calls it too, so it is compiled once."""
 
 
-@functools.cache
 def _mav_kernel() -> Callable[..., None]:
-    """:func:`_mav` compiled (or loaded from numba's cache) at its first use."""
-    return njit("void(float64[:, ::1], float64[::1])", cache=True)(_mav)
+    """The compiled :func:`_mav` (:data:`mav_into`)."""
+    return mav_into

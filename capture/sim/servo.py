@@ -17,9 +17,8 @@ written out in Python, one servo at a time, and the tests hold the two to the sa
 
 from __future__ import annotations
 
-import functools
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,15 +61,6 @@ _PARAMS = ("lag_s", "gravity_load", "gravity_zero", "payload_load", "friction_lo
            "compliance_margin")  # fmt: skip
 (_LAG, _GRAVITY, _GRAVITY_ZERO, _PAYLOAD_LOAD, _FRICTION, _HEAT, _COOL, _POS_NOISE,
  _SPEED_NOISE, _LOAD_NOISE, _MARGIN) = range(len(_PARAMS))  # fmt: skip
-
-
-_STEP_SIGNATURE = (
-    "void(float64[:, ::1], int64[:, ::1], float64[:, ::1], float64, float64, float64, int64, int64)"
-)
-_READ_SIGNATURE = (
-    "int64(float64[:, ::1], int64[:, ::1], float64[:, ::1], float64[:, ::1], int64[::1],"
-    " int64[::1], int64, int64, int64[:, ::1])"
-)
 
 
 def _step(f, r, p, dt_s, ambient_c, supply_v, lo, hi):  # noqa: ANN001, ANN202
@@ -166,32 +156,23 @@ def _read(f, r, p, noise, taken, drawn, lo, hi, out):  # noqa: ANN001, ANN202
     return 0
 
 
-_step_into = njit(cache=True)(_step)  # compiled with the step-and-read kernel
-_read_into = njit(cache=True)(_read)
-_STEP_READ_SIGNATURE = (
-    "int64(float64[:, ::1], int64[:, ::1], float64[:, ::1], float64, float64, float64,"
-    " float64[:, ::1], int64[::1], int64[::1], int64[:, ::1])"
-)
+# compiled at their first call (or loaded from numba's cache), each once: the step-and-read
+# kernel calls the other two, so the simulated bus's path compiles each body once, and what
+# imports the simulator's settings compiles nothing; the callers pass floats and ints only
+_step_kernel = njit(cache=True)(_step)
+_read_kernel = njit(cache=True)(_read)
 
 
 def _step_read(f, r, p, dt_s, ambient_c, supply_v, noise, taken, drawn, out):  # noqa: ANN001, ANN202
     """:func:`_step` then :func:`_read` of every servo, in one call (what a step of the
     simulated rig does); returns what the read returns (-1: refill, then read again)."""
     n = f.shape[0]
-    _step_into(f, r, p, dt_s, ambient_c, supply_v, 0, n)
-    return _read_into(f, r, p, noise, taken, drawn, 0, n, out)
+    lo = n - n  # 0 as an int64, not the literal 0 (which would compile the two again)
+    _step_kernel(f, r, p, dt_s, ambient_c, supply_v, lo, n)
+    return _read_kernel(f, r, p, noise, taken, drawn, lo, n, out)
 
 
-@functools.cache
-def kernels() -> tuple[Callable[..., None], Callable[..., int], Callable[..., int]]:
-    """The compiled (step, read, step-and-read) kernels: compiled, or loaded from numba's
-    cache, at the first bank made, not at import (what imports the simulator's settings
-    never pays)."""
-    return (
-        njit(_STEP_SIGNATURE, cache=True)(_step),
-        njit(_READ_SIGNATURE, cache=True)(_read),
-        njit(_STEP_READ_SIGNATURE, cache=True)(_step_read),
-    )
+_step_read_kernel = njit(cache=True)(_step_read)
 
 
 class ServoBank:
@@ -234,7 +215,7 @@ class ServoBank:
         self._out = np.zeros((n, 12), dtype=np.int64)
         self._out[:, 0] = [q.servo_id for q in params]
         self._out[:, 11] = 1
-        self._step, self._read, self._step_read = kernels()
+        self._step, self._read, self._step_read = _step_kernel, _read_kernel, _step_read_kernel
         self.servos = [SimServo(q, bank=self, index=j) for j, q in enumerate(params)]
 
     def command(self, goals: Sequence[int], speeds: Sequence[int]) -> None:
@@ -250,13 +231,16 @@ class ServoBank:
 
     def step(self, dt_s: float, ambient_c: float, supply_v: float = math.nan) -> None:
         """Advance every servo by ``dt_s`` (at ``supply_v`` volts, when given)."""
-        self._step(self.f, self.r, self.p, dt_s, ambient_c, supply_v, 0, self.f.shape[0])
+        self._step(
+            self.f, self.r, self.p, float(dt_s), float(ambient_c), float(supply_v), 0,
+            self.f.shape[0],
+        )  # fmt: skip
 
     def step_and_read(self, dt_s: float, ambient_c: float, supply_v: float) -> np.ndarray:
         """:meth:`step` then :meth:`read` of every servo, in one compiled call."""
         out = self._out
-        if self._step_read(self.f, self.r, self.p, dt_s, ambient_c, supply_v, self.noise,
-                           self.taken, self.drawn, out):  # fmt: skip
+        if self._step_read(self.f, self.r, self.p, float(dt_s), float(ambient_c),
+                           float(supply_v), self.noise, self.taken, self.drawn, out):  # fmt: skip
             n = self.f.shape[0]
             while self._read(self.f, self.r, self.p, self.noise, self.taken, self.drawn, 0, n,
                              out):  # fmt: skip
@@ -362,7 +346,7 @@ class SimServo:
     def step(self, dt_s: float, ambient_c: float) -> None:
         """Advance the physics by ``dt_s`` seconds."""
         b, j = self._bank, self._index
-        b._step(b.f, b.r, b.p, dt_s, ambient_c, math.nan, j, j + 1)
+        b._step(b.f, b.r, b.p, float(dt_s), float(ambient_c), math.nan, j, j + 1)
 
     @property
     def moving(self) -> bool:
