@@ -55,16 +55,22 @@ _SEED = click.IntRange(0, 2**32 - 1)
 """Seeds of the simulation: what numpy's SeedSequence takes, and what a file records."""
 
 
-def _compile_learner(config: Any = None, step: bool = False) -> None:
+def _compile_learner(config: Any = None, step: bool = False, simulate: bool = False) -> None:
     """Compile the learner's kernels now (once; numba caches them for later runs), saying so
-    on stderr only when they are not in the cache yet."""
+    on stderr only when they are not in the cache yet. ``simulate``: the command records
+    simulated trials next, whose kernels a child process compiles meanwhile."""
     from .learn.warm import prepare
 
-    prepare(
-        config,
-        step=step,
-        on_compile=lambda: click.echo("compiling the learner (first run only)", err=True),
-    )
+    with contextlib.ExitStack() as stack:
+        if simulate:
+            from .capture.session import warming_simulator
+
+            stack.enter_context(warming_simulator())
+        prepare(
+            config,
+            step=step,
+            on_compile=lambda: click.echo("compiling the learner (first run only)", err=True),
+        )
 
 
 def _n(count: int, noun: str, plural: str | None = None) -> str:
@@ -378,7 +384,8 @@ def _record_on_rig(
             learner = Horde.load(o["state_in"]) if o["state_in"] is not None else Horde()
         except LearnError as e:
             raise click.ClickException(str(e)) from None
-        _compile_learner(learner.config, step=True)  # before the loop, not at its first step
+        # before the loop, not at its first step
+        _compile_learner(learner.config, step=True, simulate=rig == "sim")
     status = _StatusLine(o["status"] if o["status"] is not None else realtime, o["chime"])
     done: list[tuple[str, Any]] = []
     try:
@@ -1143,7 +1150,7 @@ def reproduce(
     jobs = default_jobs()
     learner = _learner_config(None, trace_decay)
     cfg = EvalConfig(folds=folds or trials, passes=passes)
-    _compile_learner(learner)
+    _compile_learner(learner, simulate=True)
     reports = {}
     for k, s in enumerate(seeds):
         levels = study.DEFAULT_LEVELS if sensitivity and k == 0 else ()
@@ -1321,7 +1328,7 @@ def study(
     total = n_subjects * (familiarisation + n_blocks * trials)
     from .capture.session import STOP
 
-    _compile_learner(step=True)
+    _compile_learner(step=True, simulate=True)
     with (
         _ray_engine(ray_address, jobs) as engine,
         progress.stage("study", total, "trial") as bar,

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import multiprocessing as mp
+import os
 import signal
+import tempfile
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import CancelledError, TimeoutError
 from pathlib import Path
 
@@ -126,6 +130,45 @@ def record_sim_trial(
     return result
 
 
+_WARM = False  # whether this process has run the simulator's kernels once
+
+
+def warm_simulator() -> None:
+    """Compile the kernels a simulated recording runs (or load them from numba's cache),
+    once per process, by recording two steps to a scratch file: worker processes forked
+    afterwards inherit them instead of each compiling them at the same time."""
+    global _WARM
+    if _WARM:
+        return
+    with tempfile.TemporaryDirectory() as d:
+        record_sim_trial(RecordConfig(duration_s=0.04), Path(d) / "warm.mcap", stop=None)
+    _WARM = True
+
+
+def _warm_and_exit() -> None:
+    try:
+        warm_simulator()
+    finally:
+        os._exit(0)  # a forked child: no cleanup of the parent's state
+
+
+@contextlib.contextmanager
+def warming_simulator() -> Iterator[None]:
+    """Compile the simulator's kernels in a forked child process while the body runs (the
+    learner compiling on this core, the simulator's on the other); on a cold cache that
+    hides the simulator's few seconds of compiling. The child writes numba's cache, which
+    the processes that record later load. Where there is no fork, nothing happens here."""
+    if _WARM or "fork" not in mp.get_all_start_methods():
+        yield
+        return
+    child = mp.get_context("fork").Process(target=_warm_and_exit, daemon=True)
+    child.start()
+    try:
+        yield
+    finally:
+        child.join()
+
+
 def _record_one(
     args: tuple[RecordConfig, str, bool], observer: Callable[[str, bytes, int], None] | None = None
 ) -> tuple[str, LoopResult]:
@@ -172,11 +215,13 @@ def record_sim_trials(
             if on_trial is not None:
                 on_trial(*r)
         return results
-    import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
-    # fork where there is one: the workers start with the modules already imported
+    # fork where there is one: the workers start with the modules already imported, and
+    # with the simulator's kernels compiled here once rather than in every worker at once
     method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+    if method == "fork":
+        warm_simulator()
     ctx = mp.get_context(method)
     with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_init) as pool:
         futures = [pool.submit(_record_one, item) for item in work]

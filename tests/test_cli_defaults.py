@@ -146,3 +146,26 @@ def test_compiling_message_only_when_compiling(tmp_path):
     )
     assert warm.returncode == 0, warm.stderr
     assert "compiling" not in warm.stderr
+
+
+def test_the_simulator_compiles_in_a_child_while_the_learner_compiles(tmp_path):
+    """On a cold cache of its own, the child started by warming_simulator leaves the
+    simulator's kernels in numba's cache (so the processes that record load them rather
+    than compile them, each at the same time)."""
+    env = dict(os.environ)
+    cache = tmp_path / "cache"
+    env["NUMBA_CACHE_DIR"] = str(cache)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT.parent), *filter(None, [env.get("PYTHONPATH")])])
+    code = (
+        "from dynswitch.capture.session import warming_simulator\n"
+        "with warming_simulator():\n"
+        "    pass\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=900
+    )
+    assert done.returncode == 0, done.stderr
+    indexes = {p.name.split("-")[0] for p in cache.rglob("*.nbi")}
+    for kernel in ("emg._block", "servo._step_read", "frame._frame", "step_records._keep_row",
+                   "step_records._prepare_rows", "step_records._fill_rows"):  # fmt: skip
+        assert kernel in indexes, (kernel, sorted(indexes))
