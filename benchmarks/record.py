@@ -65,20 +65,25 @@ def against(args: argparse.Namespace) -> int:
             if path:
                 env["PYTHONPATH"] = os.pathsep.join(p for p in (path, env.get("PYTHONPATH")) if p)
             done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
-            row[name] = json.loads(done.stdout)["x_real_time_per_core"]
+            got = json.loads(done.stdout)
+            row[name] = got["x_real_time_per_core"]
+            # of the process's CPU time, which time the host takes back does not inflate
+            row[f"{name}_cpu"] = got["x_real_time_per_core_cpu"]
         row["ratio"] = row["this"] / row["other"]
+        row["ratio_cpu"] = row["this_cpu"] / row["other_cpu"]
         rows.append(row)
         if not args.json:
             print(
                 f"round {k + 1}: this {row['this']:.0f}x, {other_path}: {row['other']:.0f}x "
-                f"real time per core, ratio {row['ratio']:.2f}"
+                f"real time per core, ratio {row['ratio']:.2f}; of CPU time "
+                f"{row['this_cpu']:.0f}x and {row['other_cpu']:.0f}x, ratio {row['ratio_cpu']:.2f}"
             )
     out = {
         "against": other_path,
         "rounds": rows,
         **{
             f"median_{key}": round(float(np.median([r[key] for r in rows])), 2)
-            for key in ("this", "other", "ratio")
+            for key in ("this", "other", "ratio", "this_cpu", "other_cpu", "ratio_cpu")
         },
     }
     if args.json:
@@ -87,7 +92,9 @@ def against(args: argparse.Namespace) -> int:
         print(
             f"median of {len(rows)} rounds: this {out['median_this']:.0f}x, other "
             f"{out['median_other']:.0f}x real time per core, ratio {out['median_ratio']:.2f} "
-            f"(rounds {min(r['ratio'] for r in rows):.2f}-{max(r['ratio'] for r in rows):.2f})"
+            f"(rounds {min(r['ratio'] for r in rows):.2f}-{max(r['ratio'] for r in rows):.2f}); "
+            f"of CPU time this {out['median_this_cpu']:.0f}x, other "
+            f"{out['median_other_cpu']:.0f}x, ratio {out['median_ratio_cpu']:.2f}"
         )
     return 0
 
