@@ -477,7 +477,9 @@ class StepRecords:
         self.channels = channels
         self._shape: tuple | None = None
         self._cap = 0
-        self._keep = _keep_kernel()
+        # compiled (or loaded from the cache) now, as the recorder opens: not when the first
+        # chunk closes, inside a loop that may be running at real time
+        self._keep, self._prepare, self._fill = _keep_kernel(), _prepare_kernel(), _fill_kernel()
         self._reset()
 
     def _reset(self) -> None:
@@ -586,7 +588,7 @@ class StepRecords:
         self._floats_v[:n] = self._floats
         var = np.empty((n, len(_VARINTS)), dtype=np.int64)
         widths = np.empty((n, len(_VARINTS)), dtype=np.int64)
-        same = _prepare_kernel()(
+        same = self._prepare(
             self._servo[:n].reshape(n, -1), self._servo_f[:n], self._seq[:n], self._seq0,
             self._ints_i[:n], _VARINT_COLUMNS, var, widths, _RAD_PER_UNIT, _RAD_S_PER_SPEED_UNIT,
         )  # fmt: skip
@@ -600,7 +602,7 @@ class StepRecords:
         for w_row in keys:
             w = tuple(w_row.tolist())
             layouts.append(_layout(w, self.channels, n_servos, names, n_emg, n_order))
-        fill = _fill_kernel()
+        fill = self._fill
         src = self._src[:n]
         if same:
             layout = layouts[0]

@@ -17,8 +17,9 @@ written out in Python, one servo at a time, and the tests hold the two to the sa
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -173,6 +174,29 @@ def _step_read(f, r, p, dt_s, ambient_c, supply_v, noise, taken, drawn, out):  #
 
 
 _step_read_kernel = njit(cache=True)(_step_read)
+_STEP_SIGNATURE = (
+    "void(float64[:, ::1], int64[:, ::1], float64[:, ::1], float64, float64, float64, int64, int64)"
+)
+_READ_SIGNATURE = (
+    "int64(float64[:, ::1], int64[:, ::1], float64[:, ::1], float64[:, ::1], int64[::1],"
+    " int64[::1], int64, int64, int64[:, ::1])"
+)
+_STEP_READ_SIGNATURE = (
+    "int64(float64[:, ::1], int64[:, ::1], float64[:, ::1], float64, float64, float64,"
+    " float64[:, ::1], int64[::1], int64[::1], int64[:, ::1])"
+)
+
+
+@functools.cache
+def kernels() -> tuple[Callable[..., None], Callable[..., int], Callable[..., int]]:
+    """The (step, read, step-and-read) kernels, compiled (or loaded from numba's cache) for
+    the bank's argument types at the first bank made: before a loop or a bus emulator runs,
+    never inside one's first step (an emulated servo that compiled there would answer
+    late), and not at import (what imports the simulator's settings never pays)."""
+    _step_kernel.compile(_STEP_SIGNATURE)
+    _read_kernel.compile(_READ_SIGNATURE)
+    _step_read_kernel.compile(_STEP_READ_SIGNATURE)
+    return _step_kernel, _read_kernel, _step_read_kernel
 
 
 class ServoBank:
@@ -215,7 +239,7 @@ class ServoBank:
         self._out = np.zeros((n, 12), dtype=np.int64)
         self._out[:, 0] = [q.servo_id for q in params]
         self._out[:, 11] = 1
-        self._step, self._read, self._step_read = _step_kernel, _read_kernel, _step_read_kernel
+        self._step, self._read, self._step_read = kernels()
         self.servos = [SimServo(q, bank=self, index=j) for j, q in enumerate(params)]
 
     def command(self, goals: Sequence[int], speeds: Sequence[int]) -> None:
