@@ -135,11 +135,21 @@ class Cluster:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if any(p.poll() is not None for p in self.nodes):
-                raise RuntimeError(f"a Ray node exited while starting; logs in {self.temp}")
+                raise RuntimeError(f"a Ray node exited while starting: {self._log_tails()}")
             if self.alive_nodes() >= n:
                 return
             time.sleep(1.0)
-        raise RuntimeError(f"Ray cluster not up with {n} nodes after {timeout_s} s")
+        raise RuntimeError(
+            f"Ray cluster not up with {n} nodes after {timeout_s} s: {self._log_tails()}"
+        )
+
+    def _log_tails(self) -> str:
+        """The last lines of each node's log (the directory goes when the cluster stops)."""
+        tails = []
+        for log in sorted(self.temp.glob("*.log")):
+            lines = log.read_text(errors="replace").strip().splitlines()[-5:]
+            tails.append(f"{log.name}: " + " | ".join(lines))
+        return "; ".join(tails) or "no logs"
 
     def kill_worker(self, k: int = 0) -> None:
         """SIGKILL worker node ``k``: its raylet, its object store and its workers at once."""
@@ -167,8 +177,19 @@ class Cluster:
 
 @contextlib.contextmanager
 def cluster(workers: int = 1, cpus_per_node: int = 1, head_cpus: int = 1) -> Iterator[Cluster]:
-    c = Cluster(workers, cpus_per_node, head_cpus)
+    """A cluster started afresh (new ports, new directory) once more if its first start
+    fails: on a loaded machine a node can lose the race for a free port, or give up on
+    starting; a second failure is the test's error, with the nodes' last log lines."""
+    for attempt in (1, 2):
+        c = Cluster(workers, cpus_per_node, head_cpus)
+        try:
+            c.start()
+            break
+        except RuntimeError:
+            c.stop()
+            if attempt == 2:
+                raise
     try:
-        yield c.start()
+        yield c
     finally:
         c.stop()

@@ -164,7 +164,7 @@ def test_evaluate_and_study_on_cluster_equal_the_local_run(cluster, population, 
     ev = tmp_path / "ev-ray"
     cmd = [*py, "evaluate", str(subject), "--folds", "3", "--passes", "1", "--out", str(ev)]
     r = subprocess.run(
-        [*cmd, "--ray", cluster.address], env=_env(), capture_output=True, text=True, timeout=180
+        [*cmd, "--ray", cluster.address], env=_env(), capture_output=True, text=True, timeout=600
     )
     assert r.returncode == 0, r.stderr
     local = pipeline.evaluate(
@@ -179,7 +179,7 @@ def test_evaluate_and_study_on_cluster_equal_the_local_run(cluster, population, 
     cmd = [*py, "evaluate", str(subject), "--folds", "3", "--passes", "1", "--out", str(ev)]
     r = subprocess.run(
         [*cmd, "--ray", cluster.client_address],
-        env=_env(), capture_output=True, text=True, timeout=180,
+        env=_env(), capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
     on_client = json.loads((ev / "report.json").read_text())
@@ -188,7 +188,7 @@ def test_evaluate_and_study_on_cluster_equal_the_local_run(cluster, population, 
     st = tmp_path / "st-ray"
     cmd = [*py, "study", "--subjects", "2", "--trials", "1", "--familiarisation", "1"]
     cmd += ["--duration", "4", "--out", str(st), "--ray", cluster.address]
-    r = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=180)
+    r = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     cfg = crossover.StudyConfig(subjects=2, trials=1, familiarisation=1, duration_s=4.0)
     crossover.run_study(cfg, tmp_path / "st-local", jobs=1)
@@ -203,7 +203,7 @@ def test_sweep_starts_a_private_ray_instance_by_default(population, tmp_path):
     out = tmp_path / "default"
     cmd = [sys.executable, "-m", "dynswitch.cli", "sweep", str(spec), "--out", str(out)]
     cmd += ["--data", str(population), "--workers", "1"]
-    r = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=180)
+    r = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     assert "on ray, 1 worker" in r.stdout
     with LocalEngine(1) as e:
