@@ -15,7 +15,8 @@ seconds, then cached); run the script twice, or read the later repeats.
 On a machine whose speed drifts (a shared host), compare two versions of the code in the
 same run: ``--against DIR`` (DIR holds another checkout's ``dynswitch`` package, e.g. a git
 worktree of an older commit) alternates fresh processes of this code and that one, one
-worker each, and prints each round's x real time per core and their ratio.
+worker each, and prints each round's x real time per core, their ratio, and the time of a
+fixed pure-Python loop before the round (the machine's speed then).
 
     python benchmarks/record.py            # a table for people
     python benchmarks/record.py --json     # one JSON object for scripts
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -51,6 +53,19 @@ def raw_numpy_baseline(steps: list[int], out: Path) -> float:
     return time.perf_counter() - t0
 
 
+def reference_loop_ms() -> float:
+    """The machine's speed now: milliseconds of CPU for a fixed pure-Python loop (best of
+    3). A shared host that throttles this machine shows here as well as in the figures."""
+    best = math.inf
+    for _ in range(3):
+        t0 = time.process_time()
+        s = 0
+        for i in range(3_000_000):
+            s += i * i % 7
+        best = min(best, time.process_time() - t0)
+    return best * 1e3
+
+
 def against(args: argparse.Namespace) -> int:
     """Rounds of this code and the code under ``args.against``, each in a fresh process
     with one worker, in turn; each round's figures and the ratio of this to that."""
@@ -59,7 +74,7 @@ def against(args: argparse.Namespace) -> int:
     other_path = str(Path(args.against).resolve())
     rows = []
     for k in range(args.repeats):
-        row: dict[str, float] = {}
+        row: dict[str, float] = {"reference_loop_ms": round(reference_loop_ms(), 1)}
         for name, path in (("this", ""), ("other", other_path)):
             env = dict(os.environ)
             if path:
@@ -76,7 +91,8 @@ def against(args: argparse.Namespace) -> int:
             print(
                 f"round {k + 1}: this {row['this']:.0f}x, {other_path}: {row['other']:.0f}x "
                 f"real time per core, ratio {row['ratio']:.2f}; of CPU time "
-                f"{row['this_cpu']:.0f}x and {row['other_cpu']:.0f}x, ratio {row['ratio_cpu']:.2f}"
+                f"{row['this_cpu']:.0f}x and {row['other_cpu']:.0f}x, ratio {row['ratio_cpu']:.2f} "
+                f"(reference loop {row['reference_loop_ms']:.0f} ms)"
             )
     out = {
         "against": other_path,
