@@ -20,7 +20,7 @@ fixed pure-Python loop before the round (the machine's speed then).
 
     python benchmarks/record.py            # a table for people
     python benchmarks/record.py --json     # one JSON object for scripts
-    git worktree add /tmp/old/dynswitch v1.2 && python benchmarks/record.py --against /tmp/old
+    git worktree add /tmp/old/dynswitch COMMIT && python benchmarks/record.py --against /tmp/old
 """
 
 from __future__ import annotations
