@@ -38,9 +38,13 @@ record_sim_trials([RecordConfig(seed=7, trial=2, duration_s=20.0, sim=sim)], sys
 def _dispatched_features() -> str:
     """numpy's run-time dispatched CPU features this machine has (all of them disabled
     leaves numpy its baseline loops)."""
-    from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
-
-    return " ".join(f for f in __cpu_dispatch__ if __cpu_features__.get(f))
+    try:
+        from numpy._core import _multiarray_umath as umath
+    except ImportError:  # numpy 1
+        from numpy.core import _multiarray_umath as umath
+    dispatch = getattr(umath, "__cpu_dispatch__", [])
+    features = getattr(umath, "__cpu_features__", {})
+    return " ".join(f for f in dispatch if features.get(f))
 
 
 def _record(tmp_path, name: str, env: dict[str, str]) -> str:
