@@ -21,6 +21,10 @@ motion artefacts (low-frequency transients when the arm moves fast and at a pres
 falls as conduction velocity does; Merletti, Knaflitz and De Luca (1990), J. Appl. Physiol.
 69(5)) and raises the amplitude for the same activation. Samples are 2 kHz volts at the DAQ
 input (after the Bagnoli's hardware gain of 1000).
+
+The numbers are the same on every x86-64 CPU: the responses use products, not numpy's power
+(whose CPU-specific loops round differently), and a block is summed in a fixed order in a
+compiled kernel, not by a BLAS library (``tests/test_sim_determinism.py``).
 """
 
 from __future__ import annotations
