@@ -6,11 +6,12 @@ record headers, four index entries), a third of a simulated step. Every field of
 messages has a fixed width except a few varints (step numbers, sample index, timing), so the
 records of consecutive steps whose varints have the same widths share one byte layout: a row
 of constants (keys, lengths, record headers) with holes for values. :class:`StepRecords`
-keeps each step's values and, when asked (at the close of a chunk, or before any other
-message), lays them out as one byte matrix (a row of each source's values a step) and fills
-the holes of all its rows with one compiled kernel, straight into the chunk's bytes in step
-order (rows of other widths, as a paced loop's timing makes them, are filled layout by
-layout, each at its own place). The bytes are those of the per-message encoders in
+writes each step's values, as they come, into a row of one byte matrix (every source at its
+place, through typed views: the "source bytes"), and when asked (at the close of a chunk, or
+before any other message) copies the constants into all rows at once and fills their holes
+from the source bytes with one compiled kernel, straight into the chunk's bytes in step order
+(rows of other widths, as a paced loop's timing makes them, are filled layout by layout,
+each at its own place). The bytes are those of the per-message encoders in
 ``schemas/wire.py`` and ``capture/mcap_writer.py``, record for record
 (``tests/test_step_records.py`` checks both against each other and against the protobuf
 runtime).
