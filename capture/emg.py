@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 from numba import njit
 
@@ -23,7 +21,7 @@ def mav(block: np.ndarray) -> np.ndarray:
         and block.flags.c_contiguous
     ):
         out = np.empty(block.shape[0])
-        _mav_kernel()(block, out)
+        mav_into(block, out)
         return out
     # what ndarray.mean does (a pairwise sum, then one division), without its Python wrapper
     return _sum(np.abs(block), axis=1) / block.shape[1]
@@ -67,8 +65,3 @@ mav_into = njit(cache=True)(_mav)
 """:func:`_mav` compiled at its first call (or loaded from numba's cache): ``mav_into(block,
 out)`` for a C-ordered float64 block of 8 to 128 samples a channel. The simulated EMG's
 kernel, which makes a block and its MAV at once, calls it too, so it is compiled once."""
-
-
-def _mav_kernel() -> Callable[..., None]:
-    """The compiled :func:`_mav` (:data:`mav_into`)."""
-    return mav_into

@@ -12,7 +12,7 @@ from servo_reference import ReferenceServo
 from dynswitch.capture.config import RecordConfig
 from dynswitch.capture.control import ControlConfig
 from dynswitch.capture.devices import RowReadings, ServoReading, ServoReadings
-from dynswitch.capture.emg import _mav_kernel, mav
+from dynswitch.capture.emg import mav, mav_into
 from dynswitch.capture.frame import FrameBuilder
 from dynswitch.capture.sim.emg import EmgSynth, EmgSynthConfig
 from dynswitch.capture.sim.servo import ServoBank, ServoParams, SimServo
@@ -280,7 +280,7 @@ def test_row_readings_are_the_readings_of_their_rows_made_when_looked_at():
 def test_mav_kernel_gives_numpys_mean_absolute_value_bit_for_bit(seed):
     # the plain reference: numpy's mean of the absolute values, as the loop computed it
     rng = np.random.default_rng(seed)
-    kernel = _mav_kernel()
+    kernel = mav_into
     for n in [*range(1, 140), 40, 40, 40]:
         x = rng.standard_normal((3, n)) * rng.uniform(1e-6, 2.0, (3, 1))
         want = np.abs(x).mean(axis=1)

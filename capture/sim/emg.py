@@ -95,6 +95,9 @@ def amplifier_band(config: EmgSynthConfig, f_hz: np.ndarray) -> np.ndarray:
     return hp / np.sqrt(1.0 + y4 * y4)
 
 
+_Segment = tuple[np.ndarray, np.ndarray]  # draws, or a shaped segment: (sources, noise)
+
+
 class ShapedNoise:
     """Unit-RMS noise sources for the synth, in FFT-shaped segments from one generator.
 
@@ -123,8 +126,7 @@ class ShapedNoise:
         self._artefact_bins = _support(self._artefact_filter)
         self._segment = (np.zeros((n_channels + 1, 0)), np.zeros((n_channels, 0)))
         self._pos = 0
-        Segment = tuple[np.ndarray, np.ndarray]
-        self._ahead: list[tuple[Segment, float, Segment]] = []
+        self._ahead: list[tuple[_Segment, float, _Segment]] = []
 
     def _filters(self, fatigue: float) -> np.ndarray:
         """(4, bins) amplitude responses: the muscle sources (at ``fatigue``), the artefact."""

@@ -157,9 +157,8 @@ def _read(f, r, p, noise, taken, drawn, lo, hi, out):  # noqa: ANN001, ANN202
     return 0
 
 
-# compiled at their first call (or loaded from numba's cache), each once: the step-and-read
-# kernel calls the other two, so the simulated bus's path compiles each body once, and what
-# imports the simulator's settings compiles nothing; the callers pass floats and ints only
+# compiled by kernels() for the signatures below, each body once (the step-and-read kernel
+# calls the other two); the callers pass floats and ints, the types of those signatures
 _step_kernel = njit(cache=True)(_step)
 _read_kernel = njit(cache=True)(_read)
 
@@ -262,14 +261,13 @@ class ServoBank:
 
     def step_and_read(self, dt_s: float, ambient_c: float, supply_v: float) -> np.ndarray:
         """:meth:`step` then :meth:`read` of every servo, in one compiled call."""
-        out = self._out
-        if self._step_read(self.f, self.r, self.p, float(dt_s), float(ambient_c),
-                           float(supply_v), self.noise, self.taken, self.drawn, out):  # fmt: skip
-            n = self.f.shape[0]
-            while self._read(self.f, self.r, self.p, self.noise, self.taken, self.drawn, 0, n,
-                             out):  # fmt: skip
-                self._refill(0, n)
-        return out.copy()
+        short = self._step_read(
+            self.f, self.r, self.p, float(dt_s), float(ambient_c), float(supply_v), self.noise,
+            self.taken, self.drawn, self._out,
+        )  # fmt: skip
+        if short:
+            return self.read()  # a servo was short of draws: nothing read yet; refill, read
+        return self._out.copy()
 
     def read(self, lo: int = 0, hi: int | None = None) -> np.ndarray:
         """Servos ``lo .. hi-1`` as read over the bus, (servos, 12) ints in the fields of a
