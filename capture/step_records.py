@@ -595,7 +595,7 @@ class StepRecords:
         )  # fmt: skip
         # rows of equal varint widths share a layout
         if same:
-            keys, which = widths[:1], np.zeros(n, dtype=np.intp)
+            keys = widths[:1]
         else:  # (a paced loop's timing varies in width from step to step)
             keys, which = np.unique(widths, axis=0, return_inverse=True)
             which = which.reshape(-1)
