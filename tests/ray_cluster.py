@@ -49,6 +49,9 @@ def env() -> dict[str, str]:
     e = dict(os.environ)
     e["RAY_USAGE_STATS_ENABLED"] = "0"
     e["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+    # the head's Ray Client proxy waits this long (30 s by default) for the server process
+    # it starts for each client; on a loaded machine that process can take longer to start
+    e["RAY_CLIENT_SERVER_CHECK_CHANNEL_TIMEOUT_S"] = "300"
     e.pop("RAY_ADDRESS", None)
     return e
 
