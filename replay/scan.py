@@ -34,6 +34,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.records import Channel, ChunkIndex, Header, Metadata, Schema, Statistics
 
+from ..inputs import check_regular, read_bytes
 from ..schemas.errors import ReadError
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -156,57 +157,17 @@ class ScanResult:
         return ch.topic if ch is not None else ""
 
 
-_KINDS = (
-    (stat.S_ISCHR, "a character device"),
-    (stat.S_ISBLK, "a block device"),
-    (stat.S_ISFIFO, "a FIFO"),
-    (stat.S_ISSOCK, "a socket"),
-)
-
-
-def _not_regular(p: Path, mode: int) -> ReadError:
-    kind = next((name for test, name in _KINDS if test(mode)), "not a regular file")
-    if stat.S_ISDIR(mode):
-        return ReadError(f"{p}: is a directory, not a recording")
-    return ReadError(f"{p}: is {kind}, not a recording (only regular files are read)")
-
-
 def check_path(path: str | Path) -> Path:
-    """Fail with a one-line reason unless ``path`` is a readable regular file.
-
-    Checked with ``stat`` before anything opens it, so a FIFO or a device never blocks or
-    streams endlessly into a reader."""
-    p = Path(path)
-    try:
-        st = os.stat(p)
-    except FileNotFoundError:
-        raise ReadError(f"{p}: no such file") from None
-    except OSError as e:
-        raise ReadError(f"{p}: cannot be read ({e.strerror})") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise _not_regular(p, st.st_mode)
-    if not os.access(p, os.R_OK):
-        raise ReadError(f"{p}: permission denied")
-    return p
+    """Fail with a one-line reason unless ``path`` is a readable regular file (checked with
+    ``stat`` before anything opens it, so a FIFO or a device never blocks or streams
+    endlessly into a reader; see :mod:`dynswitch.inputs`)."""
+    return check_regular(path, "a recording")
 
 
 def read_regular(p: Path) -> bytes:
     """The bytes of regular file ``p``, opened without blocking and checked again once open
     (the path may have been replaced by a FIFO or a device since :func:`check_path`)."""
-    try:
-        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
-    except PermissionError:
-        raise ReadError(f"{p}: permission denied") from None
-    except OSError as e:
-        raise ReadError(f"{p}: cannot be read ({e.strerror})") from None
-    try:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
-            raise _not_regular(p, st.st_mode)
-        with os.fdopen(fd, "rb", closefd=False) as f:
-            return f.read(st.st_size)
-    finally:
-        os.close(fd)
+    return read_bytes(p, "a recording")
 
 
 OP_HEADER = 0x01

@@ -14,7 +14,8 @@ class RecordingError(DynswitchError):
 
 
 class ReadError(DynswitchError):
-    """A recording cannot be trusted: not an MCAP, damaged, wrong schema, missing topics."""
+    """An input cannot be read or trusted: not a regular file, too large, not an MCAP, damaged,
+    wrong schema, missing topics."""
 
 
 class DeviceError(DynswitchError):
