@@ -248,12 +248,9 @@ def plans(config: StudyConfig, out_dir: str | Path, force: bool = False) -> list
 
 
 def _worker_init(stop: Any, ticks: Any) -> None:
-    import signal
-
+    """A worker's own set-up (after the pool's, which ignores SIGINT and SIGTERM: the
+    parent decides when to stop; a worker finishes the trial it has begun)."""
     global _STOP, _TICK
-    # the parent decides when to stop; a worker finishes the trial it has begun
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     _STOP = stop
     _TICK = lambda: ticks.put(1)  # noqa: E731 - one tick per trial to the parent's bar
 
@@ -277,13 +274,13 @@ def _pool_map(
                 _STOP = _TICK = None
             return
         import multiprocessing as mp
-        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        from .engine import worker_pool
 
         ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
         asked, ticks = ctx.Event(), ctx.SimpleQueue()
-        with ProcessPoolExecutor(
-            jobs, mp_context=ctx, initializer=_worker_init, initargs=(asked, ticks)
-        ) as pool:
+        with worker_pool(jobs, ctx, _worker_init, (asked, ticks)) as pool:
             futures = [pool.submit(fn, item) for item in items]
             pending = set(futures)
             while pending:

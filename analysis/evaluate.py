@@ -220,14 +220,15 @@ def cross_validate(
                 on_fold(r)
         return results
     import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
+
+    from .engine import worker_pool
 
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
     if ctx is None:  # without fork the workers could not see the encoded trials
         return cross_validate(data, learner, cfg, jobs=1, on_fold=on_fold)
     # compiled once here, inherited by every worker (not compiled by each at once)
     compile_learner(learner)
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+    with worker_pool(jobs, ctx) as pool:
         futures = [pool.submit(run_fold, k, t, learner, cfg) for k, t in enumerate(splits)]
         for f in futures:
             r = f.result()

@@ -42,8 +42,10 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import io
 import itertools
 import json
+import logging
 import math
 import os
 import shutil
@@ -56,15 +58,27 @@ from typing import Any
 
 import numpy as np
 
+from ..inputs import TEXT_LIMIT, open_regular, read_text
 from ..learn import LearnerConfig, LearnError, TileCoderConfig
-from ..outputs import output_dir, write_atomic
+from ..outputs import (
+    check_inner_dir,
+    check_output,
+    inner_dir,
+    output_dir,
+    own,
+    owned,
+    remove_owned,
+    write_atomic,
+)
 from ..schemas.catalogue import N_POSITION_AXES, SIGNAL_NAMES
-from ..schemas.errors import ConfigError, ReadError, RecordingError
+from ..schemas.errors import ConfigError, DynswitchError, ReadError, RecordingError
 from . import baselines as bl
 from . import confidence as ci
 from . import switching as sw
 from .engine import Engine, Shared, resolve
 from .evaluate import EvalConfig, FoldResult, cross_validate, prepare
+
+log = logging.getLogger(__name__)
 
 LEARNER_KEYS = ("gamma", "lambda_", "alpha", "trace", "trace_decay", "algorithm")
 TILE_KEYS = ("tiles.n_bins", "tiles.n_tilings", "tiles.bias", "tiles.seed")
@@ -77,6 +91,7 @@ METRICS = ("switching_cases", "first_rank_pct", "expected_transition_s")
 TABLE = "results.parquet"
 SPEC_COPY = "sweep.json"
 CELLS = "cells"
+SUMMARY = "summary.md"
 
 
 @dataclass(frozen=True)
@@ -545,27 +560,75 @@ class SweepResult:
     rows: int
 
 
-def check_out(out: Path, spec: Spec, force: bool) -> None:
-    """OUT holds this SPEC's sweep (resumed) or none; another SPEC's only with --force."""
+def sweep_outputs(spec: Spec) -> list[str]:
+    """The files a sweep of ``spec`` writes at the top of OUT (its cells are in CELLS)."""
+    figs = [f"fig-{s.replace('.', '-')}.png" for s in spec.swept]
+    return [SPEC_COPY, TABLE, SUMMARY, *figs]
+
+
+def check_out(out: Path, spec: Spec, force: bool) -> bool:
+    """Before any work: whether OUT holds this SPEC's sweep (then it is resumed).
+
+    Otherwise another SPEC's sweep is replaced only with ``force``, and a file where the
+    sweep writes that the sweep did not make (see :mod:`dynswitch.outputs`) is overwritten
+    only with ``force``; with ``force`` the earlier sweep's files (those OUT's manifest
+    lists) are deleted, nothing else. A symlink or other non-regular file where an output
+    goes is refused, ``force`` or not. Returns whether the sweep is resumed."""
+    names = sweep_outputs(spec)
+    for name in names:
+        check_output(out / name, force=True)
+    check_inner_dir(out, CELLS)
     copy = out / SPEC_COPY
-    if not copy.exists():
-        return
+    if copy.exists():
+        try:
+            old = json.loads(read_text(copy, "a sweep's SPEC copy", TEXT_LIMIT))
+        except (DynswitchError, ValueError):
+            old = None
+        if old == spec.to_dict():
+            return True
+        if not force:
+            raise ConfigError(
+                f"{out} holds a sweep of another SPEC; use --force to replace it, or another --out"
+            )
+    for name in names:
+        if not owned(out, out / name):
+            check_output(out / name, force)
+    if force:
+        remove_owned(out, "sweep")
+    return False
+
+
+def cell_finished(path: Path, key: str) -> bool:
+    """Whether ``path`` holds the finished cell ``key``: a table with the sweep's schema
+    whose rows are all that cell's. Anything else there (truncated, empty, another
+    cell's, not a table) is not finished; a warning names it."""
+    import polars as pl
+
+    if _lstat_kind(path) is None:
+        return False
     try:
-        old = json.loads(copy.read_text())
-    except (OSError, ValueError):
-        old = None
-    if old == spec.to_dict():
-        return
-    if not force:
-        raise ConfigError(
-            f"{out} holds a sweep of another SPEC; use --force to replace it, or another --out"
-        )
-    for name in (CELLS, TABLE, "summary.md", SPEC_COPY):
-        p = out / name
-        if p.is_dir():
-            shutil.rmtree(p)
-        elif p.exists():
-            p.unlink()
+        with open_regular(path, "a sweep cell", None) as (f, _size):
+            frame = pl.read_parquet(f)
+        ok = dict(frame.schema) == schema() and frame.height > 0 and frame["cell"].eq(key).all()
+    except Exception:  # noqa: BLE001 - any unreadable cell is recomputed, whatever broke
+        ok = False
+    if not ok:
+        log.warning("%s is not a finished cell of this sweep; it is recomputed", path)
+    return ok
+
+
+def _lstat_kind(path: Path) -> int | None:
+    try:
+        return os.lstat(path).st_mode
+    except OSError:
+        return None
+
+
+def _write_table(frame: Any, path: Path) -> None:
+    """``frame`` as parquet at ``path``, whole or not at all (one line on a failed write)."""
+    buf = io.BytesIO()
+    frame.write_parquet(buf)
+    write_atomic(path, buf.getvalue())
 
 
 def run_sweep(
@@ -585,6 +648,7 @@ def run_sweep(
     out = Path(out)
     check_out(out, spec, force)
     output_dir(out)
+    made_cells = not (out / CELLS).exists()
     if spec.data.simulate is not None:
         subjects = simulate(spec.data.simulate, out / "data", jobs, stop)
     else:
@@ -596,14 +660,15 @@ def run_sweep(
                 "per trial (fewer [cv] folds, or more trials)"
             )
     write_atomic(out / SPEC_COPY, (json.dumps(spec.to_dict(), indent=2) + "\n").encode())
-    cells_dir = output_dir(out / CELLS)
+    cells_dir = inner_dir(out, CELLS)
+    own(out, "sweep", files=[out / SPEC_COPY], dirs=[cells_dir] if made_cells else [])
     hashes = {name: [sha256(p) for p in files] for name, files in subjects.items()}
     plan = [
         (k, settings, name, cell_key(settings, name, hashes[name], spec.cv))
         for k, settings in enumerate(spec.configs)
         for name in subjects
     ]
-    todo = [c for c in plan if not (cells_dir / f"{c[3]}.parquet").exists()]
+    todo = [c for c in plan if not cell_finished(cells_dir / f"{c[3]}.parquet", c[3])]
     skipped = len(plan) - len(todo)
     # the recordings are read by the workers, in parallel (reading is about a fifth of a
     # small sweep's work, and was the longest part that ran on one core), then shared
@@ -630,14 +695,14 @@ def run_sweep(
             continue
         frame = pl.DataFrame(rows, schema=schema(), orient="row")
         path = cells_dir / f"{cell.key}.parquet"
-        tmp = path.with_name(f".{path.name}.tmp")
-        frame.write_parquet(tmp)
-        os.replace(tmp, path)  # a cell is there whole or not at all
+        _write_table(frame, path)  # a cell is there whole or not at all
+        own(out, "sweep", files=[path])
         finished += 1
     stopped = stop is not None and stop.is_set()
     table = consolidate(out, plan)
     if not stopped and not failed:
         write_summary(out, spec, table)
+        own(out, "sweep", files=[out / n for n in sweep_outputs(spec) if (out / n).exists()])
     return SweepResult(len(plan), finished, skipped, failed, stopped, out / TABLE, table.height)
 
 
@@ -649,8 +714,9 @@ def consolidate(out: Path, plan: list[tuple[int, dict, str, str]]) -> Any:
     frames = []
     for k, _settings, _name, key in plan:
         p = out / CELLS / f"{key}.parquet"
-        if p.exists():
-            f = pl.read_parquet(p)
+        if _lstat_kind(p) is not None and cell_finished(p, key):
+            with open_regular(p, "a sweep cell", None) as (fh, _size):
+                f = pl.read_parquet(fh)
             frames.append(f.with_columns(pl.lit(k, dtype=pl.Int64).alias("config")))
     table = pl.concat(frames, how="vertical") if frames else pl.DataFrame(schema=schema())
     order = {name: j for j, name in enumerate(dict.fromkeys(p[2] for p in plan))}
@@ -661,9 +727,8 @@ def consolidate(out: Path, plan: list[tuple[int, dict, str, str]]) -> Any:
         .sort(["config", "_s", "fold"])
         .drop("_s")
     )
-    tmp = out / f".{TABLE}.tmp"
-    table.write_parquet(tmp)
-    os.replace(tmp, out / TABLE)
+    _write_table(table, out / TABLE)
+    own(out, "sweep", files=[out / TABLE])
     return table
 
 
@@ -782,7 +847,7 @@ def write_summary(out: Path, spec: Spec, table: Any) -> None:
     if figs:
         md += ["", "Figures: " + ", ".join(f"[{f}]({f})" for f in figs)]
     md.append("")
-    write_atomic(out / "summary.md", "\n".join(md).encode())
+    write_atomic(out / SUMMARY, "\n".join(md).encode())
 
 
 def draw(out: Path, spec: Spec, lines_by: list[dict[str, Any]]) -> list[str]:

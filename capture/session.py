@@ -6,7 +6,6 @@ import contextlib
 import json
 import multiprocessing as mp
 import os
-import signal
 import tempfile
 import threading
 from collections.abc import Callable, Iterator
@@ -145,8 +144,11 @@ def warm_simulator() -> None:
     _WARM = True
 
 
-def _warm_and_exit() -> None:
+def _warm_and_exit(parent: int) -> None:
+    from ..analysis.engine import die_with_parent
+
     try:
+        die_with_parent(parent)  # no compiling on once the command is killed
         warm_simulator()
     finally:
         os._exit(0)  # a forked child: no cleanup of the parent's state
@@ -161,7 +163,7 @@ def warming_simulator() -> Iterator[None]:
     if _WARM or "fork" not in mp.get_all_start_methods():
         yield
         return
-    child = mp.get_context("fork").Process(target=_warm_and_exit, daemon=True)
+    child = mp.get_context("fork").Process(target=_warm_and_exit, args=(os.getpid(),), daemon=True)
     child.start()
     try:
         yield
@@ -215,7 +217,7 @@ def record_sim_trials(
             if on_trial is not None:
                 on_trial(*r)
         return results
-    from concurrent.futures import ProcessPoolExecutor
+    from ..analysis.engine import worker_pool
 
     # fork where there is one: the workers start with the modules already imported, and
     # with the simulator's kernels compiled here once rather than in every worker at once
@@ -223,7 +225,7 @@ def record_sim_trials(
     if method == "fork":
         warm_simulator()
     ctx = mp.get_context(method)
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_init) as pool:
+    with worker_pool(jobs, ctx) as pool:
         futures = [pool.submit(_record_one, item) for item in work]
         for fut in futures:
             while True:
@@ -244,9 +246,3 @@ def record_sim_trials(
             if on_trial is not None:
                 on_trial(*r)
     return results
-
-
-def _worker_init() -> None:
-    # the parent process decides when to stop; a worker finishes the trial it has begun
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
