@@ -41,10 +41,11 @@ from ..capture.loop import AUTO_SWITCH
 from ..capture.session import record_sim_trial, trial_path
 from ..capture.sim.subjects import Subject, population
 from ..capture.sim.world import SimConfig
+from ..outputs import check_distinct, check_inner_dir, check_outputs, output_dir, remove_owned
 from ..schemas import topics
 from ..schemas.catalogue import JOINTS
 from ..schemas.errors import ConfigError, RecordingError
-from . import calibration
+from . import calibration, study_figures
 from . import switching as sw
 from .paired import bootstrap_mean_ci, paired
 
@@ -79,6 +80,17 @@ class StudyConfig:
             raise ConfigError(f"a session of {last} trials: trial numbers stop at 999")
         if any(not 0.0 <= t <= 1.0 for t in self.sweep):
             raise ConfigError("sweep thresholds lie in [0, 1]")
+        seen: dict[str, float] = {}
+        for t in self.sweep:  # two levels in one block directory would be one recording
+            if sweep_name(t) in seen:
+                was = seen[sweep_name(t)]
+                raise ConfigError(
+                    f"--sweep-threshold: {t:g} is given twice"
+                    if t == was
+                    else f"--sweep-threshold: {t:g} and {was:g} are one level "
+                    "(thresholds are told apart to 3 decimals)"
+                )
+            seen[sweep_name(t)] = t
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -148,6 +160,24 @@ def _configs(plan: SubjectPlan) -> Iterator[tuple[str, RecordConfig, Path]]:
 def outputs(plans: Iterable[SubjectPlan]) -> list[Path]:
     """Every recording a study writes."""
     return [p for plan in plans for _, _, p in _configs(plan)]
+
+
+REPORT_NAMES = ("report.json", "report.md", *study_figures.FIGURES, "sweep.png")
+"""The report's files in OUT, beside the subjects' recordings."""
+
+
+def check_outputs_of(ps: list[SubjectPlan], out: Path, force: bool) -> None:
+    """Before any work (see :mod:`dynswitch.outputs`): no two recordings on one path, none
+    behind a symlinked directory, none of the outputs there without ``force``; with
+    ``force`` the earlier report (as OUT's manifest lists it) is deleted at once, so a
+    study stopped before its own report leaves none that disagrees with the recordings."""
+    files = outputs(ps)
+    check_distinct(files, "the study's recordings")
+    for d in sorted({f.parent for f in files}):
+        check_inner_dir(out, d.relative_to(out))
+    check_outputs(files + [out / n for n in REPORT_NAMES], force)
+    if force:
+        remove_owned(out, "report", [out / n for n in REPORT_NAMES])
 
 
 # set in each worker process (or for an in-process run) by the mapper: an event that asks the
@@ -322,12 +352,8 @@ def run_study(
     """
     out = Path(out_dir)
     ps = plans(config, out, force)
-    files = outputs(ps) + [out / "report.json", out / "report.md"]
-    if not force:
-        existing = [p for p in files if p.exists()]
-        if existing:
-            raise RecordingError(f"{existing[0]} exists; use --force to overwrite")
-    out.mkdir(parents=True, exist_ok=True)
+    check_outputs_of(ps, out, force)
+    output_dir(out)
     run = mapper or _pool_map(jobs, stop, on_trial)
     rows: list[dict[str, Any]] = []
     for subject_rows in run(run_subject, ps):
@@ -462,8 +488,7 @@ def _round(x: float | None) -> float | None:
 
 def write_report(rep: dict[str, Any], out: Path) -> None:
     """report.json, report.md and the figures into ``out``."""
-    from ..outputs import write_atomic
-    from . import study_figures
+    from .report import write_atomic
 
     write_atomic(out / "report.json", (json.dumps(rep, indent=2, sort_keys=True) + "\n").encode())
     write_atomic(out / "report.md", markdown(rep).encode())

@@ -27,7 +27,15 @@ import numpy as np
 import polars as pl
 
 from ..capture import ax12
-from ..outputs import check_not_inputs, output_dir, replacing
+from ..outputs import (
+    check_distinct,
+    check_inner_dir,
+    check_not_inputs,
+    check_output,
+    inner_dir,
+    output_dir,
+    replacing,
+)
 from ..replay.recording import PredictionTrack, Trial, load, load_predictions
 from ..schemas import catalogue, topics
 from ..schemas.errors import RecordingError
@@ -293,8 +301,11 @@ def export(
         raise RecordingError(f"{out_dir} exists and is not a directory")
     tables = [out_dir / f.stem / f"{t}.parquet" for f in files for t in TABLES]
     check_not_inputs(tables, [*files, predictions])
+    check_distinct([f.stem for f in files], "the recordings' names (OUT/<name>/)")
     for f in files:
-        d = out_dir / f.stem
+        d = check_inner_dir(out_dir, f.stem)  # a symlinked trial directory: refused
+        for t in TABLES:
+            check_output(d / f"{t}.parquet", force=True)  # a FIFO or symlink: refused
         if not force and any((d / f"{t}.parquet").exists() for t in TABLES):
             raise RecordingError(f"{d} holds exported tables; use --force to overwrite them")
     track = None
@@ -306,7 +317,7 @@ def export(
     out: dict[str, list[Path]] = {}
     for f in files:
         trial = load(f, required=(topics.SIGNALS, topics.CONTROL))
-        out[f.name] = export_trial(trial, out_dir / f.stem, track)
+        out[f.name] = export_trial(trial, inner_dir(out_dir, f.stem), track)
         if on_file is not None:
             on_file(f)
     return out

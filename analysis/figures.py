@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..outputs import replacing
+from ..outputs import own, replacing
 from ..schemas.catalogue import JOINTS
 
 COLOURS = {"elbow": "tab:blue", "shoulder": "tab:green", "wrist": "tab:red", "hand": "black"}
@@ -119,6 +119,7 @@ def save_png(fig, path: Path, dpi: float | None = None) -> None:  # noqa: ANN001
     stamp, so the same figure gives the same bytes), then closed."""
     with replacing(path) as tmp:
         fig.savefig(tmp, format="png", dpi=dpi, metadata={"Software": None})
+    own(Path(path).parent, "figures", [path])  # made here: a rerun may replace or delete it
     _plt().close(fig)
 
 

@@ -19,7 +19,7 @@ from .. import __version__
 from ..capture import messages
 from ..capture.recorder import Recorder
 from ..learn import Horde, LearnerConfig, switching_orders
-from ..outputs import check_not_inputs, os_error, output_dir
+from ..outputs import check_not_inputs, check_output, os_error, output_dir
 from ..replay.frames import Pacer, time_slice
 from ..replay.recording import Trial, load
 from ..schemas import topics
@@ -49,10 +49,7 @@ def replay_predictions(
     numbers. Returns the learner, for saving its state.
     """
     check_not_inputs([out], sources)
-    if out.exists() and not force:
-        raise RecordingError(f"{out} exists; use --force to overwrite it")
-    if out.is_dir():
-        raise RecordingError(f"{out} is a directory")
+    check_output(out, force)
     if passes < 1:
         raise RecordingError("--passes must be at least 1")
     output_dir(out.parent)

@@ -22,7 +22,15 @@ PAPER = {
 }
 """Sec. V of Pilarski et al. (2012), for comparison in every report."""
 
-REPORT_FILES = ("report.json", "report.md", "fig4.png", "fig5.png", "fig7.png", "fig5.rrd")
+REPORT_FILES = (
+    "report.json",
+    "report.md",
+    "fig4.png",
+    "fig5.png",
+    "fig7.png",
+    "fig5.rrd",
+    "sensitivity.png",
+)
 
 
 def versions() -> dict[str, str]:
@@ -37,19 +45,25 @@ def versions() -> dict[str, str]:
 
 
 def check_outputs(out_dir: Path, force: bool, names: tuple[str, ...] = REPORT_FILES) -> None:
-    """Refuse to overwrite any of ``names`` in ``out_dir`` unless ``force``."""
+    """Before any work: refuse to overwrite any of ``names`` in ``out_dir`` unless
+    ``force`` (and a symlink or non-regular file there, ``force`` or not; see
+    :mod:`dynswitch.outputs`). With ``force`` the earlier report's files, those ``out_dir``'s
+    manifest lists, are deleted at once: a run stopped before it writes its own report
+    leaves no report that disagrees with its recordings."""
     if out_dir.exists() and not out_dir.is_dir():
         raise RecordingError(f"{out_dir} exists and is not a directory")
-    if not force:
-        for n in names:
-            if (out_dir / n).exists():
-                raise RecordingError(f"{out_dir / n} exists; use --force to overwrite it")
+    for n in names:
+        outputs.check_output(out_dir / n, force)
+    if force:
+        outputs.remove_owned(out_dir, "report", [out_dir / n for n in names])
 
 
 def write_atomic(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file and a rename (readable as the
-    umask allows; see :mod:`dynswitch.outputs`)."""
+    umask allows; see :mod:`dynswitch.outputs`), listed as made here in its directory's
+    manifest."""
     outputs.write_atomic(path, data)
+    outputs.own(path.parent, "report", [path])
 
 
 ROW_NAMES = {

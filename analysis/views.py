@@ -46,6 +46,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .. import outputs
 from ..capture.ax12 import DIRECTION_BIT
 from ..outputs import check_not_inputs, os_error, output_dir, replacing
 from ..replay.recording import PredictionTrack, Trial, load, load_predictions
@@ -735,10 +736,8 @@ class RrdWriter:
 
 
 def check_output(path: Path, force: bool) -> None:
-    if path.is_dir():
-        raise RecordingError(f"{path} is a directory")
-    if path.exists() and not force:
-        raise RecordingError(f"{path} exists; use --force to overwrite it")
+    """The rule of :func:`dynswitch.outputs.check_output` (kept here for the view's callers)."""
+    outputs.check_output(path, force)
 
 
 # --------------------------------------------------------------------------------------------

@@ -12,6 +12,7 @@ import fcntl
 import math
 import os
 import secrets
+import stat
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -19,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from ..outputs import os_error
+from ..outputs import check_output, os_error
 from ..schemas import topics
 from ..schemas.errors import RecordingError
 from ..schemas.registry import file_descriptor_set
@@ -334,10 +335,7 @@ def _create_locked(path: Path, force: bool) -> int:
     Made under a temporary name and linked into place, so it appears at ``path`` already
     locked; with ``force`` an existing file is replaced only if no recorder holds its lock.
     """
-    if path.is_dir():
-        raise RecordingError(f"{path} is a directory")
-    if path.exists() and not force:
-        raise RecordingError(f"{path} exists; use --force to overwrite it")
+    check_output(path, force)  # a FIFO, a symlink, a directory: refused, --force or not
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -358,10 +356,17 @@ def _create_locked(path: Path, force: bool) -> int:
                 if not force:
                     raise RecordingError(f"{path} exists; use --force to overwrite it") from None
             try:
-                old = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+                # never blocks (a FIFO swapped in since the check) nor follows a symlink
+                old = os.open(path, os.O_RDONLY | os.O_CLOEXEC | os.O_NONBLOCK | os.O_NOFOLLOW)
             except FileNotFoundError:
                 continue  # removed meanwhile: link again
+            except OSError:
+                check_output(path, force)  # names what is there (a symlink: ELOOP)
+                raise
             try:
+                if not stat.S_ISREG(os.fstat(old).st_mode):
+                    check_output(path, force)
+                    raise RecordingError(f"{path} is not a regular file; it is not replaced")
                 if not _lock(old):
                     raise _in_progress(path)
                 os.replace(tmp, path)

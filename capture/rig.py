@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from ..outputs import output_dir
+from ..outputs import check_outputs, output_dir
 from ..schemas.catalogue import JOINT_LIMITS, JOINTS
 from ..schemas.errors import ConfigError, RecordingError
 from .ax12_bus import Ax12Bus, BusConfig
@@ -337,10 +337,7 @@ def record_trials(
         raise RecordingError(f"{out} exists and is not a directory")
     output_dir(out)
     paths = [trial_path(out, c.trial) for c in configs]
-    if not force:
-        existing = [p for p in paths if p.exists()]
-        if existing:
-            raise RecordingError(f"{existing[0]} exists; use --force to overwrite")
+    check_outputs(paths, force)  # a FIFO or symlink where a trial goes: refused, --force or not
     for c in configs:
         check_rig(c, rig)
     output_dir(out)

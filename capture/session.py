@@ -13,7 +13,7 @@ from concurrent.futures import CancelledError, TimeoutError
 from pathlib import Path
 
 from .. import __version__
-from ..outputs import output_dir
+from ..outputs import check_distinct, check_outputs, output_dir
 from ..schemas import topics
 from ..schemas.errors import RecordingError
 from .config import RecordConfig
@@ -197,15 +197,10 @@ def record_sim_trials(
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise RecordingError(f"{out} exists and is not a directory")
-    output_dir(out)
     paths = [trial_path(out, c.trial) for c in configs]
-    if not force:
-        existing = [p for p in paths if p.exists()]
-        if existing:
-            raise RecordingError(
-                f"{existing[0]} exists ({len(existing)} of {len(paths)} outputs do); "
-                "use --force to overwrite"
-            )
+    check_distinct(paths, "the trials' recordings")
+    check_outputs(paths, force)  # a FIFO or symlink where a trial goes: refused, --force or not
+    output_dir(out)
     work = [(c, str(p), force) for c, p in zip(configs, paths, strict=True)]
     results: list[tuple[str, LoopResult]] = []
     if jobs <= 1 or len(work) == 1 or observer is not None:
