@@ -14,7 +14,7 @@ from typing import Any
 import click
 
 from . import __version__, progress
-from .outputs import check_not_inputs, os_error, output_dir, replacing
+from .outputs import check_not_inputs, check_output, os_error, output_dir, replacing
 from .schemas.errors import DynswitchError
 
 
@@ -378,8 +378,7 @@ def _record_on_rig(
         carried = o["state_in"] is not None and save.exists() and save.samefile(o["state_in"])
         if not carried:
             check_not_inputs([save], [o["state_in"]])
-            if save.exists() and not force:
-                raise click.ClickException(f"{save} exists; use --force to overwrite it")
+            check_output(save, force)
         try:
             learner = Horde.load(o["state_in"]) if o["state_in"] is not None else Horde()
         except LearnError as e:
@@ -789,8 +788,8 @@ def replay(
     sources = recordings_in(list(files))
     cfg = _learner_config(learner_path, trace_decay)
     check_not_inputs([out, state_out], [*sources, state_in, learner_path])
-    if state_out is not None and state_out.exists() and not force:
-        raise click.ClickException(f"{state_out} exists; use --force to overwrite it")
+    if state_out is not None:
+        check_output(state_out, force)
     try:
         initial = Horde.load(state_in) if state_in is not None else None
         total = passes * len(sources)

@@ -9,6 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from .. import outputs
 from ..learn import LearnerConfig, switching_orders
 from ..outputs import check_not_inputs, output_dir, same_file
 from ..replay.recording import load
@@ -141,6 +142,7 @@ def evaluate(
     views.write_evaluation_view(
         trials[i0], P, learner.gamma, out_dir / "fig5.rrd", merge_steps=cfg.merge_steps
     )
+    outputs.own(out_dir, "report", [out_dir / "fig5.rrd"])  # so --force may delete it
     t3 = time.perf_counter()
     rep["timing"] = {
         "load_and_encode_s": round(t1 - t0, 3),

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from ..outputs import replacing
+from ..outputs import check_output, replacing
 from ..schemas import topics
 from ..schemas.errors import ReadError, RecordingError
 from .scan import ScanResult, iter_records, scan
@@ -61,8 +61,7 @@ class RecoverReport:
 def recover(src: str | Path, dst: str | Path, force: bool = False) -> RecoverReport:
     """Copy what is sound in ``src`` into a new file ``dst``."""
     src, dst = Path(src), Path(dst)
-    if dst.exists() and not force:
-        raise RecordingError(f"{dst} exists; use --force to overwrite it")
+    check_output(dst, force)
     if dst.resolve() == src.resolve():
         raise RecordingError("the output must be a new file; the damaged one is kept as it is")
     res = scan(src)

@@ -363,3 +363,21 @@ def test_kill_9_of_the_parent_takes_its_workers_down(tmp_path, args):
     for w in left:  # not to leave them running after a failure
         os.kill(w, signal.SIGKILL)
     assert left == []
+
+
+def test_evaluate_force_that_stops_early_leaves_no_earlier_report(full_trials, tmp_path):
+    """The earlier report is ours (the manifest says so): --force deletes it before any work,
+    so a run that ends before writing its own leaves none that disagrees with the inputs."""
+    out = tmp_path / "ev"
+    args = ["evaluate", "--folds", "2", "--passes", "1", "--out", str(out)]
+    r = CliRunner().invoke(main, [*args, *map(str, full_trials)])
+    assert r.exit_code == 0, r.output
+    assert (out / "report.json").exists() and (out / "fig5.rrd").exists()
+    (out / "notes.txt").write_text("mine")
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not a recording")
+    r = CliRunner().invoke(main, [*args, "--force", str(full_trials[0]), str(bad)])
+    assert r.exit_code == 1
+    assert _error_lines(r.output) == [f"Error: {bad}: not an MCAP file (bad magic bytes)"]
+    left = sorted(p.name for p in out.iterdir() if not p.name.startswith("."))
+    assert left == ["notes.txt"]
