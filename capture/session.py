@@ -6,7 +6,6 @@ import contextlib
 import json
 import multiprocessing as mp
 import os
-import signal
 import tempfile
 import threading
 from collections.abc import Callable, Iterator
@@ -14,7 +13,7 @@ from concurrent.futures import CancelledError, TimeoutError
 from pathlib import Path
 
 from .. import __version__
-from ..outputs import output_dir
+from ..outputs import check_distinct, check_outputs, output_dir
 from ..schemas import topics
 from ..schemas.errors import RecordingError
 from .config import RecordConfig
@@ -145,8 +144,11 @@ def warm_simulator() -> None:
     _WARM = True
 
 
-def _warm_and_exit() -> None:
+def _warm_and_exit(parent: int) -> None:
+    from ..analysis.engine import die_with_parent
+
     try:
+        die_with_parent(parent)  # no compiling on once the command is killed
         warm_simulator()
     finally:
         os._exit(0)  # a forked child: no cleanup of the parent's state
@@ -161,7 +163,7 @@ def warming_simulator() -> Iterator[None]:
     if _WARM or "fork" not in mp.get_all_start_methods():
         yield
         return
-    child = mp.get_context("fork").Process(target=_warm_and_exit, daemon=True)
+    child = mp.get_context("fork").Process(target=_warm_and_exit, args=(os.getpid(),), daemon=True)
     child.start()
     try:
         yield
@@ -195,15 +197,10 @@ def record_sim_trials(
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise RecordingError(f"{out} exists and is not a directory")
-    output_dir(out)
     paths = [trial_path(out, c.trial) for c in configs]
-    if not force:
-        existing = [p for p in paths if p.exists()]
-        if existing:
-            raise RecordingError(
-                f"{existing[0]} exists ({len(existing)} of {len(paths)} outputs do); "
-                "use --force to overwrite"
-            )
+    check_distinct(paths, "the trials' recordings")
+    check_outputs(paths, force)  # a FIFO or symlink where a trial goes: refused, --force or not
+    output_dir(out)
     work = [(c, str(p), force) for c, p in zip(configs, paths, strict=True)]
     results: list[tuple[str, LoopResult]] = []
     if jobs <= 1 or len(work) == 1 or observer is not None:
@@ -215,7 +212,7 @@ def record_sim_trials(
             if on_trial is not None:
                 on_trial(*r)
         return results
-    from concurrent.futures import ProcessPoolExecutor
+    from ..analysis.engine import worker_pool
 
     # fork where there is one: the workers start with the modules already imported, and
     # with the simulator's kernels compiled here once rather than in every worker at once
@@ -223,7 +220,7 @@ def record_sim_trials(
     if method == "fork":
         warm_simulator()
     ctx = mp.get_context(method)
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_init) as pool:
+    with worker_pool(jobs, ctx) as pool:
         futures = [pool.submit(_record_one, item) for item in work]
         for fut in futures:
             while True:
@@ -244,9 +241,3 @@ def record_sim_trials(
             if on_trial is not None:
                 on_trial(*r)
     return results
-
-
-def _worker_init() -> None:
-    # the parent process decides when to stop; a worker finishes the trial it has begun
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
