@@ -82,6 +82,11 @@ def evaluate(
     if on_stage:
         on_stage("encoding")
     data = prepare(trials, learner, cfg)
+    if not any(d.cases for d in data):
+        raise ReadError(
+            f"the {len(data)} recordings hold no switching case (a movement of one joint "
+            "followed by a movement of another): there is nothing to evaluate"
+        )
     t1 = time.perf_counter()
     folds = cross_validate(data, learner, cfg, jobs=jobs, on_fold=on_fold, engine=engine)
     t2 = time.perf_counter()

@@ -83,6 +83,12 @@ def _ci(v: list[float] | None, digits: int) -> str:
     return f"[{v[0]:.{digits}f}, {v[1]:.{digits}f}]" if v else "-"
 
 
+def _num(v: float | None, digits: int) -> str:
+    """``v`` to ``digits`` decimals; "n/a" for a figure that could not be measured (None,
+    e.g. a share of a total time of zero when the recordings hold no switching case)."""
+    return "n/a" if v is None else f"{v:.{digits}f}"
+
+
 def rows_table(summary: dict[str, Any], paper: bool = True) -> list[str]:
     """Every row of a summary with its 95% intervals, one line each (plain text)."""
     paper_t = PAPER["expected_transition_s"]
@@ -153,20 +159,21 @@ def headline_table(report: dict[str, Any]) -> str:
                 f"{boot['resamples']} resamples, seed {boot['seed']})"
             )
     sv = report["savings"]
+    bf, ex = sv["vs_best_fixed"], sv["vs_expert"]
     lines.append("")
     lines.append(
-        f"saving vs best fixed: {sv['vs_best_fixed']['minutes']:.2f} min "
-        f"({sv['vs_best_fixed']['pct_of_total_time']:.1f}% of total time, "
-        f"{sv['vs_best_fixed']['pct_of_transition_time']:.1f}% of transition time; "
+        f"saving vs best fixed: {_num(bf['minutes'], 2)} min "
+        f"({_num(bf['pct_of_total_time'], 1)}% of total time, "
+        f"{_num(bf['pct_of_transition_time'], 1)}% of transition time; "
         f"paper 1.49 min, 7.2%, 14.3%)"
     )
     lines.append(
-        f"saving vs expert:     {sv['vs_expert']['minutes']:.2f} min "
-        f"({sv['vs_expert']['pct_of_transition_time']:.1f}% of transition time; "
+        f"saving vs expert:     {_num(ex['minutes'], 2)} min "
+        f"({_num(ex['pct_of_transition_time'], 1)}% of transition time; "
         "paper 1.67 min, 16.0%)"
     )
     lines.append(
-        f"learned order ranked the next joint first in {s['learned']['first_rank_pct']:.1f}% "
+        f"learned order ranked the next joint first in {_num(s['learned']['first_rank_pct'], 1)}% "
         f"of {s['learned']['switching_cases']} cases (paper: 70% of 386)"
     )
     return "\n".join(lines)

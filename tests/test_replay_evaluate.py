@@ -194,3 +194,30 @@ def test_bad_input_is_one_line(tmp_path, full_trials, args, message, monkeypatch
     r = CliRunner().invoke(main, args)
     assert r.exit_code != 0
     assert message in r.output and "Traceback" not in r.output
+
+
+def test_evaluate_of_recordings_without_a_switching_case_is_one_line(tmp_path):
+    """Two 5 s trials hold presses but no movement followed by another joint's: nothing can be
+    ranked, so evaluate says so in one line (it used to write report.json, then fail on a
+    figure of None in the text report)."""
+    from dynswitch.capture.config import RecordConfig
+    from dynswitch.capture.session import record_sim_trial
+
+    data = tmp_path / "data"
+    data.mkdir()
+    for t in (1, 2):
+        record_sim_trial(RecordConfig(seed=3, trial=t, duration_s=5.0), data / f"trial-0{t}.mcap")
+    r = CliRunner().invoke(
+        main, ["evaluate", str(data), "--passes", "1", "--folds", "2", "--out", str(tmp_path / "r")]
+    )
+    assert r.exit_code == 1
+    assert r.output.strip().splitlines()[-1].startswith("Error: the 2 recordings hold no")
+    assert not (tmp_path / "r" / "report.json").exists()
+
+
+def test_text_report_shows_an_unmeasured_figure_as_na():
+    """A share of a total time of zero is None in report.json and "n/a" in the text."""
+    from dynswitch.analysis import report
+
+    assert report._num(None, 1) == "n/a"
+    assert report._num(12.345, 1) == "12.3"
