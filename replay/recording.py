@@ -190,10 +190,11 @@ def parse_messages(path: Path, topic: str, msgs: list[Any]) -> list[Any]:
 
 DECODED_RATIO = 3
 DECODED_SLACK = 16 << 20
-MAX_DECODED_BYTES = 224 << 20
 """A trial's arrays take about 1.4 kB a step, 1.8x the bytes of its file (2.6x without EMG);
-no file may decode into more than :data:`DECODED_RATIO` times its size + 16 MiB, 224 MiB in
-all (a recording of about 100 MB holds 180 MB of arrays; the scanner refuses more content)."""
+no file may decode into more than :data:`DECODED_RATIO` times its size + 16 MiB. The bound
+follows the file's size alone, with no ceiling of its own, so the longest trial `record`
+accepts (86,400 s, about 3.2 GB of file) is loaded, and a file of tiny messages claiming
+more steps than its size could hold is refused before its arrays are allocated."""
 
 _STEP_BYTES = 8 * 2 + 8 * 32 * 2 + 8 * 4 + 1 + 8 + 8 * 4 + 8 + 8 * 4 + 8 * 2
 """Arrays of one step of a Trial: times and steps, raw and normalised signals, activity,
@@ -217,7 +218,7 @@ _CODES = {
 
 def max_decoded_bytes(size: int) -> int:
     """Most bytes of arrays a plausible recording of ``size`` bytes decodes into."""
-    return min(DECODED_RATIO * size + DECODED_SLACK, MAX_DECODED_BYTES)
+    return DECODED_RATIO * size + DECODED_SLACK
 
 
 def _check_decoded(res: ScanResult, what: str, nbytes: int) -> None:
@@ -225,7 +226,7 @@ def _check_decoded(res: ScanResult, what: str, nbytes: int) -> None:
         raise ReadError(
             f"{res.path}: refused: its {what} would decode into {nbytes:,} bytes, more than a "
             f"recording of {res.size:,} bytes could hold (at most {DECODED_RATIO}x its size "
-            f"+ {DECODED_SLACK >> 20} MiB, {MAX_DECODED_BYTES >> 20} MiB in all)"
+            f"+ {DECODED_SLACK >> 20} MiB)"
         )
 
 

@@ -53,9 +53,12 @@ second of rig time)."""
 
 TOTAL_RATIO = 6
 TOTAL_SLACK = 32 << 20
-MAX_CONTENT_BYTES = 256 << 20
-"""Our recordings expand about 2.4x as a whole; no reader takes more than this in all (a
-recording of about 100 MB, 45 minutes of rig time, which the loader could not hold anyway)."""
+"""Our recordings expand about 2.4x as a whole (a 3000 s trial: 110 MB of file, 37 kB a
+second of rig time); no file may expand beyond :data:`TOTAL_RATIO` times its size +
+:data:`TOTAL_SLACK`. The bound follows the file's size alone, with no ceiling of its own, so
+that the longest trial `record` accepts (86,400 s: about 3.2 GB of file, 8 GB of content)
+is read, while a file claiming more content than its size could compress is refused before
+anything of it is decompressed."""
 MESSAGE_BYTES = 64
 """A recording's file holds about 190 bytes per message, a predictions file about 90; fewer
 than this is implausible."""
@@ -76,7 +79,7 @@ def max_chunks(size: int) -> int:
 
 def max_content_bytes(size: int) -> int:
     """Most uncompressed chunk bytes a plausible recording of ``size`` bytes holds."""
-    return min(TOTAL_RATIO * size + TOTAL_SLACK, MAX_CONTENT_BYTES)
+    return TOTAL_RATIO * size + TOTAL_SLACK
 
 
 def max_messages(size: int) -> int:
@@ -411,8 +414,8 @@ class _Walker:
             raise ReadError(
                 f"{res.path}: refused: its chunks expand beyond "
                 f"{max_content_bytes(res.size):,} bytes, more than a recording of "
-                f"{res.size:,} bytes could hold (at most {TOTAL_RATIO}x its size + 32 MiB, "
-                f"{MAX_CONTENT_BYTES >> 20} MiB in all)"
+                f"{res.size:,} bytes could hold (at most {TOTAL_RATIO}x its size "
+                f"+ {TOTAL_SLACK >> 20} MiB)"
             ) from None
         self.content += len(raw)
         probe = ScanResult(path=res.path, size=res.size)
