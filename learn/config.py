@@ -4,15 +4,28 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 from dataclasses import dataclass, field, fields
 from typing import Any
 
+import numpy as np
+
 from dynswitch.learn.errors import LearnError
-from dynswitch.learn.tiles import TileCoderConfig
+from dynswitch.learn.tiles import (
+    MAX_TABLE_BYTES,
+    TileCoderConfig,
+    check_integer,
+    loads,
+    shown,
+    table_bytes,
+)
 
 TRACES = ("replacing", "accumulating")
 TRACE_DECAYS = ("gamma_lambda", "lambda")
 ALGORITHMS = ("td_lambda", "true_online")
+MAX_GVFS = 4096
+"""The most GVFs of one Horde (the paper's: 4, one a joint); the table's bound
+(:data:`tiles.MAX_TABLE_BYTES`) is checked for their number as well."""
 
 
 @dataclass(frozen=True)
@@ -22,8 +35,14 @@ class LearnerConfig:
     All GVFs of a Horde share one feature vector, one gamma, one lambda and one step size,
     hence one eligibility trace. GVFs that need another gamma belong in another Horde.
 
+    Every field is checked here (a configuration from JSON, a state file or a sweep gets the
+    same one-line LearnError naming the key), and so is the table the learner will take:
+    features x (2 x n_gvfs + 4) x 8 bytes, at most :data:`tiles.MAX_TABLE_BYTES` (1 GiB).
+
     Attributes:
-        gamma: discount per 20 ms step (0.992: half-life about 125 steps, 2.5 s).
+        gamma: discount per 20 ms step, in [0, 1): 1 would make the returns the learner
+            predicts and their time-normalised error unbounded (0.992: half-life about 125
+            steps, 2.5 s).
         lambda_: trace-decay parameter.
         alpha: step size; None means 0.3 / n_active (0.3 / 169 for the paper's coder).
         trace: "replacing" (paper) or "accumulating"; TD(lambda) only (true online TD(lambda)
@@ -45,25 +64,31 @@ class LearnerConfig:
     tiles: TileCoderConfig = field(default_factory=TileCoderConfig)
 
     def __post_init__(self) -> None:
-        for name in ("gamma", "lambda_"):
-            value = getattr(self, name)
-            if not _is_real(value) or not 0.0 <= value <= 1.0:
-                raise LearnError(f"{name} must be a number in [0, 1], got {value!r}")
-            object.__setattr__(self, name, float(value))
+        object.__setattr__(self, "gamma", _fraction("gamma", self.gamma, top_open=True))
+        object.__setattr__(self, "lambda_", _fraction("lambda_", self.lambda_))
         if self.alpha is not None:
-            if not _is_real(self.alpha) or not (math.isfinite(self.alpha) and self.alpha > 0):
-                raise LearnError(f"alpha must be a positive number or None, got {self.alpha!r}")
-            object.__setattr__(self, "alpha", float(self.alpha))
-        if self.trace not in TRACES:
-            raise LearnError(f"trace must be one of {TRACES}, got {self.trace!r}")
-        if self.trace_decay not in TRACE_DECAYS:
-            raise LearnError(f"trace_decay must be one of {TRACE_DECAYS}, got {self.trace_decay!r}")
-        if self.algorithm not in ALGORITHMS:
-            raise LearnError(f"algorithm must be one of {ALGORITHMS}, got {self.algorithm!r}")
-        if isinstance(self.n_gvfs, bool) or not isinstance(self.n_gvfs, int) or self.n_gvfs < 1:
-            raise LearnError(f"n_gvfs must be a positive integer, got {self.n_gvfs!r}")
+            alpha = _real("alpha", self.alpha)
+            if not alpha > 0:
+                raise LearnError(f"alpha must be a positive number or null, got {self.alpha!r}")
+            object.__setattr__(self, "alpha", alpha)
+        for name, choices in (
+            ("trace", TRACES),
+            ("trace_decay", TRACE_DECAYS),
+            ("algorithm", ALGORITHMS),
+        ):
+            value = getattr(self, name)
+            if not isinstance(value, str) or value not in choices:
+                raise LearnError(f"{name} must be one of {choices}, got {shown(value)}")
+        object.__setattr__(self, "n_gvfs", check_integer("n_gvfs", self.n_gvfs, 1, MAX_GVFS))
         if not isinstance(self.tiles, TileCoderConfig):
-            raise LearnError("tiles must be a TileCoderConfig")
+            raise LearnError(f"tiles must be a tile coder configuration, got {shown(self.tiles)}")
+        need = table_bytes(self.tiles.n_features, self.n_gvfs)
+        if need > MAX_TABLE_BYTES:
+            raise LearnError(
+                f"tiles: {self.tiles.n_features:,} features x {self.n_gvfs} GVFs would take "
+                f"{need:,} bytes of weights and traces, more than the {MAX_TABLE_BYTES:,} "
+                "a learner may take"
+            )
 
     @property
     def step_size(self) -> float:
@@ -85,10 +110,10 @@ class LearnerConfig:
     def from_dict(cls, d: dict[str, Any]) -> LearnerConfig:
         """Inverse of :meth:`to_dict`; raises LearnError on unknown or malformed fields."""
         if not isinstance(d, dict):
-            raise LearnError("learner configuration must be a JSON object")
+            raise LearnError(f"learner configuration must be a JSON object, got {shown(d)}")
         unknown = set(d) - {f.name for f in fields(cls)}
         if unknown:
-            raise LearnError(f"unknown learner configuration fields: {sorted(unknown)}")
+            raise LearnError(f"unknown learner configuration fields: {sorted(map(str, unknown))}")
         kwargs = dict(d)
         if "tiles" in kwargs:
             kwargs["tiles"] = TileCoderConfig.from_dict(kwargs["tiles"])
@@ -100,13 +125,27 @@ class LearnerConfig:
 
     @classmethod
     def from_json(cls, text: str) -> LearnerConfig:
-        """Inverse of :meth:`to_json`."""
-        try:
-            d = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise LearnError(f"learner configuration is not valid JSON: {exc}") from exc
-        return cls.from_dict(d)
+        """Inverse of :meth:`to_json` (strict JSON: see :func:`tiles.loads`)."""
+        return cls.from_dict(loads(text, "learner configuration"))
 
 
-def _is_real(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool)
+def _real(key: str, value: Any) -> float:
+    """``value`` as a finite float, or one LearnError line naming ``key``."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
+        raise LearnError(f"{key} must be a number, got {shown(value)}")
+    try:
+        out = float(value)
+    except OverflowError:
+        out = math.inf
+    if not math.isfinite(out):
+        raise LearnError(f"{key} must be a finite number, got {shown(value)}")
+    return out
+
+
+def _fraction(key: str, value: Any, top_open: bool = False) -> float:
+    """``value`` as a float in [0, 1] (or [0, 1) when ``top_open``), or a LearnError line."""
+    out = _real(key, value)
+    if not (0.0 <= out < 1.0 if top_open else 0.0 <= out <= 1.0):
+        span = "[0, 1)" if top_open else "[0, 1]"
+        raise LearnError(f"{key} must be a number in {span}, got {shown(value)}")
+    return out

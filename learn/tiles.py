@@ -30,6 +30,7 @@ then the bias: ``out[k * n_tilings + t]``. They are distinct within a step by co
 from __future__ import annotations
 
 import json
+from collections import Counter
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -49,18 +50,100 @@ def _paper_arrays() -> tuple[tuple[int, ...], ...]:
     return tuple((*POSITION_COLUMNS, column) for column in range(4, N_SIGNALS))
 
 
+MAX_TABLE_BYTES = 1 << 30
+"""The most bytes a learner's table may take: features x (2 x GVFs + 4) float64, the weights,
+the traces and the lazy bookkeeping (learn/lazy.py). 1 GiB is 8.6x the paper's table (1,306,369
+features x 4 GVFs: 125 MB), so the paper's layout passes with a wide margin, up to 9 bins per
+axis pass; an evaluation or a sweep holds one table per worker, so a 12-bin coder (4 GB a
+worker) or a 14-bin one (8.7 GB) is refused when it is configured, not by the system."""
+MAX_ACTIVE = 1024
+"""The most features active at a step (arrays x tilings + bias): 6x the paper's 169. A trial
+is encoded whole, steps x active x 8 bytes (the paper's: 1.1 MB a minute of rig time)."""
+MAX_INPUTS = 4096
+"""The longest observation a coder may read (the rig's is 32 signals)."""
+MAX_SEED = 2**64 - 1
+"""The largest seed of the tiling offsets (a seed is drawn from a 64-bit range)."""
+MIN_TABLE_COLUMNS = 2 * 1 + 4
+"""Table columns of a learner of a single GVF: the least any learner needs per feature."""
+
+
+def table_bytes(n_features: int, n_gvfs: int) -> int:
+    """Bytes of the table of a learner of ``n_features`` features and ``n_gvfs`` GVFs."""
+    return n_features * (2 * n_gvfs + 4) * 8
+
+
+def check_integer(key: str, value: Any, lo: int, hi: int) -> int:
+    """``value`` as an int in [lo, hi], or one LearnError line naming ``key``."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
+        raise LearnError(f"{key} must be an integer, got {shown(value)}")
+    value = int(value)
+    if not lo <= value <= hi:
+        raise LearnError(f"{key} must be an integer in [{lo:,}, {hi:,}], got {shown(value)}")
+    return value
+
+
+def shown(value: Any) -> str:
+    """A short repr of a value for a one-line message (a huge integer is not printed)."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10**30:
+        return f"an integer of about {int(abs(value).bit_length() * 0.30103) + 1:,} digits"
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _arrays(value: Any, n_inputs: int) -> tuple[tuple[int, ...], ...]:
+    """``value`` as the coder's arrays: a list of non-empty lists of distinct columns."""
+    if not isinstance(value, list | tuple):
+        raise LearnError(f"tiles.arrays must be a list of lists of columns, got {shown(value)}")
+    if len(value) > MAX_ACTIVE:
+        raise LearnError(f"tiles.arrays holds {len(value):,} arrays, more than {MAX_ACTIVE:,}")
+    arrays = []
+    for k, array in enumerate(value):
+        key = f"tiles.arrays[{k}]"
+        if not isinstance(array, list | tuple):
+            raise LearnError(f"{key} must be a list of columns, got {shown(array)}")
+        if not array:
+            raise LearnError(f"{key} must span at least one column")
+        columns = tuple(check_integer(f"{key}", c, 0, n_inputs - 1) for c in array)
+        if len(set(columns)) != len(columns):
+            raise LearnError(f"{key} {columns} repeats a column")
+        arrays.append(columns)
+    return tuple(arrays)
+
+
+def _count_features(n_bins: int, n_tilings: int, arrays: tuple, cap: int) -> int:
+    """Features of the coder, or ``cap + 1`` as soon as they exceed ``cap`` (so that no
+    astronomical power is ever computed)."""
+    total = 0
+    for array in arrays:
+        block = n_tilings
+        for _ in array:
+            block *= n_bins
+            if block > cap:
+                return cap + 1
+        total += block
+        if total > cap:
+            return cap + 1
+    return total
+
+
 @dataclass(frozen=True)
 class TileCoderConfig:
     """Configuration of a tile coder; the defaults are the paper's.
 
+    Every field is checked here, so that a coder from JSON, a state file or a sweep gets the
+    same one-line :class:`LearnError`, naming the key (``tiles.n_bins``...), for any value it
+    cannot use; in particular its table must fit in :data:`MAX_TABLE_BYTES` even for one GVF
+    (:class:`LearnerConfig` checks it for its number of GVFs).
+
     Attributes:
-        n_bins: tiles per axis of every tiling.
-        n_tilings: tilings per array.
+        n_bins: tiles per axis of every tiling (at least 1).
+        n_tilings: tilings per array (at least 1).
         arrays: for each array, the observation columns it spans (distinct, in axis order).
             Default: the paper's 28 arrays ``(0, 1, 2, 3, 4 + k)`` for ``k`` in 0..27.
         bias: add one always-active feature.
-        seed: seed of ``np.random.default_rng`` drawing the tiling offsets.
-        n_inputs: length of one observation vector (32 for the rig).
+        seed: seed of ``np.random.default_rng`` drawing the tiling offsets, in [0, 2**64).
+        n_inputs: length of one observation vector (32 for the rig; at most
+            :data:`MAX_INPUTS`).
     """
 
     n_bins: int = 6
@@ -71,29 +154,33 @@ class TileCoderConfig:
     n_inputs: int = N_SIGNALS
 
     def __post_init__(self) -> None:
-        arrays = tuple(tuple(int(c) for c in array) for array in self.arrays)
-        object.__setattr__(self, "arrays", arrays)
-        for name in ("n_bins", "n_tilings", "seed", "n_inputs"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | np.integer):
-                raise LearnError(f"tile coder {name} must be an integer, got {value!r}")
-        if self.n_bins < 1 or self.n_tilings < 1 or self.n_inputs < 1:
-            raise LearnError("tile coder n_bins, n_tilings and n_inputs must be at least 1")
+        cap = MAX_TABLE_BYTES // (MIN_TABLE_COLUMNS * 8)
+        checked = {
+            "n_bins": check_integer("tiles.n_bins", self.n_bins, 1, cap),
+            "n_tilings": check_integer("tiles.n_tilings", self.n_tilings, 1, MAX_ACTIVE),
+            "seed": check_integer("tiles.seed", self.seed, 0, MAX_SEED),
+            "n_inputs": check_integer("tiles.n_inputs", self.n_inputs, 1, MAX_INPUTS),
+        }
+        for name, value in checked.items():
+            object.__setattr__(self, name, value)
         if not isinstance(self.bias, bool):
-            raise LearnError(f"tile coder bias must be a bool, got {self.bias!r}")
+            raise LearnError(f"tiles.bias must be true or false, got {shown(self.bias)}")
+        arrays = _arrays(self.arrays, self.n_inputs)
+        object.__setattr__(self, "arrays", arrays)
         if not arrays and not self.bias:
-            raise LearnError("tile coder needs at least one array or the bias feature")
-        for array in arrays:
-            if not array:
-                raise LearnError("tile coder arrays must each span at least one column")
-            if len(set(array)) != len(array):
-                raise LearnError(f"tile coder array {array} repeats a column")
-            if min(array) < 0 or max(array) >= self.n_inputs:
-                raise LearnError(
-                    f"tile coder array {array} has a column outside 0..{self.n_inputs - 1}"
-                )
-        if self.n_features >= 2**53:
-            raise LearnError(f"tile coder has too many features ({self.n_features})")
+            raise LearnError("tiles: the coder needs at least one array or the bias feature")
+        if self.n_active > MAX_ACTIVE:
+            raise LearnError(
+                f"tiles: {len(arrays)} arrays x {self.n_tilings} tilings make {self.n_active:,} "
+                f"active features, more than {MAX_ACTIVE:,}"
+            )
+        n = _count_features(self.n_bins, self.n_tilings, arrays, cap) + int(self.bias)
+        if n > cap:
+            raise LearnError(
+                f"tiles: n_bins {self.n_bins} with {self.n_tilings} tilings of {len(arrays)} "
+                f"arrays make more than {cap:,} features, whose table would take more than the "
+                f"{MAX_TABLE_BYTES:,} bytes a learner may take even with one GVF"
+            )
 
     @classmethod
     def paper(cls) -> TileCoderConfig:
@@ -120,18 +207,13 @@ class TileCoderConfig:
     def from_dict(cls, d: dict[str, Any]) -> TileCoderConfig:
         """Inverse of :meth:`to_dict`; raises LearnError on unknown or malformed fields."""
         if not isinstance(d, dict):
-            raise LearnError("tile coder configuration must be a JSON object")
+            raise LearnError(f"tiles must be a JSON object, got {shown(d)}")
         known = {"n_bins", "n_tilings", "arrays", "bias", "seed", "n_inputs"}
         unknown = set(d) - known
         if unknown:
-            raise LearnError(f"unknown tile coder configuration fields: {sorted(unknown)}")
-        kwargs = dict(d)
-        if "arrays" in kwargs:
-            try:
-                kwargs["arrays"] = tuple(tuple(a) for a in kwargs["arrays"])
-            except TypeError as exc:
-                raise LearnError("tile coder arrays must be a list of lists") from exc
-        return cls(**kwargs)
+            names = ", ".join(f"tiles.{k}" for k in sorted(map(str, unknown)))
+            raise LearnError(f"unknown tile coder configuration fields: {names}")
+        return cls(**d)
 
     def to_json(self) -> str:
         """JSON text of :meth:`to_dict`, with sorted keys."""
@@ -140,11 +222,36 @@ class TileCoderConfig:
     @classmethod
     def from_json(cls, text: str) -> TileCoderConfig:
         """Inverse of :meth:`to_json`."""
-        try:
-            d = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise LearnError(f"tile coder configuration is not valid JSON: {exc}") from exc
-        return cls.from_dict(d)
+        return cls.from_dict(loads(text, "tile coder configuration"))
+
+
+def loads(text: str, what: str) -> Any:
+    """The JSON value of ``text``, strictly: one LearnError line (naming ``what``) for text
+    that is not JSON, nests too deeply for the parser, repeats a key, or holds NaN, Infinity
+    or an integer too long to convert."""
+    if not isinstance(text, str):
+        raise LearnError(f"{what} must be JSON text, got {type(text).__name__}")
+    try:
+        return json.loads(text, object_pairs_hook=_unique_keys, parse_constant=_no_constant)
+    except LearnError as e:
+        raise LearnError(f"{what}: {e}") from None
+    except RecursionError:
+        raise LearnError(f"{what} is not valid JSON: it nests too deeply") from None
+    except ValueError as e:
+        # JSONDecodeError is a ValueError, and so is an integer of more than 4300 digits
+        raise LearnError(f"{what} is not valid JSON: {e}") from None
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    counts = Counter(k for k, _ in pairs)
+    repeated = sorted(k for k, n in counts.items() if n > 1)
+    if repeated:
+        raise LearnError(f"key {repeated[0]!r} appears more than once")
+    return dict(pairs)
+
+
+def _no_constant(name: str) -> Any:
+    raise LearnError(f"{name} is not a number a configuration may hold")
 
 
 @numba.njit(cache=True, nogil=True)
