@@ -61,8 +61,8 @@ MAX_ACTIVE = 1024
 is encoded whole, steps x active x 8 bytes (the paper's: 1.1 MB a minute of rig time)."""
 MAX_INPUTS = 4096
 """The longest observation a coder may read (the rig's is 32 signals)."""
-MAX_SEED = 2**64 - 1
-"""The largest seed of the tiling offsets (a seed is drawn from a 64-bit range)."""
+MAX_SEED = 2**63 - 1
+"""The largest seed of the tiling offsets (seeds are int64 in every table that holds them)."""
 MIN_TABLE_COLUMNS = 2 * 1 + 4
 """Table columns of a learner of a single GVF: the least any learner needs per feature."""
 
@@ -141,7 +141,7 @@ class TileCoderConfig:
         arrays: for each array, the observation columns it spans (distinct, in axis order).
             Default: the paper's 28 arrays ``(0, 1, 2, 3, 4 + k)`` for ``k`` in 0..27.
         bias: add one always-active feature.
-        seed: seed of ``np.random.default_rng`` drawing the tiling offsets, in [0, 2**64).
+        seed: seed of ``np.random.default_rng`` drawing the tiling offsets, in [0, 2**63).
         n_inputs: length of one observation vector (32 for the rig; at most
             :data:`MAX_INPUTS`).
     """
@@ -171,7 +171,7 @@ class TileCoderConfig:
             raise LearnError("tiles: the coder needs at least one array or the bias feature")
         if self.n_active > MAX_ACTIVE:
             raise LearnError(
-                f"tiles: {len(arrays)} arrays x {self.n_tilings} tilings make {self.n_active:,} "
+                f"tiles: {len(arrays)} arrays x n_tilings {self.n_tilings} make {self.n_active:,} "
                 f"active features, more than {MAX_ACTIVE:,}"
             )
         n = _count_features(self.n_bins, self.n_tilings, arrays, cap) + int(self.bias)
@@ -227,12 +227,13 @@ class TileCoderConfig:
 
 def loads(text: str, what: str) -> Any:
     """The JSON value of ``text``, strictly: one LearnError line (naming ``what``) for text
-    that is not JSON, nests too deeply for the parser, repeats a key, or holds NaN, Infinity
-    or an integer too long to convert."""
+    that is not JSON, nests too deeply for the parser, repeats a key, or holds an integer too
+    long to convert."""
     if not isinstance(text, str):
         raise LearnError(f"{what} must be JSON text, got {type(text).__name__}")
     try:
-        return json.loads(text, object_pairs_hook=_unique_keys, parse_constant=_no_constant)
+        # NaN and Infinity are parsed, and refused by the field that holds them, by name
+        return json.loads(text, object_pairs_hook=_unique_keys)
     except LearnError as e:
         raise LearnError(f"{what}: {e}") from None
     except RecursionError:
@@ -248,10 +249,6 @@ def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     if repeated:
         raise LearnError(f"key {repeated[0]!r} appears more than once")
     return dict(pairs)
-
-
-def _no_constant(name: str) -> Any:
-    raise LearnError(f"{name} is not a number a configuration may hold")
 
 
 @numba.njit(cache=True, nogil=True)
