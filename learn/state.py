@@ -32,17 +32,35 @@ read as a learner in the table's mode.
 from __future__ import annotations
 
 import json
+import math
 import zipfile
+import zlib
 from os import PathLike
+from typing import BinaryIO
 
 import numpy as np
+from numpy.lib import format as npy_format
 
+from dynswitch.inputs import TEXT_LIMIT, open_regular
 from dynswitch.learn import lazy, resident
 from dynswitch.learn.config import LearnerConfig
 from dynswitch.learn.errors import LearnError
+from dynswitch.learn.tiles import MAX_TABLE_BYTES, table_bytes
+from dynswitch.schemas.errors import ReadError
 
 FORMAT_VERSION = 2
 RESIDENT_KEYS = ("base", "acc", "entry", "since")
+KEYS = (
+    "format_version", "config_json", "touched", "rows", "hist_z", "hist_d", "frame",
+    "counters", "x", "p", "v_old", *RESIDENT_KEYS,
+)  # fmt: skip
+"""The arrays a state file may hold (format 1 holds all but the resident ones)."""
+STATE_LIMIT = 2 * MAX_TABLE_BYTES + TEXT_LIMIT
+"""The largest state file read: every feature's row at the table's bound, as much again of
+closed epochs (a decay of 0 closes one every step: 40 bytes a step for 4 GVFs) and the
+configuration."""
+HEADER_LIMIT = 4096
+"""The longest .npy header read (numpy writes 128 bytes for every array of a state)."""
 
 
 def write_state(
@@ -103,52 +121,181 @@ def read_state(
 ) -> tuple[LearnerConfig, dict[str, np.ndarray]]:
     """Read and check a state file; return its configuration and arrays.
 
+    Nothing is decompressed or allocated before its size is known to fit: the file is opened
+    as a regular file of at most :data:`STATE_LIMIT` bytes, every zip member must be the
+    ``.npy`` array of a key of the format, and each member's declared size (its zip entry and
+    its ``.npy`` header's shape and dtype) is checked against what the configuration it holds
+    can need (see :func:`_check_sizes`) before any array is read.
+
     Args:
         path: a file written by :func:`write_state`.
         config: if given, the file's configuration must equal it.
 
     Raises:
         LearnError: unreadable file, other format version or configuration, missing keys,
-            wrong shapes, dtypes or values.
+            wrong shapes, dtypes, sizes or values.
     """
     try:
-        with open(path, "rb") as f:
-            magic = f.read(4)
-    except OSError as exc:
-        raise LearnError(f"cannot read learner state {path}: {exc.strerror}") from exc
-    if magic != b"PK\x03\x04":
-        # np.load would take other bytes for a pickle; a state file is always an .npz archive
-        raise LearnError(f"{path} is not a learner state file (not an .npz archive)")
+        with open_regular(path, "a learner state", STATE_LIMIT) as (f, size):
+            if f.read(4) != b"PK\x03\x04":
+                # np.load would take other bytes for a pickle; a state file is always an .npz
+                raise LearnError(f"{path} is not a learner state file (not an .npz archive)")
+            f.seek(0)
+            return _read_archive(path, f, size, config)
+    except ReadError as exc:
+        raise LearnError(f"cannot read learner state: {exc}") from None
+
+
+def _read_archive(
+    path: str | PathLike[str], f: BinaryIO, size: int, config: LearnerConfig | None
+) -> tuple[LearnerConfig, dict[str, np.ndarray]]:
+    """:func:`read_state` of the open file ``f`` of ``size`` bytes."""
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {key: npz[key] for key in npz.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise LearnError(f"cannot read learner state {path}: {exc}") from exc
+        with zipfile.ZipFile(f) as zf:
+            members = _members(path, zf)
+            heads = {key: _header(path, zf, info) for key, info in members.items()}
+            version, saved = _saved_config(path, zf, members, heads, config)
+            _check_sizes(path, version, saved, members, heads, size)
+            arrays = {key: _array(zf, info) for key, info in members.items()}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error) as exc:
+        if isinstance(exc, LearnError):
+            raise
+        raise LearnError(f"cannot read learner state {path}: {exc}") from None
+    return _checked(path, version, saved, arrays)
+
+
+def _members(path: str | PathLike[str], zf: zipfile.ZipFile) -> dict[str, zipfile.ZipInfo]:
+    """The zip entries of ``zf`` by key; one LearnError line for an entry that is not the
+    ``.npy`` array of a key of the format, or that appears twice."""
+    members: dict[str, zipfile.ZipInfo] = {}
+    for info in zf.infolist():
+        key = info.filename.removesuffix(".npy")
+        if not info.filename.endswith(".npy") or key not in KEYS:
+            raise LearnError(
+                f"{path}: unexpected member {info.filename[:80]!r} (a learner state holds "
+                "only the .npy arrays of its keys)"
+            )
+        if key in members:
+            raise LearnError(f"{path}: member {info.filename!r} appears twice")
+        members[key] = info
+    return members
+
+
+def _header(
+    path: str | PathLike[str], zf: zipfile.ZipFile, info: zipfile.ZipInfo
+) -> tuple[tuple[int, ...], np.dtype]:
+    """(shape, dtype) of the ``.npy`` member ``info``, from its header alone (at most
+    :data:`HEADER_LIMIT` bytes decompressed), checked against the member's declared size."""
+    key = info.filename.removesuffix(".npy")
+    with zf.open(info) as m:
+        try:
+            version = npy_format.read_magic(m)
+            if version == (1, 0):
+                shape, _, dtype = npy_format.read_array_header_1_0(m, HEADER_LIMIT)
+            elif version == (2, 0):
+                shape, _, dtype = npy_format.read_array_header_2_0(m, HEADER_LIMIT)
+            else:
+                raise ValueError(f"format version {version}")
+        except (ValueError, SyntaxError, TypeError) as exc:
+            raise LearnError(
+                f"{path}: member {info.filename!r} is not an .npy array of a learner state "
+                f"({str(exc)[:120]})"
+            ) from None
+        if dtype.hasobject:
+            raise LearnError(
+                f"cannot read learner state {path}: {key!r} holds Python objects "
+                "(a state holds numbers and text only)"
+            )
+        declared = m.tell() + math.prod(shape) * dtype.itemsize
+    if declared != info.file_size:
+        raise LearnError(
+            f"{path}: member {info.filename!r} declares {info.file_size:,} bytes, but its "
+            f"header says {declared:,}"
+        )
+    return shape, dtype
+
+
+def _saved_config(
+    path: str | PathLike[str],
+    zf: zipfile.ZipFile,
+    members: dict[str, zipfile.ZipInfo],
+    heads: dict[str, tuple[tuple[int, ...], np.dtype]],
+    config: LearnerConfig | None,
+) -> tuple[int, LearnerConfig]:
+    """(format version, configuration) the file holds, the configuration checked against
+    ``config`` when given; both read after their headers proved them small."""
     for key in ("format_version", "config_json", "touched", "hist_d"):
-        if key not in arrays:
+        if key not in members:
             raise LearnError(f"{path} is not a learner state file (no {key!r})")
-    version = arrays["format_version"]
-    if version.shape != () or int(version) not in (1, FORMAT_VERSION):
-        raise LearnError(f"{path} has state format {version!s}, expected {FORMAT_VERSION} (or 1)")
-    version = int(version)
-    text = arrays.pop("config_json")
-    if text.shape != () or text.dtype.kind != "U":
+    shape, dtype = heads["format_version"]
+    if shape != () or dtype.kind not in "iu":
+        raise LearnError(f"{path} has state format of {dtype} {shape}, expected {FORMAT_VERSION}")
+    version = int(_array(zf, members["format_version"]))
+    if version not in (1, FORMAT_VERSION):
+        raise LearnError(f"{path} has state format {version}, expected {FORMAT_VERSION} (or 1)")
+    shape, dtype = heads["config_json"]
+    if shape != () or dtype.kind != "U" or dtype.itemsize > 4 * TEXT_LIMIT:
         raise LearnError(f"{path} has a malformed configuration")
+    text = _array(zf, members["config_json"])
     try:
         saved = LearnerConfig.from_json(str(text))
-    except (LearnError, TypeError) as exc:
-        raise LearnError(f"{path} has an invalid configuration: {exc}") from exc
+    except LearnError as exc:
+        raise LearnError(f"{path} has an invalid configuration: {exc}") from None
     if config is not None and saved != config:
         raise LearnError(f"{path} was saved with another configuration: {saved.to_json()}")
-    k, m = arrays["touched"].shape[0], arrays["hist_d"].shape[0]
-    expected = _expected(saved, k, m, version)
-    for key in sorted(set(arrays) ^ set(expected)):
-        what = "unexpected" if key in arrays else "missing"
+    return version, saved
+
+
+def _check_sizes(
+    path: str | PathLike[str],
+    version: int,
+    saved: LearnerConfig,
+    members: dict[str, zipfile.ZipInfo],
+    heads: dict[str, tuple[tuple[int, ...], np.dtype]],
+    size: int,
+) -> None:
+    """Refuse, before any array is read, members whose declared shapes the configuration
+    cannot need: every shape must be the format's, the stored rows at most one per feature,
+    and all members together at most the file's size (stored members, as
+    :func:`write_state` writes them, take their size in the file) plus the table the learner
+    will fill (a compressed member may expand to that, no further)."""
+    k, m = heads["touched"][0][:1] or (0,), heads["hist_d"][0][:1] or (0,)
+    expected = _expected(saved, k[0], m[0], version)
+    expected["config_json"] = heads["config_json"]
+    for key in sorted(set(members) ^ set(expected)):
+        what = "unexpected" if key in members else "missing"
         raise LearnError(f"{path}: {what} array {key!r}")
     for key, (shape, dtype) in expected.items():
-        a = arrays[key]
-        if a.shape != shape or a.dtype != np.dtype(dtype):
-            raise LearnError(f"{path}: {key!r} is {a.dtype} {a.shape}, expected {dtype} {shape}")
+        got_shape, got_dtype = heads[key]
+        if got_shape != shape or got_dtype != np.dtype(dtype):
+            raise LearnError(
+                f"{path}: {key!r} is {got_dtype} {got_shape}, expected {dtype} {shape}"
+            )
+    n = saved.tiles.n_features
+    if k[0] > n:
+        raise LearnError(f"{path}: {k[0]:,} feature rows, more than the {n:,} features")
+    declared = sum(info.file_size for info in members.values())
+    room = size + table_bytes(n, saved.n_gvfs)
+    if declared > room:
+        raise LearnError(
+            f"{path}: refused: its arrays would expand to {declared:,} bytes, more than a "
+            f"learner state of {size:,} bytes for {n:,} features x {saved.n_gvfs} GVFs could "
+            f"hold ({room:,})"
+        )
+
+
+def _array(zf: zipfile.ZipFile, info: zipfile.ZipInfo) -> np.ndarray:
+    """The array of member ``info``, whose header and size were checked (never unpickled)."""
+    with zf.open(info) as m:
+        return npy_format.read_array(m, allow_pickle=False, max_header_size=HEADER_LIMIT)
+
+
+def _checked(
+    path: str | PathLike[str], version: int, saved: LearnerConfig, arrays: dict[str, np.ndarray]
+) -> tuple[LearnerConfig, dict[str, np.ndarray]]:
+    """The checks of the values of a state file's arrays, whose shapes and sizes are proven."""
+    del arrays["config_json"]
+    k, m = arrays["touched"].shape[0], arrays["hist_d"].shape[0]
     n = saved.tiles.n_features
     touched = arrays["touched"]
     if k and (touched[0] < 0 or touched[-1] >= n or np.any(np.diff(touched) <= 0)):
