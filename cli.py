@@ -650,14 +650,20 @@ def info(files: tuple[Path, ...], as_json: bool, show_config: bool) -> None:
 
 
 def _learner_config(path: Path | None, trace_decay: str | None = None) -> Any:
+    """The learner configuration of ``--learner PATH`` (the paper's without one), with
+    ``--trace-decay`` applied. The file is read as a regular file of at most TEXT_LIMIT
+    bytes (a FIFO or a device is refused, never waited on); every value is checked by
+    LearnerConfig itself, so a bad one is one line naming the key."""
+    from .inputs import TEXT_LIMIT, read_text
     from .learn import LearnerConfig, LearnError
 
     if path is None:
         cfg = LearnerConfig()
     else:
+        text = read_text(path, "a learner configuration", TEXT_LIMIT)
         try:
-            cfg = LearnerConfig.from_json(path.read_text())
-        except (OSError, ValueError, TypeError, KeyError, LearnError) as e:
+            cfg = LearnerConfig.from_json(text)
+        except LearnError as e:
             raise click.ClickException(f"{path}: not a learner configuration ({e})") from None
     if trace_decay is not None:
         import dataclasses
