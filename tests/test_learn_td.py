@@ -118,7 +118,8 @@ def test_full_paper_configuration_matches_dense_on_the_touched_features():
     n_bins=st.integers(1, 12),
     n_active=st.integers(1, 6),
     n_gvfs=st.integers(1, 5),
-    gamma=st.one_of(st.sampled_from([0.0, 1.0, 0.5]), st.floats(0.0, 1.0)),
+    # gamma < 1 (LearnerConfig); a decay of 1 comes from lambda 1 with trace_decay="lambda"
+    gamma=st.one_of(st.sampled_from([0.0, 0.5, 1 - 2**-53]), st.floats(0.0, 1.0, exclude_max=True)),
     lambda_=st.one_of(st.sampled_from([0.0, 1.0]), st.floats(0.0, 1.0)),
     alpha_scale=st.floats(0.01, 1.0),
     variant=st.sampled_from(VARIANTS),
