@@ -26,10 +26,11 @@ from dynswitch.capture.config import RecordConfig
 from dynswitch.capture.session import record_sim_trial
 from dynswitch.cli import main
 from dynswitch.learn import Horde, LearnerConfig, LearnError, TileCoderConfig
-from dynswitch.learn.tiles import MAX_TABLE_BYTES
 from dynswitch.schemas.errors import ConfigError
 
 SMALL_TILES = TileCoderConfig(n_bins=2, n_tilings=2, arrays=((0, 1), (2, 3)))
+TABLE_LIMIT = 1 << 30
+"""The most bytes a learner's table may take (learn.tiles.MAX_TABLE_BYTES), as users read it."""
 
 
 @pytest.fixture(scope="module")
@@ -215,7 +216,7 @@ def test_the_papers_table_passes_with_a_wide_margin():
     cfg = LearnerConfig()
     assert cfg.tiles.n_features == 1_306_369
     table = cfg.tiles.n_features * (2 * cfg.n_gvfs + 4) * 8
-    assert table * 8 < MAX_TABLE_BYTES
+    assert table * 8 < TABLE_LIMIT
     assert TileCoderConfig(n_bins=9).n_features > 5 * cfg.tiles.n_features  # 9 bins pass
 
 
@@ -224,7 +225,7 @@ def test_a_coder_whose_table_takes_gigabytes_is_refused_when_configured(n_bins):
     with pytest.raises(LearnError) as info:
         TileCoderConfig(n_bins=n_bins)
     text = str(info.value)
-    assert f"n_bins {n_bins}" in text and f"{MAX_TABLE_BYTES:,} bytes" in text
+    assert f"n_bins {n_bins}" in text and f"{TABLE_LIMIT:,} bytes" in text
     # with many GVFs a coder that alone fits is refused for the learner's whole table
     with pytest.raises(LearnError, match=r"1,306,369 features x 1000 GVFs would take"):
         LearnerConfig(n_gvfs=1000)
@@ -270,8 +271,8 @@ def test_a_12_bin_coder_in_learner_json_is_refused_without_taking_the_memory(tmp
     assert "n_bins 12" in _refused(r)
 
 
-def _small_state(tmp_path) -> Path:
-    horde = Horde(LearnerConfig(tiles=SMALL_TILES))
+def _small_state(tmp_path, tiles: TileCoderConfig = SMALL_TILES) -> Path:
+    horde = Horde(LearnerConfig(tiles=tiles))
     rng = np.random.default_rng(0)
     horde.run(rng.uniform(size=(50, 32)), rng.uniform(size=(50, 4)))
     path = tmp_path / "small.npz"
@@ -334,7 +335,8 @@ def test_a_state_file_whose_arrays_inflate_gigabytes_is_refused_before_decompres
 def test_a_state_file_holding_a_12_bin_coder_is_refused_without_taking_the_memory(
     tmp_path, recording
 ):
-    src = _small_state(tmp_path)
+    # the paper's layout with 2 bins: the same arrays as 12 bins would have, but the table
+    src = _small_state(tmp_path, TileCoderConfig(n_bins=2))
     with np.load(src) as npz:
         arrays = {k: npz[k] for k in npz.files}
     big = LearnerConfig(tiles=TileCoderConfig(n_bins=2)).to_dict()
