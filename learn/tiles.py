@@ -211,7 +211,7 @@ class TileCoderConfig:
         known = {"n_bins", "n_tilings", "arrays", "bias", "seed", "n_inputs"}
         unknown = set(d) - known
         if unknown:
-            names = ", ".join(f"tiles.{k}" for k in sorted(map(str, unknown)))
+            names = [f"tiles.{k}" for k in sorted(map(str, unknown))]  # quoted, escaped
             raise LearnError(f"unknown tile coder configuration fields: {names}")
         return cls(**d)
 
