@@ -86,8 +86,8 @@ class LearnerConfig:
         if need > MAX_TABLE_BYTES:
             raise LearnError(
                 f"tiles: {self.tiles.n_features:,} features x {self.n_gvfs} GVFs would take "
-                f"{need:,} bytes of weights and traces, more than the {MAX_TABLE_BYTES:,} "
-                "a learner may take"
+                f"{need:,} bytes of weights and traces, more than the {MAX_TABLE_BYTES:,} bytes "
+                "(1 GiB) a learner may take"
             )
 
     @property

@@ -174,12 +174,15 @@ class TileCoderConfig:
                 f"tiles: {len(arrays)} arrays x n_tilings {self.n_tilings} make {self.n_active:,} "
                 f"active features, more than {MAX_ACTIVE:,}"
             )
-        n = _count_features(self.n_bins, self.n_tilings, arrays, cap) + int(self.bias)
+        # counted exactly up to 2**64 features (a number of a few digits), beyond that capped
+        n = _count_features(self.n_bins, self.n_tilings, arrays, 2**64) + int(self.bias)
         if n > cap:
+            features = f"{n:,} features" if n <= 2**64 else "more than 2**64 features"
+            size = f"{table_bytes(n, 1):,} bytes" if n <= 2**64 else "more"
             raise LearnError(
-                f"tiles: n_bins {self.n_bins} with {self.n_tilings} tilings of {len(arrays)} "
-                f"arrays make more than {cap:,} features, whose table would take more than the "
-                f"{MAX_TABLE_BYTES:,} bytes a learner may take even with one GVF"
+                f"tiles: n_bins {self.n_bins} with n_tilings {self.n_tilings} and "
+                f"{len(arrays)} arrays make {features}, whose table would take {size} even "
+                f"for one GVF, more than the {MAX_TABLE_BYTES:,} bytes (1 GiB) a learner may take"
             )
 
     @classmethod
