@@ -199,7 +199,7 @@ def _header(
         except (ValueError, SyntaxError, TypeError) as exc:
             raise LearnError(
                 f"{path}: member {info.filename!r} is not an .npy array of a learner state "
-                f"({str(exc)[:120]})"
+                f"({' '.join(str(exc).split())[:120]})"
             ) from None
         if dtype.hasobject:
             raise LearnError(

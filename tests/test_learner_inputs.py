@@ -47,9 +47,8 @@ def _one_line_error(result) -> str:
         result.exception, SystemExit
     ), result.exception
     lines = [line for line in result.output.splitlines() if line.strip()]
-    errors = [line for line in lines if line.startswith("Error: ")]
-    assert len(errors) == 1 and "Traceback" not in result.output, result.output
-    return errors[0]
+    assert len(lines) == 1 and lines[0].startswith("Error: "), result.output
+    return lines[0]
 
 
 # -- 4. every value of a configuration checked where it is made, naming its key --------------
