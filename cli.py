@@ -535,6 +535,7 @@ def record(
     from .capture.sim import subjects as sim_subjects
     from .capture.sim.world import SimConfig
 
+    _within_cores(jobs, "--jobs")
     order_t = _order_option(order)
     if n_subjects is not None and (rig != "sim" or _on_rig(rig, rig_opts)):
         raise click.UsageError("--subjects simulates a population: it needs --rig sim")
@@ -677,6 +678,20 @@ _ray_opt = click.option(
     "HOST:PORT or ray://HOST:PORT joins a cluster (needs pip install 'dynswitch[cluster]'; "
     "the results are those of the local run).",
 )
+
+
+def _within_cores(workers: int | None, option: str, address: str | None = None) -> None:
+    """Refuse, in one line, more workers than this machine has cores (``workers`` processes
+    or CPUs of a private Ray instance, ``option`` the flag that gave it): more only share
+    the same cores, with the memory of each. None is the default, one per core. Joining a
+    cluster (``address`` other than None or ``local``), the cluster decides."""
+    cores = os.cpu_count() or 1
+    if address not in (None, "local"):
+        return
+    if workers is not None and workers > cores:
+        raise click.ClickException(
+            f"{option} {workers}: more than this machine's {_n(cores, 'core')}"
+        )
 
 
 def _ray_engine(address: str | None, workers: int | None = None) -> Any:
@@ -1016,6 +1031,7 @@ def evaluate(
     from .analysis.evaluate import EvalConfig, default_jobs
     from .analysis.report import headline_table
 
+    _within_cores(jobs, "--jobs", ray_address)
     sources = pipeline.recordings_in(list(inputs))
     if folds is None:  # fewer than 2 recordings are refused by the evaluation itself
         folds = min(max(len(sources), 2), MAX_DEFAULT_FOLDS)
@@ -1310,6 +1326,7 @@ def study(
     from .analysis import crossover
     from .capture.config import AutonomousConfig
 
+    _within_cores(jobs, "--jobs", ray_address)
     base = AutonomousConfig()
     auto = AutonomousConfig(
         base.threshold if auto_threshold is None else auto_threshold,
@@ -1425,6 +1442,7 @@ def sweep(
     from .analysis import sweep as sw
     from .capture.session import STOP
 
+    _within_cores(workers, "--workers", address)
     if not spec_path.is_file():
         raise click.ClickException(f"{spec_path}: no such SPEC file")
     spec = sw.load_spec(spec_path, data_dir)
@@ -1442,29 +1460,29 @@ def sweep(
             err=True,
         )
     jobs = workers or (os.cpu_count() or 1)
-    runner = eng.RayEngine(address, workers) if use_ray else eng.LocalEngine(jobs)
-    with (
-        _stop_on_signals(STOP),
-        runner as engine,
-        progress.stage("cells", 1, "cell") as bar,
-    ):
+    # the signals are caught before the engine starts: a Ctrl-C while Ray starts stops too
+    with _stop_on_signals(STOP):
+        runner = eng.RayEngine(address, workers) if use_ray else eng.LocalEngine(jobs)
+        with runner as engine, progress.stage("cells", 1, "cell") as bar:
+            if STOP.is_set():  # a signal while the engine started: nothing has run
+                return
 
-        def on_status(done: int, running: int, failed: int, total: int) -> None:
-            if total != bar.total:
-                bar.set_total(total)
-            bar.update(done - bar.done, f"{running} running, {failed} failed")
+            def on_status(done: int, running: int, failed: int, total: int) -> None:
+                if total != bar.total:
+                    bar.set_total(total)
+                bar.update(done - bar.done, f"{running} running, {failed} failed")
 
-        res = sw.run_sweep(
-            spec, out_dir, engine, force=force, stop=STOP, on_status=on_status, jobs=jobs
-        )
-        n = engine.workers
-        where = f"on {engine.name}, {n} worker{'s' if n != 1 else ''}"
-        click.echo(
-            f"{res.table}: {res.rows} rows; {res.done} of {res.cells} cells finished "
-            f"({res.skipped} were already), {len(res.failed)} failed, {where}"
-        )
-        if res.stopped:  # the table holds whole cells only; the signal's exit follows
-            click.echo("stopped: rerun the same command to finish the sweep", err=True)
+            res = sw.run_sweep(
+                spec, out_dir, engine, force=force, stop=STOP, on_status=on_status, jobs=jobs
+            )
+            n = engine.workers
+            where = f"on {engine.name}, {n} worker{'s' if n != 1 else ''}"
+            click.echo(
+                f"{res.table}: {res.rows} rows; {res.done} of {res.cells} cells finished "
+                f"({res.skipped} were already), {len(res.failed)} failed, {where}"
+            )
+            if res.stopped:  # the table holds whole cells only; the signal's exit follows
+                click.echo("stopped: rerun the same command to finish the sweep", err=True)
     if res.failed:
         raise click.ClickException(
             f"{len(res.failed)} cells failed (rerun to retry them); first: "

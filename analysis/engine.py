@@ -24,9 +24,13 @@ cluster: ``auto``, ``HOST:PORT`` (the head's GCS port) or ``ray://HOST:PORT`` (R
 
 from __future__ import annotations
 
+import importlib.util
 import itertools
+import logging
 import os
 import signal
+import socket
+import sys
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -76,11 +80,9 @@ def resolve(handle: Shared) -> Any:
 
 
 def ray_available() -> bool:
-    try:
-        import ray  # noqa: F401
-    except ImportError:
-        return False
-    return True
+    """Whether Ray is installed, found without importing it: Ray reads its settings (the
+    loopback one among them, see :func:`_ray_env`) once, when it is first imported."""
+    return importlib.util.find_spec("ray") is not None
 
 
 def check_address(address: str) -> str:
@@ -102,13 +104,22 @@ CONNECT_TIMEOUT_S = 10.0
 """How long joining a cluster waits for its head to accept a connection before giving up."""
 
 
-def check_reachable(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
-    """Refuse, in one line, an address whose head accepts no connection. Ray's own join
-    retries for minutes and does not stop for Ctrl-C meanwhile. ``auto`` is checked through
-    ``RAY_ADDRESS`` when that names the cluster (otherwise Ray finds, or fails to find, the
-    cluster this machine started, at once)."""
-    import socket
+HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n"
+"""What an HTTP/2 client sends first; a server answers with a SETTINGS frame (RFC 9113 3.4)."""
+EMPTY_SETTINGS = b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
+"""A SETTINGS frame with no settings: length 0, type 4, no flags, stream 0."""
+SETTINGS_TYPE = 0x04
 
+
+def check_reachable(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+    """Refuse, in one line, an address whose head is not a Ray server: one that accepts no
+    connection, or that does not answer as a gRPC (HTTP/2) server does. Ray's own join
+    retries for minutes and does not stop for Ctrl-C meanwhile. Ray's GCS and its Ray Client
+    server are both gRPC servers, which answer the HTTP/2 client preface with a SETTINGS
+    frame at once; a TCP service of another protocol stays silent or says something else.
+    ``auto`` is checked through ``RAY_ADDRESS`` when that names the cluster (otherwise Ray
+    finds, or fails to find, the cluster this machine started, at once). ``timeout_s``
+    bounds the connection and the answer each (seconds)."""
     if address == "auto":
         address = os.environ.get("RAY_ADDRESS", "").strip()
         if not address or address in ("auto", "local"):
@@ -117,10 +128,37 @@ def check_reachable(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
     if not port.isdigit():
         return
     try:
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
-            pass
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s) as s:
+            if _tls():  # the server speaks TLS first: there is no plain preface to answer
+                return
+            answer = _http2_answer(s)
     except OSError as e:
         raise ConfigError(f"no Ray cluster answers at {address}: {e}") from None
+    if len(answer) < 9 or answer[3] != SETTINGS_TYPE:
+        raise ConfigError(
+            f"{address} is not a Ray cluster: it does not answer as Ray's servers (gRPC) do"
+        )
+
+
+def _tls() -> bool:
+    """Whether Ray is told to use TLS for its gRPC connections (``RAY_USE_TLS``)."""
+    return os.environ.get("RAY_USE_TLS", "0").strip().lower() in ("1", "true")
+
+
+def _http2_answer(s: socket.socket) -> bytes:
+    """The first frame header (9 bytes, fewer if the server closed or timed out) a server
+    sends after the HTTP/2 client preface on the connected socket ``s``."""
+    s.sendall(HTTP2_PREFACE + EMPTY_SETTINGS)
+    got = b""
+    try:
+        while len(got) < 9:
+            chunk = s.recv(9 - len(got))
+            if not chunk:
+                break
+            got += chunk
+    except TimeoutError:
+        pass
+    return got
 
 
 class Engine:
@@ -128,6 +166,22 @@ class Engine:
 
     name = "engine"
     workers = 1
+
+    def __init__(self) -> None:
+        self.warnings: list[str] = []
+        """What the workers logged at WARNING and above, once each, in the order it came."""
+        self._seen: set[Record] = set()
+
+    def _relay(self, records: list[Record]) -> None:
+        """Log here, once each, what a worker logged while it ran an item (the worker's own
+        handlers, if any, never reach the user: a Ray worker's output goes to its log)."""
+        for rec in records:
+            if rec in self._seen:
+                continue
+            self._seen.add(rec)
+            name, level, message = rec
+            self.warnings.append(message)
+            logging.getLogger(name).log(level, "%s", message)
 
     def __enter__(self) -> Engine:
         return self
@@ -167,6 +221,44 @@ class Engine:
         return lambda fn, items: self.map(fn, list(items), stop=stop)
 
 
+Record = tuple[str, int, str]
+"""A log record as it travels from a worker: logger name, level, message."""
+
+
+class _Capture(logging.Handler):
+    """Keeps the records of WARNING and above given to it, as :data:`Record` tuples."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.records: list[Record] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append((record.name, record.levelno, record.getMessage()))
+
+
+def run_logged(
+    fn: Callable[[Any], Any], item: Any
+) -> tuple[Any, BaseException | None, list[Record]]:
+    """``fn(item)`` in a worker (or in this process) with what it logs at WARNING and above
+    captured rather than printed: ``(result, None, records)``, or ``(None, error, records)``
+    when it raised. The engine relays the records to the user (:meth:`Engine._relay`), so a
+    warning reaches the user the same way on every engine."""
+    root = logging.getLogger()
+    capture = _Capture()
+    saved_handlers, saved_level = root.handlers[:], root.level
+    root.handlers = [capture]
+    if root.level > logging.WARNING:
+        root.setLevel(logging.WARNING)
+    try:
+        result, error = fn(item), None
+    except Exception as e:  # reported with the item; the others still run
+        result, error = None, e
+    finally:
+        root.handlers = saved_handlers
+        root.setLevel(saved_level)
+    return result, error, capture.records
+
+
 def _ignore_signals() -> None:
     # the parent decides when to stop; a worker finishes the item it has begun
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -180,6 +272,7 @@ class LocalEngine(Engine):
     name = "local"
 
     def __init__(self, workers: int | None = None) -> None:
+        super().__init__()
         self.workers = max(1, workers or (os.cpu_count() or 1))
 
     def share(self, value: Any) -> Shared:
@@ -206,10 +299,8 @@ class LocalEngine(Engine):
                     return
                 if on_status is not None:
                     on_status(done, 1, failed)
-                try:
-                    result, error = fn(item), None
-                except Exception as e:  # reported with the item; the others still run
-                    result, error = None, e
+                result, error, records = run_logged(fn, item)
+                self._relay(records)
                 done += error is None
                 failed += error is not None
                 if on_status is not None:
@@ -220,23 +311,29 @@ class LocalEngine(Engine):
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
         if "fork" not in mp.get_all_start_methods():  # the workers could not see shared values
-            yield from LocalEngine(1).imap(fn, items, stop, on_status)
+            one = LocalEngine(1)
+            one._seen, one.warnings = self._seen, self.warnings
+            yield from one.imap(fn, items, stop, on_status)
             return
         ctx = mp.get_context("fork")
         with ProcessPoolExecutor(
             min(self.workers, n), mp_context=ctx, initializer=_ignore_signals
         ) as pool:
-            index = {pool.submit(fn, item): i for i, item in enumerate(items)}
+            index = {pool.submit(run_logged, fn, item): i for i, item in enumerate(items)}
             pending = set(index)
             while pending:
                 if on_status is not None:
                     on_status(done, min(len(pending), self.workers), failed)
                 finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
                 for f in sorted(finished, key=index.__getitem__):
-                    error = f.exception()
+                    error = f.exception()  # the pool's own failure (a worker died)
+                    result, records = None, []
+                    if error is None:
+                        result, error, records = f.result()
+                    self._relay(records)
                     done += error is None
                     failed += error is not None
-                    yield index[f], None if error is not None else f.result(), error
+                    yield index[f], result, error
                 if stop is not None and stop.is_set():
                     for f in pending:
                         f.cancel()
@@ -245,24 +342,71 @@ class LocalEngine(Engine):
                 on_status(done, 0, failed)
 
 
+LOOPBACK = ("127.0.0.1", "::1", "localhost")
+LOOPBACK_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+"""Ray's single-machine mode ("0"): it keeps a loopback node address and its servers bind
+to it. Ray reads it from the environment once, when ``ray`` is first imported."""
+
+
 def _ray_env(node_ip: str) -> None:
-    """Set before Ray is imported: no usage statistics are ever sent from here, and a
+    """Before Ray starts or joins: no usage statistics are ever sent from here, and a
     loopback node address is kept. Ray otherwise replaces 127.0.0.1 with the machine's
-    routable address (its single-machine mode, which this variable selects, keeps it), and
-    its servers would listen beyond this machine."""
+    routable address (its single-machine mode, which :data:`LOOPBACK_ENV` selects, keeps
+    it), and its servers would listen beyond this machine.
+
+    Ray reads :data:`LOOPBACK_ENV` at its import, into ``ray_constants.ENABLE_RAY_CLUSTER``,
+    which its code reads again at each use (a module attribute; nothing else is derived from
+    it at import, in the Ray this package supports). If Ray was imported before this call,
+    by this package's caller or another library, that value is corrected here; the
+    processes Ray starts read the environment set here afresh."""
     os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
-    if node_ip in ("127.0.0.1", "::1", "localhost"):
-        os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+    if node_ip in LOOPBACK:
+        os.environ[LOOPBACK_ENV] = "0"
+        constants = sys.modules.get("ray._private.ray_constants")
+        if constants is not None and getattr(constants, "ENABLE_RAY_CLUSTER", False):
+            constants.ENABLE_RAY_CLUSTER = False
 
 
-def _run_item(fn: Callable[[Any], Any], item: Any) -> Any:
-    return fn(item)
+def _run_item(
+    fn: Callable[[Any], Any], item: Any
+) -> tuple[Any, BaseException | None, list[Record]]:
+    return run_logged(fn, item)
+
+
+def _init(ray: Any, kwargs: dict[str, Any]) -> None:
+    """``ray.init(**kwargs)`` with this process's SIGINT and SIGTERM handlers kept. Ray
+    installs a SIGTERM handler of its own at the start of ``init`` that exits from whatever
+    runs; a caller that stops cleanly on signals (the CLI sets an event and finishes what
+    it writes) would lose a signal sent while Ray starts. A SIGTERM that Ray's handler took
+    during the start is handed to the caller's handler once Ray is shut down again, and the
+    start is refused (``ConfigError``): the caller's handler has recorded the signal."""
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        ray.init(**kwargs)
+    except SystemExit as e:
+        if e.code != signal.SIGTERM:
+            raise
+        ray.shutdown()
+        _restore(saved)
+        signal.raise_signal(signal.SIGTERM)  # the caller's handler, or the default: exit
+        raise ConfigError("stopped by a signal while Ray started") from None
+    finally:
+        _restore(saved)
+
+
+def _restore(handlers: dict[int, Any]) -> None:
+    for s, h in handlers.items():
+        if h is not None:  # None: set from outside Python; left as it is
+            signal.signal(s, h)
 
 
 class RayEngine(Engine):
     """Ray tasks. ``address`` None or ``local`` starts a private Ray instance in this process
     with ``workers`` CPUs (default: this machine's cores) and an object store of
-    ``object_store_memory`` bytes; otherwise it joins the cluster at ``address``."""
+    ``object_store_memory`` bytes; otherwise it joins the cluster at ``address``.
+
+    A private instance is always a new one (``address="local"``): never a cluster this
+    machine already runs, whatever ``RAY_ADDRESS`` says."""
 
     name = "ray"
 
@@ -272,13 +416,12 @@ class RayEngine(Engine):
         workers: int | None = None,
         object_store_memory: int = DEFAULT_OBJECT_STORE,
     ) -> None:
+        super().__init__()
         node_ip = os.environ.get(NODE_IP_ENV, "127.0.0.1")
-        _ray_env(node_ip)
-        try:
-            import ray
-        except ImportError:
-            raise ConfigError(f"Ray is not installed: {INSTALL_HINT}") from None
-        import logging
+        if not ray_available():
+            raise ConfigError(f"Ray is not installed: {INSTALL_HINT}")
+        _ray_env(node_ip)  # before Ray is imported; corrected if it already was
+        import ray
 
         address = None if address in (None, "local") else check_address(address)
         kwargs: dict[str, Any] = {
@@ -289,6 +432,7 @@ class RayEngine(Engine):
         }
         if address is None:
             kwargs.update(
+                address="local",
                 num_cpus=workers or (os.cpu_count() or 1),
                 object_store_memory=object_store_memory,
                 _node_ip_address=node_ip,
@@ -302,7 +446,7 @@ class RayEngine(Engine):
         if address is not None:
             check_reachable(address)
         try:
-            ray.init(**kwargs)
+            _init(ray, kwargs)
         except (ConnectionError, RuntimeError, ValueError) as e:
             raise ConfigError(f"could not start or join Ray at {address or 'local'}: {e}") from e
         self._ray = ray
@@ -335,12 +479,14 @@ class RayEngine(Engine):
                     on_status(done, min(len(pending), self.workers), failed)
                 ready, pending = ray.wait(pending, num_returns=1, timeout=0.2)
                 for ref in ready:
+                    records: list[Record] = []
                     try:
-                        result, error = ray.get(ref), None
+                        result, error, records = ray.get(ref)
                     except ray.exceptions.RayTaskError as e:
                         result, error = None, _cause(e)
                     except ray.exceptions.RayError as e:  # a worker or node lost past retries
                         result, error = None, e
+                    self._relay(records)
                     done += error is None
                     failed += error is not None
                     yield index[ref], result, error

@@ -49,7 +49,7 @@ import os
 import shutil
 import tomllib
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -637,7 +637,7 @@ def run_sweep(
     stopped = stop is not None and stop.is_set()
     table = consolidate(out, plan)
     if not stopped and not failed:
-        write_summary(out, spec, table)
+        write_summary(out, spec, table, getattr(engine, "warnings", []))
     return SweepResult(len(plan), finished, skipped, failed, stopped, out / TABLE, table.height)
 
 
@@ -702,8 +702,9 @@ def _fmt(v: float, lohi: list[float] | None, digits: int) -> str:
     return s if lohi is None else f"{s} [{lohi[0]:.{digits}f}, {lohi[1]:.{digits}f}]"
 
 
-def write_summary(out: Path, spec: Spec, table: Any) -> None:
-    """summary.md (configurations ranked by the learned order's E[T]) and the figures."""
+def write_summary(out: Path, spec: Spec, table: Any, warnings: Sequence[str] = ()) -> None:
+    """summary.md (configurations ranked by the learned order's E[T]) and the figures;
+    ``warnings``, what the workers logged (damaged recordings, ...), listed at its end."""
     if table.height == 0:
         return
     costs = spec.cv.switch_cost_s
@@ -781,6 +782,8 @@ def write_summary(out: Path, spec: Spec, table: Any) -> None:
     figs = draw(out, spec, lines_by)
     if figs:
         md += ["", "Figures: " + ", ".join(f"[{f}]({f})" for f in figs)]
+    if warnings:
+        md += ["", "## Warnings", "", *(f"- {w}" for w in warnings)]
     md.append("")
     write_atomic(out / "summary.md", "\n".join(md).encode())
 
