@@ -1404,7 +1404,8 @@ def study(
     "--workers",
     type=click.IntRange(1, 1024),
     default=None,
-    help="CPUs of the private Ray instance, or local processes (default: one per core).",
+    help="CPUs of the private Ray instance, or local processes: at most one per core "
+    "(default: one per core; a joined cluster uses its own).",
 )
 @click.option(
     "--local", is_flag=True, help="Run in local processes, without Ray, even if it is installed."
