@@ -1425,7 +1425,7 @@ def sweep(
     from .analysis import sweep as sw
     from .capture.session import STOP
 
-    if not spec_path.is_file():
+    if not spec_path.exists():  # anything there but a regular file: refused as it is read
         raise click.ClickException(f"{spec_path}: no such SPEC file")
     spec = sw.load_spec(spec_path, data_dir)
     if address is not None:

@@ -13,17 +13,28 @@ import json
 import os
 from pathlib import Path
 
+from ..inputs import open_regular
 from ..outputs import same_file
 from ..replay.recording import PredictionTrack
 from ..schemas.errors import ReadError
 
 
-def sha256(path: str | Path) -> str:
-    """The SHA-256 of a file's bytes, as hex."""
+def sha256(path: str | Path, what: str = "a recording") -> str:
+    """The SHA-256 of regular file ``path``'s bytes (``what`` it is meant to be, for the
+    refusal of anything else), as hex.
+
+    Opened as every input is (:func:`inputs.open_regular`): a FIFO or a device is refused in
+    one line instead of blocking or streaming for ever; the bytes hashed are the file's at
+    the open (a file that grows meanwhile is hashed to that size)."""
     h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
+    with open_regular(path, what) as (f, size):
+        left = size
+        while left > 0:
+            block = f.read(min(1 << 20, left))
+            if not block:
+                break
             h.update(block)
+            left -= len(block)
     return h.hexdigest()
 
 

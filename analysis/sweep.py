@@ -41,6 +41,7 @@ consistent table.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import itertools
 import json
@@ -56,6 +57,7 @@ from typing import Any
 
 import numpy as np
 
+from ..inputs import TEXT_LIMIT, check_regular, read_text
 from ..learn import LearnerConfig, LearnError, TileCoderConfig
 from ..outputs import output_dir, write_atomic
 from ..schemas.catalogue import N_POSITION_AXES, SIGNAL_NAMES
@@ -114,8 +116,13 @@ def _cv_dict(cv: EvalConfig) -> dict[str, Any]:
 # --- the SPEC -------------------------------------------------------------------------------
 
 
-def _flatten(table: dict[str, Any], where: str) -> dict[str, Any]:
-    """``tiles = { n_bins = [...] }`` and ``tiles.n_bins = [...]`` alike to "tiles.n_bins"."""
+def _flatten(table: Any, where: str) -> dict[str, Any]:
+    """``tiles = { n_bins = [...] }`` and ``tiles.n_bins = [...]`` alike to "tiles.n_bins".
+
+    ``table`` is the SPEC's table ``[where]``; anything but a table of known settings is one
+    :class:`ConfigError` naming the table and the setting."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"[{where}]: a table of settings, not {_show(table)}")
     out: dict[str, Any] = {}
     for k, v in table.items():
         if k == "tiles" and isinstance(v, dict):
@@ -126,9 +133,18 @@ def _flatten(table: dict[str, Any], where: str) -> dict[str, Any]:
     unknown = sorted(set(out) - set(SETTINGS))
     if unknown:
         raise ConfigError(
-            f"[{where}]: unknown setting {unknown[0]!r} (one of {', '.join(SETTINGS)})"
+            f"[{where}]: unknown setting {_show(unknown[0])} (one of {', '.join(SETTINGS)})"
         )
     return out
+
+
+def _show(v: Any, most: int = 40) -> str:
+    """``repr(v)`` on one line, cut to ``most`` characters, for a refusal."""
+    try:
+        text = " ".join(repr(v).split())
+    except (ValueError, RecursionError):  # an integer too long to print, a deep list
+        return "a value too large to show"
+    return text if len(text) <= most else text[: most - 3] + "..."
 
 
 def signals_name(value: Any) -> str:
@@ -171,12 +187,19 @@ def learner_config(settings: dict[str, Any]) -> LearnerConfig:
         cols = signal_columns(settings["signals"])
         tiles["arrays"] = [[*range(N_POSITION_AXES), c] for c in cols]
     try:
-        base = TileCoderConfig().to_dict()
-        coder = TileCoderConfig.from_dict({**base, **tiles})
+        coder = _coder(json.dumps(tiles, sort_keys=True))
         learner = {k: v for k, v in settings.items() if k in LEARNER_KEYS}
         return LearnerConfig(**learner, tiles=coder)
-    except (LearnError, TypeError, ValueError) as e:
+    except (LearnError, TypeError, ValueError, ArithmeticError) as e:
         raise ConfigError(f"configuration {settings}: {e}") from None
+
+
+@functools.lru_cache(maxsize=64)
+def _coder(tiles_json: str) -> TileCoderConfig:
+    """The tile coder of the paper with the tile settings ``tiles_json`` (JSON) changed;
+    cached, since a SPEC's configurations share a few coders and building one is most of the
+    cost of checking a configuration (a grid of 100,000 is checked in seconds)."""
+    return TileCoderConfig.from_dict({**TileCoderConfig().to_dict(), **json.loads(tiles_json)})
 
 
 def _canonical(key: str, value: Any) -> Any:
@@ -187,7 +210,14 @@ def _canonical(key: str, value: Any) -> Any:
     return value
 
 
+def _finite(b: Any) -> bool:
+    """Whether ``b`` is a real number (not a bool) that is finite."""
+    return isinstance(b, int | float) and not isinstance(b, bool) and math.isfinite(b)
+
+
 def _draw(key: str, how: Any, rng: np.random.Generator) -> Any:
+    """One value of setting ``key`` of ``[random]``: a choice of list ``how``, or a draw from
+    ``{ uniform = [lo, hi] }`` / ``{ log_uniform = [lo, hi] }`` (6 significant digits)."""
     if isinstance(how, list):
         if not how:
             raise ConfigError(f"[random] {key}: an empty list")
@@ -198,8 +228,9 @@ def _draw(key: str, how: Any, rng: np.random.Generator) -> Any:
             kind in ("uniform", "log_uniform")
             and isinstance(bounds, list)
             and len(bounds) == 2
-            and all(isinstance(b, int | float) and not isinstance(b, bool) for b in bounds)
+            and all(_finite(b) for b in bounds)
             and bounds[0] < bounds[1]
+            and math.isfinite(float(bounds[1]) - float(bounds[0]))
             and (kind == "uniform" or bounds[0] > 0)
         ):
             lo, hi = (float(b) for b in bounds)
@@ -211,101 +242,236 @@ def _draw(key: str, how: Any, rng: np.random.Generator) -> Any:
             return float(f"{v:.6g}")
     raise ConfigError(
         f"[random] {key}: a list of choices or {{ uniform = [lo, hi] }} / "
-        "{ log_uniform = [lo, hi] } with lo < hi (lo > 0 for log_uniform)"
+        "{ log_uniform = [lo, hi] } of finite numbers with lo < hi (lo > 0 for log_uniform), "
+        f"not {_show(how)}"
     )
 
 
-def parse_spec(text: str, where: str = "SPEC", base_dir: Path | None = None) -> Spec:
-    """A :class:`Spec` from TOML text; every configuration is checked before any work."""
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{where}: not valid TOML ({e})") from None
-    unknown = sorted(set(doc) - {"data", "base", "grid", "random", "cv"})
-    if unknown:
-        raise ConfigError(f"{where}: unknown table [{unknown[0]}]")
-    data = doc.get("data")
-    if not isinstance(data, dict) or ("simulate" in data) == ("recordings" in data):
-        raise ConfigError(f"{where}: [data] names either simulate = {{...}} or recordings = DIR")
-    if "simulate" in data:
-        sim = data["simulate"]
-        if not isinstance(sim, dict) or set(sim) - {"subjects", "trials", "seed", "duration"}:
-            raise ConfigError(f"{where}: simulate takes subjects, trials, seed and duration")
-        sim = {"subjects": 3, "trials": 10, "seed": 1, "duration": None, **sim}
-        for k in ("subjects", "trials", "seed"):
-            if not isinstance(sim[k], int) or isinstance(sim[k], bool) or sim[k] < 0:
-                raise ConfigError(f"{where}: simulate {k} is a non-negative integer")
-        if sim["subjects"] < 1 or sim["trials"] < 2 or sim["trials"] > 999:
-            raise ConfigError(f"{where}: simulate at least one subject of 2 to 999 trials")
-        d = sim["duration"]
-        if d is not None and (
-            not isinstance(d, int | float) or isinstance(d, bool) or not 1.0 <= d <= 86400
-        ):
-            raise ConfigError(f"{where}: simulate duration is seconds, 1 to 86400")
-        data_spec = DataSpec(simulate=sim)
-    else:
+MAX_CONFIGS = 100_000
+"""The most configurations a SPEC may name ([grid]'s product of list lengths, or [random]'s
+samples): far beyond any real sweep, refused before one is built."""
+MAX_CELLS = 100_000
+"""The most cells (configurations x subjects) a sweep may hold."""
+MAX_SIM_TRIALS = 100_000
+"""The most simulated trials ([data] simulate's subjects x trials) a SPEC may ask for."""
+MAX_TRIALS = 999  # trial-NN names and `record --trials` stop there
+MAX_SEED = 2**32 - 1  # as the command line's --seed
+MAX_DURATION_S = 86400.0
+TABLES = ("data", "base", "grid", "random", "cv")
+
+
+def _int(v: Any, name: str, lo: int, hi: int) -> int:
+    """``v`` if it is an integer (not a bool) from ``lo`` to ``hi``; else one line naming
+    the SPEC key ``name``."""
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise ConfigError(f"{name}: an integer from {lo:,} to {hi:,}, not {_show(v)}")
+    return v
+
+
+def _table(doc: dict[str, Any], name: str) -> dict[str, Any]:
+    """The SPEC's table ``[name]`` (empty when absent); anything but a table is refused."""
+    t = doc.get(name, {})
+    if not isinstance(t, dict):
+        raise ConfigError(f"[{name}]: a table, not {_show(t)}")
+    return t
+
+
+def _data_spec(data: dict[str, Any], base_dir: Path | None) -> DataSpec:
+    """The SPEC's ``[data]``: the simulated population, or a directory of recordings."""
+    if set(data) - {"simulate", "recordings"} or ("simulate" in data) == ("recordings" in data):
+        raise ConfigError("[data]: names either simulate = {...} or recordings = DIR")
+    if "recordings" in data:
         rec = data["recordings"]
-        if not isinstance(rec, str):
-            raise ConfigError(f"{where}: recordings is a directory")
+        if not isinstance(rec, str) or not rec or "\0" in rec:
+            raise ConfigError(f"[data] recordings: a directory, not {_show(rec)}")
         p = Path(rec)
         if not p.is_absolute() and base_dir is not None:
             p = base_dir / p
-        data_spec = DataSpec(recordings=str(p))
-    base = _flatten(doc.get("base", {}), "base")
+        return DataSpec(recordings=str(p))
+    sim = data["simulate"]
+    if not isinstance(sim, dict) or set(sim) - {"subjects", "trials", "seed", "duration"}:
+        raise ConfigError("[data] simulate: takes subjects, trials, seed and duration")
+    from ..capture.sim.subjects import MAX_SUBJECTS
+
+    sim = {"subjects": 3, "trials": 10, "seed": 1, "duration": None, **sim}
+    _int(sim["subjects"], "[data] simulate.subjects", 1, MAX_SUBJECTS)
+    _int(sim["trials"], "[data] simulate.trials", 2, MAX_TRIALS)
+    _int(sim["seed"], "[data] simulate.seed", 0, MAX_SEED)
+    if sim["subjects"] * sim["trials"] > MAX_SIM_TRIALS:
+        raise ConfigError(
+            f"[data] simulate: {sim['subjects']} subjects x {sim['trials']} trials, more than "
+            f"the {MAX_SIM_TRIALS:,} trials a sweep may simulate"
+        )
+    d = sim["duration"]
+    if d is not None and not (_finite(d) and 1.0 <= d <= MAX_DURATION_S):
+        raise ConfigError(f"[data] simulate.duration: seconds, 1 to 86400, not {_show(d)}")
+    return DataSpec(simulate=sim)
+
+
+def _why(settings: dict[str, Any]) -> str | None:
+    """Why ``settings`` make no learner configuration (None when they make one)."""
+    try:
+        learner_config(settings)
+    except ConfigError as e:
+        return str(e).removeprefix(f"configuration {settings}: ")
+    return None
+
+
+def _check_values(table: str, values: dict[str, list[Any]]) -> None:
+    """Refuse, naming ``[table] key``, a value that makes no configuration on its own, and
+    a value listed twice (the same configuration twice, or "all" and its 28 signals)."""
+    for key, vs in values.items():
+        seen: set[str] = set()
+        for v in vs:
+            why = _why({key: v})
+            if why is not None:
+                raise ConfigError(f"[{table}] {key} = {_show(v)}: {why}")
+            text = json.dumps(_canonical(key, v), sort_keys=True)
+            if text in seen:
+                raise ConfigError(f"[{table}] {key}: {_show(v)} is listed twice")
+            seen.add(text)
+
+
+def _grid(grid: dict[str, Any], base: dict[str, Any]) -> list[dict[str, Any]]:
+    """Every combination of ``[grid]``'s lists over ``base``, counted before one is built."""
+    for k, v in grid.items():
+        if not isinstance(v, list) or not v:
+            raise ConfigError(f"[grid] {k}: a list of values, not {_show(v)}")
+    n = math.prod(len(v) for v in grid.values())
+    if n > MAX_CONFIGS:
+        sizes = " x ".join(str(len(v)) for v in grid.values())
+        raise ConfigError(
+            f"[grid]: {n:,} configurations ({sizes}), more than the {MAX_CONFIGS:,} a sweep "
+            "may hold"
+        )
+    _check_values("grid", grid)
+    keys = list(grid)
+    return [
+        {**base, **dict(zip(keys, combo, strict=True))}
+        for combo in itertools.product(*(grid[k] for k in keys))
+    ]
+
+
+def _random(rnd: dict[str, Any], base: dict[str, Any]) -> tuple[list[dict[str, Any]], list[str]]:
+    """``[random]``'s samples over ``base`` and the settings it draws."""
+    rnd = dict(rnd)
+    samples = _int(rnd.pop("samples", None), "[random] samples", 1, MAX_CONFIGS)
+    seed = _int(rnd.pop("seed", 0), "[random] seed", 0, MAX_SEED)
+    space = _flatten(rnd, "random")
+    _overlap(space, base, "random")
+    rng = np.random.default_rng(seed)
+    configs = [
+        {**base, **{k: _draw(k, how, rng) for k, how in space.items()}} for _ in range(samples)
+    ]
+    return configs, list(space)
+
+
+def _overlap(swept: dict[str, Any], base: dict[str, Any], table: str) -> None:
+    both = [k for k in swept if k in base]
+    if both:
+        raise ConfigError(f"[{table}] {both[0]}: also fixed in [base] (name it in one table)")
+
+
+def _check_config(c: dict[str, Any], origin: dict[str, str], k: int) -> None:
+    """Refuse configuration ``c`` (number ``k``, from 0) unless it makes a learner, naming
+    the first setting that is bad on its own (and its table), else the whole configuration."""
+    why = _why(c)
+    if why is None:
+        return
+    for key, v in c.items():
+        alone = _why({key: v})
+        if alone is not None:
+            raise ConfigError(f"[{origin[key]}] {key} = {_show(v)}: {alone}")
+    raise ConfigError(f"configuration {k + 1} ({_show(c, 200)}): {why}")
+
+
+def _cv(cv_doc: dict[str, Any]) -> EvalConfig:
+    """The SPEC's ``[cv]`` (folds against trials is checked on the data, which ``--data``
+    may replace)."""
+    if set(cv_doc) - {"folds", "passes", "frozen_test"}:
+        raise ConfigError("[cv]: takes folds, passes and frozen_test")
+    folds = _int(cv_doc.get("folds", 10), "[cv] folds", 2, 1000)
+    passes = _int(cv_doc.get("passes", 5), "[cv] passes", 1, 1000)
+    frozen = cv_doc.get("frozen_test", False)
+    if not isinstance(frozen, bool):
+        raise ConfigError(f"[cv] frozen_test: true or false, not {_show(frozen)}")
+    return EvalConfig(folds=folds, passes=passes, test_learning=not frozen)
+
+
+def parse_spec(text: str, where: str = "SPEC", base_dir: Path | None = None) -> Spec:
+    """A :class:`Spec` from TOML text; every value is checked, and every configuration
+    built and checked, before any work. A bad SPEC is one :class:`ConfigError` line that
+    starts with ``where`` and names the table and setting at fault."""
+    try:
+        return _parse(_toml(text), base_dir)
+    except ConfigError as e:
+        raise ConfigError(f"{where}: {e}") from None
+
+
+def _toml(text: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"not valid TOML ({' '.join(str(e).split())})") from None
+    except RecursionError:
+        raise ConfigError("not valid TOML (nested too deeply)") from None
+    except ValueError as e:  # an integer of more digits than Python converts
+        raise ConfigError(f"not valid TOML ({' '.join(str(e).split())})") from None
+
+
+def _parse(doc: dict[str, Any], base_dir: Path | None) -> Spec:
+    unknown = sorted(set(doc) - set(TABLES))
+    if unknown:
+        raise ConfigError(f"unknown table [{unknown[0]}] (one of {', '.join(TABLES)})")
+    if "data" not in doc:
+        raise ConfigError("[data]: names either simulate = {...} or recordings = DIR")
+    data_spec = _data_spec(_table(doc, "data"), base_dir)
+    base = _flatten(_table(doc, "base"), "base")
     if ("grid" in doc) == ("random" in doc):
-        raise ConfigError(f"{where}: name the configurations in [grid] or in [random]")
-    configs: list[dict[str, Any]] = []
+        raise ConfigError("name the configurations in [grid] or in [random]")
     if "grid" in doc:
-        grid = _flatten(doc["grid"], "grid")
-        for k, v in grid.items():
-            if not isinstance(v, list) or not v:
-                raise ConfigError(f"[grid] {k}: a list of values")
-        keys = list(grid)
-        for combo in itertools.product(*(grid[k] for k in keys)):
-            configs.append({**base, **dict(zip(keys, combo, strict=True))})
-        swept = tuple(k for k in keys if len(grid[k]) > 1)
+        grid = _flatten(_table(doc, "grid"), "grid")
+        _overlap(grid, base, "grid")
+        configs = _grid(grid, base)
+        swept = [k for k in grid if len(grid[k]) > 1]
+        table = "grid"
     else:
-        rnd = dict(doc["random"])
-        samples, seed = rnd.pop("samples", None), rnd.pop("seed", 0)
-        if not isinstance(samples, int) or isinstance(samples, bool) or samples < 1:
-            raise ConfigError("[random] samples: the number of configurations to draw")
-        if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
-            raise ConfigError("[random] seed: a non-negative integer")
-        space = _flatten(rnd, "random")
-        rng = np.random.default_rng(seed)
-        for _ in range(samples):
-            configs.append({**base, **{k: _draw(k, how, rng) for k, how in space.items()}})
-        swept = tuple(space)
+        configs, swept = _random(_table(doc, "random"), base)
+        table = "random"
+    sim = data_spec.simulate
+    if sim is not None and len(configs) * sim["subjects"] > MAX_CELLS:
+        raise ConfigError(
+            f"{len(configs):,} configurations x {sim['subjects']} subjects, more than the "
+            f"{MAX_CELLS:,} cells a sweep may hold"
+        )
+    origin = {k: "base" if k in base else table for k in configs[0]}  # where each was named
     seen: set[str] = set()
     unique = []
-    for c in configs:
-        c = {k: _canonical(k, v) for k, v in c.items()}
+    for k, c in enumerate(configs):
+        _check_config(c, origin, k)  # refuse a bad value before any work
+        c = {kk: _canonical(kk, v) for kk, v in c.items()}
         key = json.dumps(c, sort_keys=True)
         if key not in seen:
             seen.add(key)
-            learner_config(c)  # refuse a bad value before any work
             unique.append(c)
-    cv_doc = doc.get("cv", {})
-    if set(cv_doc) - {"folds", "passes", "frozen_test"}:
-        raise ConfigError(f"{where}: [cv] takes folds, passes and frozen_test")
-    folds, passes = cv_doc.get("folds", 10), cv_doc.get("passes", 5)
-    frozen = cv_doc.get("frozen_test", False)
-    for name, v in (("folds", folds), ("passes", passes)):
-        if not isinstance(v, int) or isinstance(v, bool) or v < 1 or v > 1000:
-            raise ConfigError(f"[cv] {name}: an integer from 1 to 1000")
-    if folds < 2:
-        raise ConfigError("[cv] folds: at least 2")
-    if not isinstance(frozen, bool):
-        raise ConfigError("[cv] frozen_test: true or false")
-    cv = EvalConfig(folds=folds, passes=passes, test_learning=not frozen)
+    cv = _cv(_table(doc, "cv"))
     return Spec(data_spec, tuple(unique), tuple(k for k in SETTINGS if k in swept), cv)
 
 
+def check_cells(spec: Spec, n_subjects: int) -> None:
+    """Refuse a sweep of more than :data:`MAX_CELLS` cells before its plan is built."""
+    n = len(spec.configs) * n_subjects
+    if n > MAX_CELLS:
+        raise ConfigError(
+            f"{len(spec.configs):,} configurations x {n_subjects:,} subjects, more than the "
+            f"{MAX_CELLS:,} cells a sweep may hold"
+        )
+
+
 def load_spec(path: Path, data_dir: Path | None = None) -> Spec:
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError(f"{path}: cannot read the SPEC ({e})") from None
+    """The SPEC in TOML file ``path`` (a regular file of at most :data:`TEXT_LIMIT` bytes);
+    with ``data_dir``, over those recordings instead of the SPEC's data."""
+    text = read_text(path, "a sweep SPEC", TEXT_LIMIT)
     spec = parse_spec(text, str(path), path.parent)
     if data_dir is not None:
         spec = dataclasses.replace(spec, data=DataSpec(recordings=str(data_dir)))
@@ -359,7 +525,10 @@ def simulate(sim: dict[str, Any], out: Path, jobs: int, stop: Any = None) -> dic
 
 
 def recorded_subjects(root: Path) -> dict[str, list[Path]]:
-    """DIR/<subject>/*.mcap (one subject a directory), or DIR/*.mcap for one subject."""
+    """DIR/<subject>/*.mcap (one subject a directory), or DIR/*.mcap for one subject.
+
+    Every recording must be a regular file (a FIFO, a device or a symlink to one is
+    refused, naming it, before anything reads it: hashing it would block or never end)."""
     from .pipeline import recordings_in
 
     if not root.is_dir():
@@ -369,10 +538,15 @@ def recorded_subjects(root: Path) -> dict[str, list[Path]]:
     if subdirs and direct:
         raise ReadError(f"{root}: recordings both in the directory and in subject directories")
     if direct:
-        return {root.name: recordings_in([root])}
-    if not subdirs:
+        found = {root.name: recordings_in([root])}
+    elif not subdirs:
         raise ReadError(f"{root}: no .mcap recordings in it or in its subject directories")
-    return {d.name: recordings_in([d]) for d in subdirs}
+    else:
+        found = {d.name: recordings_in([d]) for d in subdirs}
+    for files in found.values():
+        for f in files:
+            check_regular(f, "a recording")
+    return found
 
 
 def load_slim(path: Path) -> Any:
@@ -589,6 +763,7 @@ def run_sweep(
         subjects = simulate(spec.data.simulate, out / "data", jobs, stop)
     else:
         subjects = recorded_subjects(Path(spec.data.recordings or "."))
+    check_cells(spec, len(subjects))
     for name, files in subjects.items():
         if len(files) < spec.cv.folds:
             raise ConfigError(

@@ -96,7 +96,8 @@ def record_sim_trial(
     stop: threading.Event | None = STOP,
     observer: Callable[[str, bytes, int], None] | None = None,
 ) -> LoopResult:
-    """Record one simulated trial to ``path``; the file is complete when this returns.
+    """Record one simulated trial to ``path``; the file is complete when this returns, and
+    left without its summary (damaged, for every reader) when this raises.
 
     ``observer`` sees every message as it is written: (topic, serialized message, log time).
 
@@ -124,7 +125,9 @@ def record_sim_trial(
     try:
         result = loop.run()
     except BaseException:
-        rec.finish()
+        # a trial cut short by an error is not a trial: no summary, so that every reader
+        # (and `info`) sees a damaged file rather than a short one that looks whole
+        rec.abort()
         raise
     rec.finish()
     return result

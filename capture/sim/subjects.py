@@ -29,8 +29,9 @@ from typing import Any
 
 import numpy as np
 
+from ...inputs import TEXT_LIMIT, read_text
 from ...schemas.errors import ConfigError
-from .user import UserConfig
+from .user import CHOICES, LIMITS, RANGES, UserConfig
 
 PROFILES: dict[str, UserConfig] = {
     "default": UserConfig(),
@@ -61,38 +62,63 @@ def profile(name_or_path: str) -> Subject:
     if name_or_path in PROFILES:
         return Subject(name_or_path, PROFILES[name_or_path], 0)
     if p.suffix.lower() in (".toml", ".json"):
-        if not p.is_file():
-            raise ConfigError(f"{p}: no such subject profile file")
         user = load_profile(p)
         return Subject(p.stem, user, _subject_seed(p.stem))
     return Subject(name_or_path, UserConfig(), 0)
 
 
 def load_profile(path: Path) -> UserConfig:
-    """A ``UserConfig`` from a TOML or JSON file of field names and values."""
+    """A ``UserConfig`` from a TOML or JSON file of field names and values, every value
+    checked (:func:`user_config`); a bad file is one :class:`ConfigError` (or, for a path
+    that is not a readable regular file, :class:`ReadError`) naming the file."""
+    text = read_text(path, "a subject profile", TEXT_LIMIT)
     try:
-        raw = path.read_bytes()
-        data = tomllib.loads(raw.decode()) if path.suffix.lower() == ".toml" else json.loads(raw)
-    except (OSError, UnicodeDecodeError, ValueError) as e:
-        raise ConfigError(f"{path}: not a readable subject profile ({e})") from None
+        if path.suffix.lower() == ".toml":
+            data = tomllib.loads(text)
+        else:
+            # NaN and Infinity parse, and are then refused by name, as any other bad value
+            data = json.loads(text, object_pairs_hook=_unique_pairs)
+    except RecursionError:
+        raise ConfigError(f"{path}: not a subject profile (nested too deeply)") from None
+    except ValueError as e:  # TOMLDecodeError and JSONDecodeError are ValueErrors
+        raise ConfigError(f"{path}: not a readable subject profile ({_line(e)})") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: a subject profile is a table of UserConfig fields")
     return user_config(data, str(path))
 
 
+def _unique_pairs(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """A JSON object, refusing a key given twice (TOML refuses it itself)."""
+    out: dict[str, Any] = {}
+    for k, v in pairs:
+        if k in out:
+            raise ValueError(f"{k!r} is given twice")
+        out[k] = v
+    return out
+
+
+def _line(e: Exception) -> str:
+    """An exception's text on one line."""
+    return " ".join(str(e).split())
+
+
 def user_config(data: dict[str, Any], where: str = "profile") -> UserConfig:
-    """Check ``data`` field by field against ``UserConfig`` and build it."""
-    fields = {f.name: f for f in dataclasses.fields(UserConfig)}
+    """Check ``data`` field by field against ``UserConfig``'s :data:`~.user.LIMITS` and build
+    it; the first bad value is one :class:`ConfigError` naming ``where`` and the field."""
+    fields = {f.name for f in dataclasses.fields(UserConfig)}
     base = UserConfig()
     out: dict[str, Any] = {}
     for key, value in data.items():
         if key not in fields:
-            raise ConfigError(f"{where}: unknown subject field {key!r}")
+            raise ConfigError(f"{where}: unknown subject field {_show(key)}")
         default = getattr(base, key)
         if isinstance(default, tuple):
-            if not isinstance(value, list | tuple) or len(value) != len(default):
-                raise ConfigError(f"{where}: {key} takes {len(default)} numbers")
+            n = len(default)
+            if not isinstance(value, list | tuple) or len(value) != n:
+                raise ConfigError(f"{where}: {key} takes a list of {n} numbers, not {_show(value)}")
             value = tuple(_number(v, key, where) for v in value)
+            if key in RANGES and value[0] > value[1]:
+                raise ConfigError(f"{where}: {key} is [lo, hi] with lo <= hi, not {list(value)}")
         else:
             value = _number(value, key, where)
         out[key] = value
@@ -100,9 +126,32 @@ def user_config(data: dict[str, Any], where: str = "profile") -> UserConfig:
 
 
 def _number(v: Any, key: str, where: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
-        raise ConfigError(f"{where}: {key} must be a finite number >= 0, not {v!r}")
+    """``v`` as the float of knob ``key`` if it is a number within the knob's limits."""
+    lim = LIMITS[key]
+    ok = isinstance(v, int | float) and not isinstance(v, bool) and lim.lo <= v <= lim.hi
+    if ok and key in CHOICES and v not in CHOICES[key]:
+        ok = False
+    if not ok:  # NaN fails the comparison; a huge integer is compared exactly
+        if key in CHOICES:
+            allowed = " or ".join(f"{c:g}" for c in CHOICES[key])
+        else:
+            allowed = f"a number from {lim.lo:g} to {lim.hi:g} ({lim.what})"
+        raise ConfigError(f"{where}: {key} must be {allowed}, not {_show(v)}")
     return float(v)
+
+
+def _show(v: Any, most: int = 40) -> str:
+    """``repr(v)`` cut to ``most`` characters: a refusal stays one short line."""
+    try:
+        text = repr(v)
+    except ValueError:  # an integer too long to print
+        return "a number too large"
+    text = " ".join(text.split())
+    return text if len(text) <= most else text[: most - 3] + "..."
+
+
+MAX_SUBJECTS = 999
+"""The largest population: the subject-NN names and ``--subjects`` stop there."""
 
 
 def population(n: int, seed: int, base: UserConfig | None = None) -> list[Subject]:
@@ -112,8 +161,8 @@ def population(n: int, seed: int, base: UserConfig | None = None) -> list[Subjec
     uniform draw), so subjects differ the way people do while the population's centre stays
     at the calibrated subject.
     """
-    if n < 1:
-        raise ConfigError("a population has at least one subject")
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_SUBJECTS:
+        raise ConfigError(f"a population has 1 to {MAX_SUBJECTS} subjects, not {_show(n)}")
     b = base or UserConfig()
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5B1EC7]))
     out = []

@@ -95,6 +95,75 @@ class UserConfig:
     variability: float = 1.0  # scales every random variety above (0: none, 1: default)
 
 
+@dataclass(frozen=True)
+class Limit:
+    """The values one knob of :class:`UserConfig` may take: ``lo`` to ``hi`` (each number of
+    a tuple alike), in the unit ``what`` names (for the one-line refusal of a profile)."""
+
+    lo: float
+    hi: float
+    what: str
+
+
+_CHANCE = Limit(0.0, 1.0, "a probability")
+_SECONDS = Limit(0.0, 60.0, "seconds")
+# a lognormal sigma times variability stays far below where exp() overflows (about 709)
+# even for a draw many standard deviations out: 2 x 5 x 70 sd
+_SIGMA = Limit(0.0, 2.0, "a lognormal sigma")
+_UNITS = Limit(0.0, 1023.0, "AX-12 position units")  # the AX-12's whole range
+_SPEED = Limit(0.0, 5000.0, "AX-12 position units per second")
+_SWITCHES = Limit(0.0, 1e6, "switches")
+_FRACTION = Limit(0.0, 1.0, "a fraction")
+
+LIMITS: dict[str, Limit] = {
+    "switch_time_s": _SECONDS,
+    "switch_time_jitter": _SIGMA,
+    "pre_press_s": _SECONDS,
+    "post_press_s": _SECONDS,
+    "press_s": _SECONDS,
+    "min_press_spacing_s": _SECONDS,
+    "press_activation": _FRACTION,
+    "weak_press_chance": _CHANCE,
+    "max_speed": _SPEED,
+    "speed_sigma": _SIGMA,
+    "approach_gain_per_s": Limit(0.0, 1000.0, "1/s"),
+    "tolerance": _UNITS,
+    "aim_sd": _UNITS,
+    "give_up_s": _SECONDS,
+    "wrist_first_chance": _CHANCE,
+    "overshoot_chance": _CHANCE,
+    "overshoot_units": _UNITS,
+    "regrasp_chance": _CHANCE,
+    "correction_chance": _CHANCE,
+    "correction_sd_units": _UNITS,
+    "hesitation_chance": _CHANCE,
+    "hesitation_s": _SECONDS,
+    "between_balls_s": _SECONDS,
+    "long_pause_chance": _CHANCE,
+    "long_pause_s": _SECONDS,
+    "slip_chance": _CHANCE,
+    "list_reaction_s": _SECONDS,
+    "list_error_chance": _CHANCE,
+    "familiarity_half_switches": _SWITCHES,
+    "switches_per_earlier_trial": _SWITCHES,
+    "auto_reaction_s": _SECONDS,
+    "order_blind": Limit(0.0, 1.0, "0 or 1"),
+    "fatigue_per_trial": _FRACTION,
+    "fatigue_per_min": _FRACTION,
+    "fatigue_speed_loss": _FRACTION,
+    "fatigue_reaction_gain": Limit(0.0, 10.0, "a factor"),
+    "variability": Limit(0.0, 5.0, "a factor"),
+}
+"""The range of every knob: wide beyond any subject worth simulating, and narrow enough that
+no draw of the simulator overflows or runs a trial past its time."""
+
+CHOICES: dict[str, tuple[float, ...]] = {"order_blind": (0.0, 1.0)}
+"""Knobs that are a switch rather than a scale: only these values."""
+
+RANGES = frozenset({"overshoot_units", "hesitation_s", "between_balls_s", "long_pause_s"})
+"""Knobs that are a ``(lo, hi)`` pair drawn uniformly: ``lo <= hi``."""
+
+
 @dataclass
 class Movement:
     joint: int
