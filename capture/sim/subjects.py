@@ -62,6 +62,8 @@ def profile(name_or_path: str) -> Subject:
     if name_or_path in PROFILES:
         return Subject(name_or_path, PROFILES[name_or_path], 0)
     if p.suffix.lower() in (".toml", ".json"):
+        if not p.exists():  # anything there but a regular file is refused as it is read
+            raise ConfigError(f"{p}: no such subject profile file")
         user = load_profile(p)
         return Subject(p.stem, user, _subject_seed(p.stem))
     return Subject(name_or_path, UserConfig(), 0)
@@ -115,7 +117,7 @@ def user_config(data: dict[str, Any], where: str = "profile") -> UserConfig:
         if isinstance(default, tuple):
             n = len(default)
             if not isinstance(value, list | tuple) or len(value) != n:
-                raise ConfigError(f"{where}: {key} takes a list of {n} numbers, not {_show(value)}")
+                raise ConfigError(f"{where}: {key} takes {n} numbers (a list), not {_show(value)}")
             value = tuple(_number(v, key, where) for v in value)
             if key in RANGES and value[0] > value[1]:
                 raise ConfigError(f"{where}: {key} is [lo, hi] with lo <= hi, not {list(value)}")
@@ -135,7 +137,7 @@ def _number(v: Any, key: str, where: str) -> float:
         if key in CHOICES:
             allowed = " or ".join(f"{c:g}" for c in CHOICES[key])
         else:
-            allowed = f"a number from {lim.lo:g} to {lim.hi:g} ({lim.what})"
+            allowed = f"a finite number from {lim.lo:g} to {lim.hi:g} ({lim.what})"
         raise ConfigError(f"{where}: {key} must be {allowed}, not {_show(v)}")
     return float(v)
 
