@@ -247,12 +247,9 @@ GRID = "[grid]\nlambda_ = [0.9, 0.99]\n"
         # [data]
         ("[data]\nsimulate = { subjects = 1.5 }\n" + GRID, "[data] simulate.subjects"),
         ("[data]\nsimulate = { subjects = true }\n" + GRID, "[data] simulate.subjects"),
-        ("[data]\nsimulate = { subjects = 1000000000 }\n" + GRID, "[data] simulate.subjects"),
         ("[data]\nsimulate = { trials = 1000 }\n" + GRID, "[data] simulate.trials"),
-        ("[data]\nsimulate = { seed = 123456789012345678901234567890 }\n" + GRID, "simulate.seed"),
         ("[data]\nsimulate = { duration = nan }\n" + GRID, "[data] simulate.duration"),
         ("[data]\nsimulate = { duration = inf }\n" + GRID, "[data] simulate.duration"),
-        ("[data]\nsimulate = { subjects = 999, trials = 999 }\n" + GRID, "[data] simulate"),
         ("[data]\nrecordings = 5\n" + GRID, "[data] recordings"),
         ("[data]\nrecordings = 'x'\nother = 1\n" + GRID, "[data]"),
         ("data = 5\n" + GRID, "[data]"),
@@ -273,7 +270,6 @@ GRID = "[grid]\nlambda_ = [0.9, 0.99]\n"
         (SIM + "[grid]\nlambda_ = " + "[" * 600 + "]" * 600 + "\n", "nested too deeply"),
         # [random]
         (SIM + "[random]\nsamples = 1e3\n", "[random] samples"),
-        (SIM + "[random]\nsamples = 1000000000000\n", "[random] samples"),
         (SIM + "[random]\nsamples = 2\nseed = -1\n", "[random] seed"),
         (SIM + "[random]\nsamples = 2\nalpha = { uniform = [0, inf] }\n", "[random] alpha"),
         (SIM + "[random]\nsamples = 2\nalpha = { uniform = [nan, 1] }\n", "[random] alpha"),
@@ -389,6 +385,8 @@ HUGE_GRID = "".join(
     [
         (SIM + "[grid]\n" + HUGE_GRID, "16,777,216 configurations (16 x 16 x 16 x 16 x 16 x 16)"),
         (SIM + "[random]\nsamples = 1000000000000\n", "[random] samples"),
+        ("[data]\nsimulate = { seed = 123456789012345678901234567890 }\n" + GRID, "simulate.seed"),
+        ("[data]\nsimulate = { subjects = 999, trials = 999 }\n" + GRID, "[data] simulate"),
         ("[data]\nsimulate = { subjects = 1000000000, trials = 999 }\n" + GRID, "subjects"),
         (
             "[data]\nsimulate = { subjects = 999, trials = 10 }\n[grid]\n"
