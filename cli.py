@@ -1449,7 +1449,7 @@ def sweep(
     from .capture.session import STOP
 
     _within_cores(workers, "--workers", address)
-    if not spec_path.is_file():
+    if not spec_path.exists():  # anything there but a regular file: refused as it is read
         raise click.ClickException(f"{spec_path}: no such SPEC file")
     spec = sw.load_spec(spec_path, data_dir)
     if address is not None:
