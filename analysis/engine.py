@@ -408,6 +408,23 @@ def _ray_env(node_ip: str) -> None:
             constants.ENABLE_RAY_CLUSTER = False
 
 
+TOKEN_ENV = "RAY_AUTH_TOKEN"
+
+
+def _private_token() -> bool:
+    """Give a private instance a token of its own, in the environment its processes inherit:
+    Ray authenticates every connection by token (on by default), and a bare start would
+    otherwise create the user's token file (``~/.ray/auth_token``) as a side effect. A user's
+    own token or mode (``RAY_AUTH_TOKEN``, ``RAY_AUTH_TOKEN_PATH``, ``RAY_AUTH_MODE``) is
+    left as it is. Returns whether the token was set here (and is to be unset on close)."""
+    if any(k in os.environ for k in (TOKEN_ENV, "RAY_AUTH_TOKEN_PATH", "RAY_AUTH_MODE")):
+        return False
+    import secrets
+
+    os.environ[TOKEN_ENV] = secrets.token_hex(32)
+    return True
+
+
 def _run_item(
     fn: Callable[[Any], Any], item: Any
 ) -> tuple[Any, BaseException | None, list[Record]]:
@@ -471,7 +488,9 @@ class RayEngine(Engine):
             "logging_level": logging.WARNING,
             "configure_logging": True,
         }
+        self._token_set = False
         if address is None:
+            self._token_set = _private_token()
             kwargs.update(
                 address="local",
                 num_cpus=workers or (os.cpu_count() or 1),
@@ -488,8 +507,13 @@ class RayEngine(Engine):
             check_reachable(address)
         try:
             _init(ray, kwargs)
-        except (ConnectionError, RuntimeError, ValueError) as e:
-            raise ConfigError(f"could not start or join Ray at {address or 'local'}: {e}") from e
+        except BaseException as e:
+            if self._token_set:
+                os.environ.pop(TOKEN_ENV, None)
+            if isinstance(e, ConnectionError | RuntimeError | ValueError):
+                where = address or "local"
+                raise ConfigError(f"could not start or join Ray at {where}: {e}") from e
+            raise
         self._ray = ray
         self.address = address or "local"
         self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
@@ -498,6 +522,8 @@ class RayEngine(Engine):
     def close(self) -> None:
         if self._ray.is_initialized():
             self._ray.shutdown()
+        if self._token_set:
+            os.environ.pop(TOKEN_ENV, None)
 
     def share(self, value: Any) -> Shared:
         ref = self._ray.put(value)

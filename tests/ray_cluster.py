@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -37,6 +38,11 @@ main()
 """
 HOST = "127.0.0.1"
 STORE = 100_000_000
+TOKEN = secrets.token_hex(32)
+"""The authentication token of every Ray process the tests start (Ray's token mode, on by
+default: ``ray start --head`` refuses to start without one). Given through the environment,
+so the tests never read or write the user's own token file, and no process outside the
+tests can join their clusters."""
 
 
 def free_port() -> int:
@@ -49,6 +55,9 @@ def env() -> dict[str, str]:
     e = dict(os.environ)
     e["RAY_USAGE_STATS_ENABLED"] = "0"
     e["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+    e["RAY_AUTH_MODE"] = "token"
+    e["RAY_AUTH_TOKEN"] = TOKEN
+    e.pop("RAY_AUTH_TOKEN_PATH", None)
     # the head's Ray Client proxy waits this long (30 s by default) for the server process
     # it starts for each client; on a loaded machine that process can take longer to start
     e["RAY_CLIENT_SERVER_CHECK_CHANNEL_TIMEOUT_S"] = "300"

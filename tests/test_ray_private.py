@@ -167,7 +167,9 @@ def test_a_private_sweep_listens_on_loopback_only(how, tmp_path, request):
     instance, named by RAY_ADDRESS too, the sweep starts its own rather than joining it."""
     spec = tmp_path / "spec.toml"
     spec.write_text(SPEC)
-    env = _env()
+    home = tmp_path / "home"
+    home.mkdir()
+    env = _env(HOME=str(home))
     if how == "beside another Ray":
         other = request.getfixturevalue("another_ray")
         env["RAY_ADDRESS"] = other.address
@@ -179,6 +181,8 @@ def test_a_private_sweep_listens_on_loopback_only(how, tmp_path, request):
     assert seen, "no listening socket seen: the watch missed Ray"
     beyond = sorted(s for s in seen if not _is_loopback(s[1]))
     assert not beyond, f"listening beyond loopback (proto, address, port, pid): {beyond}"
+    # the private instance's token is its own: the user's token file is never made
+    assert not (home / ".ray").exists()
     if how == "beside another Ray":
         assert other.alive_nodes() == 1  # the other instance still runs, undisturbed
 
