@@ -862,16 +862,29 @@ def run_sweep(
             on_status(skipped + done, running, nfailed, len(plan))
 
     status(0, 0, 0)
-    for i, rows, error in engine.imap(run_cell, cells, stop=stop, on_status=status):
-        cell = cells[i]
-        if error is not None:
-            failed.append((f"config {cell.config} on {cell.subject}", f"{error}"))
-            continue
-        frame = pl.DataFrame(rows, schema=schema(), orient="row")
-        path = cells_dir / f"{cell.key}.parquet"
-        _write_table(frame, path)  # a cell is there whole or not at all
-        own(out, "sweep", files=[path])
-        finished += 1
+    # the cells are listed as the sweep's in batches, each a quarter as large as the list
+    # so far (a manifest written once a cell would cost time quadratic in the cells); one
+    # written and not yet listed when the sweep is killed is read back and listed on rerun
+    todo_keys = {c[3] for c in todo}
+    unlisted = [cells_dir / f"{c[3]}.parquet" for c in plan if c[3] not in todo_keys]
+    listed = 0
+    try:
+        for i, rows, error in engine.imap(run_cell, cells, stop=stop, on_status=status):
+            cell = cells[i]
+            if error is not None:
+                failed.append((f"config {cell.config} on {cell.subject}", f"{error}"))
+                continue
+            frame = pl.DataFrame(rows, schema=schema(), orient="row")
+            path = cells_dir / f"{cell.key}.parquet"
+            _write_table(frame, path)  # a cell is there whole or not at all
+            unlisted.append(path)
+            if len(unlisted) >= max(16, listed // 4):
+                own(out, "sweep", files=unlisted)
+                listed, unlisted = listed + len(unlisted), []
+            finished += 1
+    finally:
+        if unlisted:
+            own(out, "sweep", files=unlisted)
     stopped = stop is not None and stop.is_set()
     table = consolidate(out, plan)
     if not stopped and not failed:
@@ -1027,6 +1040,13 @@ def write_summary(out: Path, spec: Spec, table: Any, warnings: Sequence[str] = (
     write_atomic(out / SUMMARY, "\n".join(md).encode())
 
 
+def _finite_mean(values: list[float | None]) -> float:
+    """The mean of the finite values (NaN when there are none: a level whose configurations
+    met no switching case is drawn as a gap, without numpy's warning of an empty mean)."""
+    finite = [v for v in values if v is not None and math.isfinite(v)]
+    return float(np.mean(finite)) if finite else math.nan
+
+
 def draw(out: Path, spec: Spec, lines_by: list[dict[str, Any]]) -> list[str]:
     """fig-SETTING.png for each swept setting: each metric of the learned order against the
     setting (a point per configuration, the line through their means), the expert order and
@@ -1048,7 +1068,7 @@ def draw(out: Path, spec: Spec, lines_by: list[dict[str, Any]]) -> list[str]:
             ys = [ln["learned"][metric] for ln in lines_by]
             ax.scatter(xs, ys, s=14, alpha=0.6, label="learned (a configuration)")
             means = [
-                np.nanmean([y for x, y in zip(xs, ys, strict=True) if x == j])
+                _finite_mean([y for x, y in zip(xs, ys, strict=True) if x == j])
                 for j in range(len(levels))
             ]
             ax.plot(range(len(levels)), means, "-o", color="C0", label="mean")

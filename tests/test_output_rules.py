@@ -7,6 +7,7 @@ down with it when it is killed."""
 
 from __future__ import annotations
 
+import json
 import os
 import resource
 import shutil
@@ -20,6 +21,7 @@ import polars as pl
 import pytest
 from click.testing import CliRunner
 
+from dynswitch import outputs
 from dynswitch.analysis import sweep as sw
 from dynswitch.cli import main
 
@@ -112,6 +114,23 @@ def test_sweep_force_of_another_spec_deletes_its_own_cells_only(finished, popula
     assert "notes.txt" in now and (out / "keep.md").read_text() == "mine too"
     assert not set(old_cells) & set(now)  # the earlier sweep's cells, listed as ours, are gone
     assert len(now) == 1 + 2
+
+
+def test_a_cell_left_unlisted_by_a_killed_sweep_is_listed_on_rerun(finished, population, tmp_path):
+    """The cells are listed in the manifest in batches; a cell written by a sweep killed
+    before its batch was listed is read back on the rerun, kept, and listed, so that a later
+    --force deletes it like any other of the sweep's cells."""
+    out = tmp_path / "op"
+    shutil.copytree(finished, out)
+    manifest = out / outputs.MANIFEST
+    doc = json.loads(manifest.read_text())
+    cells = sorted(f for f in doc["files"] if f.startswith("cells/"))
+    assert len(cells) == 2
+    doc["files"] = [f for f in doc["files"] if f != cells[0]]
+    manifest.write_text(json.dumps(doc))
+    r = _sweep(_spec(tmp_path), out, population)
+    assert r.exit_code == 0 and "(2 were already)" in r.output, r.output
+    assert cells[0] in json.loads(manifest.read_text())["files"]
 
 
 @pytest.mark.parametrize("name", ["summary.md", sw.TABLE, "fig-lambda_.png"])
