@@ -89,9 +89,10 @@ def main() -> None:
 
 
 @contextlib.contextmanager
-def _stop_on_signals(event: Any) -> Any:
+def _stop_on_signals(event: Any, kept: str = "the recording in progress was finished") -> Any:
     """SIGINT and SIGTERM set ``event`` (the recorder then finishes its file) instead of
-    killing the process mid-write; the previous handlers come back afterwards."""
+    killing the process mid-write; the previous handlers come back afterwards, and the
+    process exits with 128 + the signal, saying what was ``kept``."""
 
     caught: list[int] = []
 
@@ -107,7 +108,7 @@ def _stop_on_signals(event: Any) -> Any:
             signal.signal(s, h)
         if caught:
             event.clear()
-            click.echo("stopped by a signal; the recording in progress was finished", err=True)
+            click.echo(f"stopped by a signal; {kept}", err=True)
             sys.exit(128 + caught[0])
 
 
@@ -1351,11 +1352,14 @@ def study(
     from .capture.session import STOP
 
     _compile_learner(step=True, simulate=True)
+    # the signals are caught before the engine starts: a Ctrl-C while Ray starts stops too
     with (
+        _stop_on_signals(STOP),
         _ray_engine(ray_address, jobs) as engine,
         progress.stage("study", total, "trial") as bar,
-        _stop_on_signals(STOP),
     ):
+        if STOP.is_set():  # a signal while the engine started: nothing has run
+            return
         try:
             rep = crossover.run_study(
                 cfg,
@@ -1467,7 +1471,7 @@ def sweep(
         )
     jobs = workers or (os.cpu_count() or 1)
     # the signals are caught before the engine starts: a Ctrl-C while Ray starts stops too
-    with _stop_on_signals(STOP):
+    with _stop_on_signals(STOP, "the cells finished so far are kept"):
         runner = eng.RayEngine(address, workers) if use_ray else eng.LocalEngine(jobs)
         with runner as engine, progress.stage("cells", 1, "cell") as bar:
             if STOP.is_set():  # a signal while the engine started: nothing has run

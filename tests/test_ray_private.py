@@ -238,14 +238,10 @@ def test_an_address_that_is_not_ray_is_refused_at_once(reply, scheme, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_a_signal_while_ray_starts_stops_the_sweep(sig, tmp_path):
-    """The signal arrives once Ray's first server runs and before any cell has: the sweep
-    exits with 128 + the signal, no cell ran, and Ray's processes are gone."""
-    spec = tmp_path / "spec.toml"
-    spec.write_text(SPEC)
-    out = tmp_path / "out"
-    cmd = _sweep_cmd(spec, out, "--workers", "2")
+def _signal_while_ray_starts(cmd: list[str], sig: int, out: Path) -> tuple[int, bytes, bytes]:
+    """Run ``cmd``, send ``sig`` once Ray's first server (its GCS) runs and before ``out``
+    holds anything, and wait for it: (exit status, stdout, stderr). Ray's processes must
+    be gone within a minute of the exit."""
     proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 120
@@ -257,23 +253,50 @@ def test_a_signal_while_ray_starts_stops_the_sweep(sig, tmp_path):
                         ray_pids.add(pid)
             time.sleep(0.02)
         assert ray_pids, f"Ray's GCS never started (exit {proc.poll()})"
-        assert not (out / sw.CELLS).exists(), "cells were under way before the signal"
+        assert not list(out.rglob("*.mcap")) and not (out / sw.CELLS).exists(), (
+            "work was under way before the signal"
+        )
         proc.send_signal(sig)
         stdout, stderr = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait(timeout=60)
-    assert proc.returncode == 128 + sig, stderr.decode()
+    deadline = time.monotonic() + 60
+    while any(Path(f"/proc/{p}").exists() for p in ray_pids) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not any(Path(f"/proc/{p}").exists() for p in ray_pids), "Ray's GCS still runs"
+    return proc.returncode, stdout, stderr
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_while_ray_starts_stops_the_sweep(sig, tmp_path):
+    """The signal arrives once Ray's first server runs and before any cell has: the sweep
+    exits with 128 + the signal, no cell ran, and Ray's processes are gone."""
+    spec = tmp_path / "spec.toml"
+    spec.write_text(SPEC)
+    out = tmp_path / "out"
+    code, stdout, stderr = _signal_while_ray_starts(
+        _sweep_cmd(spec, out, "--workers", "2"), sig, out
+    )
+    assert code == 128 + sig, stderr.decode()
     assert b"Traceback" not in stderr
     assert b"cells finished" not in stdout
     cells = out / sw.CELLS
     assert not cells.exists() or not list(cells.glob("*.parquet"))
     assert not (out / "summary.md").exists()
-    deadline = time.monotonic() + 60
-    while any(Path(f"/proc/{p}").exists() for p in ray_pids) and time.monotonic() < deadline:
-        time.sleep(0.2)
-    assert not any(Path(f"/proc/{p}").exists() for p in ray_pids), "Ray's GCS still runs"
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_while_ray_starts_stops_the_study(sig, tmp_path):
+    """The same for `study --ray`: it caught the signals only once Ray had started."""
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "dynswitch.cli", "study", "--subjects", "1", "--trials", "1"]
+    cmd += ["--familiarisation", "0", "--duration", "4", "--ray", "--out", str(out)]
+    code, _stdout, stderr = _signal_while_ray_starts(cmd, sig, out)
+    assert code == 128 + sig, stderr.decode()
+    assert b"Traceback" not in stderr
+    assert not list(out.rglob("*.mcap")) and not (out / "report.json").exists()
 
 
 def _damaged_population(root: Path) -> Path:
