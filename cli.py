@@ -150,7 +150,7 @@ def _live_view(mode: str | None, gamma: float | None = None, force: bool = False
     """A LiveView for ``--rerun MODE`` (a context manager), or a null context."""
     if mode is None:
         return contextlib.nullcontext(None)
-    from .analysis.live import LiveView
+    from .analysis.views.live import LiveView
 
     live = LiveView(mode, gamma=gamma, force=force)
     if live.sink.kind == "serve":
@@ -803,8 +803,8 @@ def replay(
     Example:
       dynswitch replay data/trial-*.mcap --out predictions.mcap --passes 5
     """
-    from .analysis.pipeline import recordings_in
-    from .analysis.predict import replay_predictions
+    from .analysis.evaluate import recordings_in
+    from .analysis.experiments.replay import replay_predictions
     from .learn import Horde, LearnError
 
     sources = recordings_in(list(files))
@@ -913,7 +913,7 @@ def view(
       dynswitch view data/trial-01.mcap predictions.mcap          # writes data/trial-01.rrd
       dynswitch view data/trial-01.mcap --spawn
     """
-    from .analysis.views import Sink, view_files
+    from .analysis.views.trial import Sink, view_files
 
     if sum((save_path is not None, spawn, serve)) > 1:
         raise click.UsageError("give one of --save, --spawn and --serve")
@@ -1033,8 +1033,8 @@ def evaluate(
     bootstrap 95% intervals over test trials and writes report.json, report.md and the
     figures into OUT.
     """
-    from .analysis import pipeline
-    from .analysis.evaluate import EvalConfig, default_jobs
+    from .analysis import evaluate as pipeline
+    from .analysis.crossval import EvalConfig, default_jobs
     from .analysis.report import headline_table
 
     _within_cores(jobs, "--jobs", ray_address)
@@ -1144,8 +1144,8 @@ def reproduce(
     """
     import time
 
-    from .analysis import study
-    from .analysis.evaluate import EvalConfig, default_jobs
+    from .analysis.crossval import EvalConfig, default_jobs
+    from .analysis.experiments import reproduce as study
     from .analysis.report import (
         check_outputs,
         dumps,
@@ -1329,7 +1329,7 @@ def study(
       dynswitch study --subjects 10 --trials 5 --seed 1 --out study/
       dynswitch study --subjects 10 --trials 5 --sweep-threshold 0.1,0.15,0.2,0.3 --out sweep/
     """
-    from .analysis import crossover
+    from .analysis.experiments import study as crossover
     from .capture.config import AutonomousConfig
 
     _within_cores(jobs, "--jobs", ray_address)
@@ -1449,7 +1449,7 @@ def sweep(
       dynswitch sweep spec.toml --out sweep/ --address auto     # on a running cluster
     """
     from .analysis import engine as eng
-    from .analysis import sweep as sw
+    from .analysis.experiments import sweep as sw
     from .capture.session import STOP
 
     _within_cores(workers, "--workers", address)
@@ -1563,8 +1563,8 @@ def recover(src: Path, dst: Path, as_json: bool, force: bool) -> None:
 def export(files: tuple[Path, ...], out_dir: Path, predictions: Path | None, force: bool) -> None:
     """Export recordings as Parquet tables: signals, servos, EMG (per sample), control,
     events and predictions, with units in each file's metadata."""
+    from .analysis.evaluate import recordings_in
     from .analysis.export import export as do_export
-    from .analysis.pipeline import recordings_in
 
     paths = recordings_in(list(files))
     with progress.stage("exporting", len(paths), "recording") as bar:
@@ -1674,7 +1674,7 @@ def rig_check(
     Example:
       dynswitch rig check --servo-port /dev/ttyUSB0 --emg nidaq:Dev1/ai0:2
     """
-    from .capture.rig_check import check_emg, check_servos
+    from .capture.devices.rig_check import check_emg, check_servos
 
     if servo_port is None and emg is None:
         raise click.UsageError("give --servo-port, --emg or both")

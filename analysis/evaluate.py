@@ -1,376 +1,166 @@
-"""Leave-trials-out cross-validation of the learned switching order (Sec. IV-C, V).
-
-For each fold the learner starts fresh, learns incrementally over the training trials for P
-passes, and is tested on the held-out trials: with learning on, as it would run on the rig
-(the default), or frozen. After every pass the test predictions are compared with the true
-returns (Fig. 7); after the last pass the switching cases of the test trials are ranked under
-the learned order (the test trials replayed once with learning on and once frozen, from the
-same trained weights), under the fixed orders and under the context-only baselines of
-:mod:`.baselines`, fitted on the training trials' cases only (Fig. 4). Every row gets a
-bootstrap 95% interval over test trials (:mod:`.confidence`).
-"""
+"""From recordings to a report: load, cross-validate, summarise, draw, write."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
-import os
+import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from ..learn import Horde, LearnerConfig, switching_orders
-from ..learn.warm import prepare as compile_learner
-from ..replay.recording import Trial
-from ..schemas.catalogue import EXPERT_ORDER, JOINTS
-from ..schemas.errors import ConfigError
-from . import baselines as bl
-from . import calibration
-from . import confidence as ci
-from . import switching as sw
-from .returns import mean_abs_normalised_error, true_returns
+from .. import outputs
+from ..learn import LearnerConfig, switching_orders
+from ..outputs import check_not_inputs, output_dir, same_file
+from ..replay.recording import load
+from ..replay.scan import check_path
+from ..schemas.errors import ReadError
+from . import figures, report
+from .crossval import EvalConfig, FoldResult, cross_validate, prepare, summarise
+from .views import trial as views
 
 log = logging.getLogger(__name__)
 
-EXPERT = tuple(JOINTS.index(j) for j in EXPERT_ORDER)
+
+def recordings_in(paths: list[Path]) -> list[Path]:
+    """FILES or a DIR of ``*.mcap`` recordings (sorted), predictions files left out."""
+    out: list[Path] = []
+    for p in paths:
+        if p.is_dir():
+            found = sorted(q for q in p.glob("*.mcap") if not q.name.startswith("predictions"))
+            if not found:
+                raise ReadError(f"{p}: no .mcap recordings in this directory")
+            out.extend(found)
+        else:
+            out.append(check_path(p))
+    return out
 
 
-@dataclass(frozen=True)
-class EvalConfig:
-    """How to evaluate: folds, passes, test mode, switching costs, movement merge window."""
+def _warn_twice(files: list[Path]) -> None:
+    """Warn about each recording given twice, as the same file or as a copy of its bytes."""
+    from .provenance import sha256
 
-    folds: int = 10
-    passes: int = 5
-    test_learning: bool = True  # learn on the test trial too, as on the rig
-    switch_cost_s: tuple[float, float, float] = sw.SWITCH_COST_S
-    merge_steps: int = sw.DEFAULT_MERGE_STEPS
-    reset_trace_between_trials: bool = True
-    bootstrap_resamples: int = ci.DEFAULT_RESAMPLES  # resamples of the test trials
-    bootstrap_seed: int = 0
-
-
-@dataclass
-class TrialData:
-    """What a fold needs of one recording: features, cumulants, returns, cases."""
-
-    name: str
-    X: np.ndarray  # (T, n_active) int64 active features
-    R: np.ndarray  # (T, 4) joint activity
-    G: np.ndarray  # (T, 4) true returns
-    selected: np.ndarray  # (T,)
-    cases: list[sw.SwitchingCase]
-    duration_s: float
-    measured_transition_s: float  # time from each decision point to the next movement
-    calibration: calibration.TrialCases | None = None  # cases with their timing, exclusions
-    contexts: bl.CaseContexts | None = None  # what the baselines see of each case
-
-
-@dataclass
-class FoldResult:
-    fold: int
-    test: list[int]
-    errors: list[float]  # mean |normalised error| on the test trials after each pass
-    predictions: list[np.ndarray]  # final-pass predictions per test trial, (T, 4)
-    learned_ranks: list[int] = field(default_factory=list)
-    expert_ranks: list[int] = field(default_factory=list)
-    cases: list[tuple[int, int, int, int]] = field(default_factory=list)  # trial, cur, next, t
-    # rank of each case's next joint under every row but best_fixed (chosen after all folds)
-    ranks: dict[str, list[int]] = field(default_factory=dict)
-
-
-def prepare(trials: list[Trial], learner: LearnerConfig, cfg: EvalConfig) -> list[TrialData]:
-    """Encode every trial once and find its switching cases."""
-    from ..learn import TileCoder
-
-    coder = TileCoder(learner.tiles)
-    out = []
-    for t in trials:
-        # the paper's cases: movements the user made, each followed by the next of another joint
-        tc = calibration.trial_cases(
-            t.activity, t.velocity, t.order_in_force, t.duration_s, cfg.merge_steps
-        )
-        cases = tc.cases
-        transition = sum(s - c.decision for c, s in zip(cases, tc.next_start, strict=True)) / 50.0
-        out.append(
-            TrialData(
-                name=t.name,
-                X=coder.encode_batch(t.signals),
-                R=np.ascontiguousarray(t.activity, dtype=np.float64),
-                G=true_returns(t.activity, learner.gamma),
-                selected=t.selected.astype(np.int64),
-                cases=cases,
-                duration_s=t.duration_s,
-                measured_transition_s=transition,
-                calibration=tc,
-                contexts=_contexts(t, cases),
+    seen: dict[str, Path] = {}
+    for f in files:
+        key = sha256(f)
+        if key in seen:
+            same = "the same file" if same_file(f, seen[key]) else "the same bytes"
+            log.warning(
+                "%s and %s are %s: that trial is in the training folds of its own test",
+                seen[key],
+                f,
+                same,
             )
-        )
-    return out
+        else:
+            seen[key] = f
 
 
-def _contexts(t: Trial, cases: list[sw.SwitchingCase]) -> bl.CaseContexts:
-    """What the baselines may see at each case's decision step (see :mod:`.baselines`)."""
-    return bl.contexts(t.raw, t.signals, cases)
-
-
-def fold_split(n_trials: int, folds: int) -> list[list[int]]:
-    """Test trials of each fold: contiguous groups, as equal as possible, in trial order."""
-    if folds < 2 or folds > n_trials:
-        raise ConfigError(f"--folds must lie between 2 and the number of trials ({n_trials})")
-    bounds = np.linspace(0, n_trials, folds + 1).round().astype(int)
-    return [list(range(bounds[k], bounds[k + 1])) for k in range(folds)]
-
-
-_DATA: list[TrialData] = []  # set before forking worker processes
-
-
-def _test_predictions(h: Horde, test: list[int], learn: bool) -> list[np.ndarray]:
-    """Predictions on each test trial from ``h``'s weights, learning on (a copy) or frozen."""
-    data = _DATA
-    tester = h.copy() if learn else h
-    preds = []
-    for i in test:
-        tester.reset(weights=False)
-        preds.append(tester.run_features(data[i].X, data[i].R, learn=learn))
-    return preds
-
-
-def _learned_ranks(P: np.ndarray, d: TrialData) -> list[int]:
-    """Rank of the next joint in the learned order formed at each decision point."""
-    orders = switching_orders(P, d.selected)
-    out = []
-    for c in d.cases:
-        # the learned order formed at the decision point, the joint just moved last
-        row = orders[c.decision]
-        if row[-1] != c.current:
-            row = switching_orders(P[c.decision][None, :], np.array([c.current]))[0]
-        out.append(sw.order_rank(tuple(row), c.next))
-    return out
-
-
-def run_fold(fold: int, test: list[int], learner: LearnerConfig, cfg: EvalConfig) -> FoldResult:
-    """Train on all trials but ``test`` for ``cfg.passes`` passes, test after each pass."""
-    data = _DATA
-    train = [i for i in range(len(data)) if i not in test]
-    h = Horde(learner)
-    errors: list[float] = []
-    finals: list[np.ndarray] = []
-    for _ in range(cfg.passes):
-        for i in train:
-            if cfg.reset_trace_between_trials:
-                h.reset(weights=False)
-            h.run_features(data[i].X, data[i].R, learn=True)
-        preds = _test_predictions(h, test, cfg.test_learning)
-        err = [
-            mean_abs_normalised_error(p, data[i].G, learner.gamma)
-            for p, i in zip(preds, test, strict=True)
-        ]
-        errors.append(float(np.mean(err)))
-        finals = preds
-    # the same trained weights, the test trials frozen (reused when the test was frozen)
-    frozen = _test_predictions(h, test, False) if cfg.test_learning else finals
-    res = FoldResult(fold=fold, test=list(test), errors=errors, predictions=finals)
-    train_ctx = bl.concat([data[i].contexts for i in train if data[i].contexts is not None])
-    rows: dict[str, list[int]] = {"learned": [], "learned_frozen": [], "expert": []}
-    rows.update({name: [] for name in bl.BASELINES})
-    for P, F, i in zip(finals, frozen, test, strict=True):
-        d = data[i]
-        rows["learned"] += _learned_ranks(P, d)
-        rows["learned_frozen"] += _learned_ranks(F, d)
-        if d.contexts is not None and len(d.cases):
-            for name, r in bl.ranks(train_ctx, d.contexts).items():
-                rows[name] += [int(v) for v in r]
-        for c in d.cases:
-            rows["expert"].append(sw.fixed_rank(EXPERT, c.current, c.next))
-            res.cases.append((i, c.current, c.next, c.decision))
-    res.learned_ranks = list(rows["learned"])
-    res.expert_ranks = list(rows["expert"])
-    res.ranks = rows
-    return res
-
-
-def cross_validate(
-    data: list[TrialData],
+def evaluate(
+    paths: list[Path],
+    out_dir: Path,
     learner: LearnerConfig,
     cfg: EvalConfig,
     jobs: int = 1,
+    force: bool = False,
     on_fold: Callable[[FoldResult], None] | None = None,
+    on_stage: Callable[[str], None] | None = None,
     engine: Any = None,
-) -> list[FoldResult]:
-    """All folds, in fold order; ``jobs`` > 1 runs folds in parallel processes (fork), or an
-    ``engine`` (:mod:`.engine`, e.g. Ray) runs them, the encoded trials shared once."""
-    global _DATA
-    _DATA = data
-    splits = fold_split(len(data), cfg.folds)
-    results: list[FoldResult] = []
-    if engine is not None:
-        handle = engine.share(data)
-        items = [(handle, k, t, learner, cfg) for k, t in enumerate(splits)]
-        for r in engine.map(_fold_task, items):
-            results.append(r)
-            if on_fold is not None:
-                on_fold(r)
-        return results
-    if jobs <= 1:
-        for k, test in enumerate(splits):
-            r = run_fold(k, test, learner, cfg)
-            results.append(r)
-            if on_fold is not None:
-                on_fold(r)
-        return results
-    import multiprocessing as mp
+) -> dict[str, Any]:
+    """Evaluate the recordings and write the report files into ``out_dir``.
 
-    from .engine import worker_pool
-
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
-    if ctx is None:  # without fork the workers could not see the encoded trials
-        return cross_validate(data, learner, cfg, jobs=1, on_fold=on_fold)
-    # compiled once here, inherited by every worker (not compiled by each at once)
-    compile_learner(learner)
-    with worker_pool(jobs, ctx) as pool:
-        futures = [pool.submit(run_fold, k, t, learner, cfg) for k, t in enumerate(splits)]
-        for f in futures:
-            r = f.result()
-            results.append(r)
-            if on_fold is not None:
-                on_fold(r)
-    return results
-
-
-def _fold_task(item: tuple[Any, int, list[int], LearnerConfig, EvalConfig]) -> FoldResult:
-    """One fold in an engine's worker: the encoded trials from the shared handle."""
-    from .engine import resolve
-
-    global _DATA
-    handle, k, test, learner, cfg = item
-    _DATA = resolve(handle)
-    return run_fold(k, test, learner, cfg)
-
-
-def default_jobs() -> int:
-    return max(1, min(os.cpu_count() or 1, 8))
-
-
-ROWS: tuple[str, ...] = ("learned", "learned_frozen", "expert", "best_fixed", *bl.BASELINES)
-"""The rows of every report's ``summary``, in the order tables and figures show them."""
-
-
-def best_baseline(summary: dict[str, dict[str, object]]) -> str | None:
-    """The baseline ranking the most cases first (ties: lower E[T], then ``BASELINES`` order).
-
-    Chosen after the fact on the test cases, so the margin of the learned order over it is
-    if anything understated."""
-    candidates = [
-        (-float(summary[k]["first_rank_pct"]), float(summary[k]["expected_transition_s"]), i, k)
-        for i, k in enumerate(bl.BASELINES)
-        if k in summary and summary[k]["switching_cases"]
-    ]
-    return min(candidates)[3] if candidates else None
-
-
-def summarise(data: list[TrialData], folds: list[FoldResult], cfg: EvalConfig) -> dict[str, object]:
-    """The figures of Sec. V over all test cases, for every row of ``ROWS``, with bootstrap
-    95% intervals over test trials, the margins of the learned order, savings and errors.
-
-    Returns a dict; report writers may add keys beside these."""
-    costs = cfg.switch_cost_s
-    all_cases = [sw.SwitchingCase(cur, nxt, t) for f in folds for (_i, cur, nxt, t) in f.cases]
-    case_trial = np.array([i for f in folds for (i, *_rest) in f.cases], dtype=np.int64)
-    best_order, _best = sw.best_fixed_order(all_cases, costs)
-    ranks: dict[str, np.ndarray] = {}
-    for key in ROWS:
-        if key == "best_fixed":
-            r = [sw.fixed_rank(best_order, c.current, c.next) for c in all_cases]
-        elif key in ("learned", "expert"):
-            r = [
-                v for f in folds for v in (f.learned_ranks if key == "learned" else f.expert_ranks)
-            ]
-        else:
-            r = [v for f in folds for v in f.ranks.get(key, [])]
-        ranks[key] = np.asarray(r, dtype=np.int64)
-        if len(r) != len(all_cases):
-            raise ValueError(f"row {key}: {len(r)} ranks for {len(all_cases)} cases")
-    tested = sorted({i for f in folds for i in f.test})
-    total_s = sum(data[i].duration_s for i in tested)
-    transition_s = sum(data[i].measured_transition_s for i in tested)
-    # trials renumbered 0..n-1 in test order for the bootstrap
-    where = {t: k for k, t in enumerate(tested)}
-    local = np.array([where[int(t)] for t in case_trial], dtype=np.int64)
-    by_trial = {k: ci.trial_histograms(r, local, len(tested)) for k, r in ranks.items()}
-    boot = ci.bootstrap(by_trial, costs, cfg.bootstrap_resamples, cfg.bootstrap_seed)
-
-    def block(key: str, order: tuple[int, ...] | None) -> dict[str, object]:
-        h = sw.rank_histogram(ranks[key])
-        n = int(h.sum())
-        out: dict[str, object] = {
-            "switching_cases": n,
-            "rank_counts": [int(v) for v in h],
-            "first_rank_pct": round(100.0 * h[0] / n, 6) if n else None,
-            "expected_transition_s": round(sw.expected_transition_s(h, costs), 9) if n else None,
-            "total_transition_cost_s": round(sw.total_transition_s(h, costs), 9),
-            "first_rank_pct_ci95": ci.interval(boot[key]["first_rank_pct"]),
-            "expected_transition_s_ci95": ci.interval(boot[key]["expected_transition_s"]),
-        }
-        if order is not None:
-            out["order"] = [JOINTS[j] for j in order]
-        return out
-
-    orders = {"expert": EXPERT, "best_fixed": best_order}
-    summary = {key: block(key, orders.get(key)) for key in ROWS}
-
-    def margin(other: str | None) -> dict[str, object] | None:
-        if other is None or not summary["learned"]["switching_cases"]:
-            return None
-        out: dict[str, object] = {"against": other}
-        for stat in ("first_rank_pct", "expected_transition_s"):
-            d = float(summary["learned"][stat]) - float(summary[other][stat])
-            out[stat] = round(d, 6)
-            out[f"{stat}_ci95"] = ci.interval(boot["learned"][stat] - boot[other][stat])
-        return out
-
-    margins = {
-        "learned_minus_best_baseline": margin(best_baseline(summary)),
-        "learned_minus_expert": margin("expert"),
-        "learned_minus_best_fixed": margin("best_fixed"),
-        "bootstrap": {
-            "unit": "test trial",
-            "resamples": cfg.bootstrap_resamples,
-            "seed": cfg.bootstrap_seed,
-            "trials": len(tested),
-        },
-    }
-    savings = {}
-    for other in ("expert", "best_fixed"):
-        saved_s = (
-            summary[other]["total_transition_cost_s"]
-            - summary["learned"]["total_transition_cost_s"]
+    A recording given twice (the same file, or the same bytes) is evaluated twice, with a
+    warning: it is then in the training folds of its own test."""
+    files = recordings_in(paths)
+    check_not_inputs([out_dir / n for n in report.REPORT_FILES], files)
+    report.check_outputs(out_dir, force)
+    if len(files) < 2:
+        raise ReadError("cross-validation needs at least two recordings")
+    _warn_twice(files)
+    output_dir(out_dir)
+    t0 = time.perf_counter()
+    trials = [load(p) for p in files]
+    warnings = [f"{t.name}: {w}" for t in trials for w in t.warnings]
+    if on_stage:
+        on_stage("encoding")
+    data = prepare(trials, learner, cfg)
+    if not any(d.cases for d in data):
+        raise ReadError(
+            f"the {len(data)} recordings hold no switching case (a movement of one joint "
+            "followed by a movement of another): there is nothing to evaluate"
         )
-        savings[f"vs_{other}"] = {
-            "minutes": round(saved_s / 60.0, 9),
-            "pct_of_total_time": round(100.0 * saved_s / total_s, 6) if total_s else None,
-            "pct_of_transition_time": (
-                round(100.0 * saved_s / transition_s, 6) if transition_s else None
-            ),
-            "pct_of_fixed_order_cost": round(
-                100.0 * saved_s / summary[other]["total_transition_cost_s"], 6
-            )
-            if summary[other]["total_transition_cost_s"]
-            else None,
-        }
-    passes = len(folds[0].errors) if folds else 0
-    error_by_pass = [round(float(np.mean([f.errors[p] for f in folds])), 12) for p in range(passes)]
-    tested_cases = [data[i].calibration for i in tested if data[i].calibration is not None]
-    return {
-        "summary": summary,
-        "margins": margins,
-        "savings": savings,
-        "calibration": calibration.report(tested_cases),
-        "excluded_activity_runs": calibration.excluded_runs(tested_cases),
-        "experiment": {
-            "test_trials": len(tested),
-            "total_time_min": round(total_s / 60.0, 6),
-            "measured_transition_time_min": round(transition_s / 60.0, 6),
+    t1 = time.perf_counter()
+    folds = cross_validate(data, learner, cfg, jobs=jobs, on_fold=on_fold, engine=engine)
+    t2 = time.perf_counter()
+    result = summarise(data, folds, cfg)
+    rep: dict[str, Any] = {
+        **result,
+        "config": {
+            "learner": learner.to_dict(),
+            "evaluation": dataclasses.asdict(cfg),
         },
-        "error_by_pass": error_by_pass,
+        "versions": report.versions(),
+        "recordings": [
+            {
+                "path": p.name,
+                "steps": int(t.steps),
+                "duration_s": t.duration_s,
+                "switching_cases": len(d.cases),
+            }
+            for p, t, d in zip(files, trials, data, strict=True)
+        ],
+        "folds": [
+            {
+                "fold": f.fold,
+                "test": [files[i].name for i in f.test],
+                "error_by_pass": [round(e, 12) for e in f.errors],
+                "learned_rank_counts": [int(f.learned_ranks.count(k)) for k in (1, 2, 3)],
+                "expert_rank_counts": [int(f.expert_ranks.count(k)) for k in (1, 2, 3)],
+                "rank_counts": {
+                    k: [int(r.count(v)) for v in (1, 2, 3)] for k, r in sorted(f.ranks.items())
+                },
+            }
+            for f in folds
+        ],
+        "paper": report.PAPER,
+        "warnings": warnings,
     }
+    if on_stage:
+        on_stage("figures")
+    figures.fig4(rep["summary"], out_dir / "fig4.png")
+    f0 = folds[0]
+    i0 = f0.test[0]
+    P = f0.predictions[0]
+    d0 = data[i0]
+    orders = switching_orders(P, d0.selected)
+    decisions = [(c.decision, int(orders[c.decision][0])) for c in d0.cases]
+    # the window of Fig. 5: 30 s around the middle of the held-out trial
+    start = max(0, P.shape[0] // 2 - 750)
+    figures.fig5(
+        d0.R,
+        P * (1.0 - learner.gamma),
+        decisions,
+        out_dir / "fig5.png",
+        start=start,
+        title=f"Fig. 5: held-out {files[i0].name} after {cfg.passes} passes",
+    )
+    figures.fig7(rep["error_by_pass"], out_dir / "fig7.png", by_fold=[f.errors for f in folds])
+    # the same held-out trial and predictions as a rerun recording, every signal beside them
+    views.write_evaluation_view(
+        trials[i0], P, learner.gamma, out_dir / "fig5.rrd", merge_steps=cfg.merge_steps
+    )
+    outputs.own(out_dir, "report", [out_dir / "fig5.rrd"])  # so --force may delete it
+    t3 = time.perf_counter()
+    rep["timing"] = {
+        "load_and_encode_s": round(t1 - t0, 3),
+        "cross_validation_s": round(t2 - t1, 3),
+        "figures_s": round(t3 - t2, 3),
+        "learning_steps": int(
+            sum(
+                cfg.passes * sum(len(d.R) for i, d in enumerate(data) if i not in f.test)
+                for f in folds
+            )
+        ),
+    }
+    report.write_atomic(out_dir / "report.json", report.dumps(rep))
+    report.write_atomic(out_dir / "report.md", report.markdown(rep).encode())
+    return rep

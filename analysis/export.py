@@ -26,7 +26,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 import polars as pl
 
-from ..capture import ax12
 from ..outputs import (
     check_distinct,
     check_inner_dir,
@@ -37,7 +36,7 @@ from ..outputs import (
     replacing,
 )
 from ..replay.recording import PredictionTrack, Trial, load, load_predictions
-from ..schemas import catalogue, topics
+from ..schemas import ax12, catalogue, topics
 from ..schemas.errors import RecordingError
 from .provenance import check_predictions_for
 

@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from dynswitch.analysis import crossover
+from dynswitch.analysis.experiments import study as crossover
 from dynswitch.capture.session import record_sim_trials
 
 BUDGET_S = 300.0

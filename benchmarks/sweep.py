@@ -43,8 +43,8 @@ from pathlib import Path
 
 import polars as pl
 
-from dynswitch.analysis import sweep as sw
 from dynswitch.analysis.engine import LocalEngine, RayEngine
+from dynswitch.analysis.experiments import sweep as sw
 
 ROOT = Path(__file__).resolve().parent.parent
 GRID = {

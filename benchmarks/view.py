@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dynswitch.analysis import views
-from dynswitch.analysis.predict import replay_predictions
+from dynswitch.analysis.experiments.replay import replay_predictions
+from dynswitch.analysis.views import trial as views
 from dynswitch.capture.config import RecordConfig
 from dynswitch.capture.session import record_sim_trial
 from dynswitch.learn import LearnerConfig

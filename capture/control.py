@@ -7,8 +7,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ..schemas import ax12
 from ..schemas.catalogue import EXPERT_ORDER, JOINTS
-from . import ax12
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,8 @@
 """The 32-signal frame of Table I, built each step from the devices' readings.
 
 One compiled kernel turns a step's servo registers (an (n, 12) int64 array, the fields of
-:class:`~dynswitch.capture.devices.ServoReading` in order), the force and the MAVs into the
-raw frame, its normalised values, the joints' activity and whether any raw value lies
+:class:`~dynswitch.capture.devices.interfaces.ServoReading` in order), the force and the
+MAVs into the raw frame, its normalised values, the joints' activity and whether any raw value lies
 outside its range (``tests/frame_reference.py`` keeps the same steps written out in Python,
 and the tests hold the two to the same values).
 """
@@ -17,7 +17,7 @@ from numba import njit
 
 from ..schemas import catalogue
 from ..schemas.catalogue import ACTIVITY_TRACE_TAU, N_SIGNALS
-from .devices import ServoReading
+from .devices.interfaces import ServoReading
 
 # Column positions, resolved once (tuples: constants of the compiled kernel).
 _POS = tuple(catalogue.signal_index(f"{j}_position") for j in catalogue.JOINTS)

@@ -19,12 +19,12 @@ from typing import Any, Protocol
 import numpy as np
 
 from ..learn import switching_order
-from ..schemas import catalogue, topics
+from ..schemas import ax12, catalogue, topics
 from ..schemas.errors import DeviceError
-from . import ax12, messages
+from . import messages
 from .config import RecordConfig
 from .control import SwitchDetector, SwitchingList, proportional_velocity, servo_command
-from .devices import DisplayState, EmgSource, ForceSensor, ServoBus
+from .devices.interfaces import DisplayState, EmgSource, ForceSensor, ServoBus
 from .emg import mav
 from .frame import FrameBuilder
 from .recorder import Recorder

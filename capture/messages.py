@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..schemas import (
+    ax12,
     common_pb2,
     control_pb2,
     emg_pb2,
@@ -15,8 +16,7 @@ from ..schemas import (
     wire,
 )
 from ..schemas.catalogue import SIGNAL_NAMES
-from . import ax12
-from .devices import ServoReading
+from .devices.interfaces import ServoReading
 
 JOINT_ENUM = (
     common_pb2.JOINT_SHOULDER,

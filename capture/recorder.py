@@ -25,7 +25,7 @@ from ..schemas import topics
 from ..schemas.errors import RecordingError
 from ..schemas.registry import file_descriptor_set
 from . import messages
-from .devices import ServoReading
+from .devices.interfaces import ServoReading
 from .mcap_writer import ChunkWriter
 from .step_records import StepRecords
 

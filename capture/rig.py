@@ -5,7 +5,7 @@ Three ways to get devices, one control loop:
 - the simulated rig in-process (``servo_port=None``, EMG ``sim``): see
   :func:`dynswitch.capture.session.record_sim_trial`, which this module uses for that case;
 - the simulated rig with its servo traffic over a real Protocol 1.0 bus: ``servo_port =
-  "emulated"`` puts an :class:`~dynswitch.capture.ax12_emulator.Ax12Emulator`, backed by the
+  "emulated"`` puts an :class:`~dynswitch.capture.devices.ax12_emulator.Ax12Emulator`, backed by the
   simulated servos, on a pty and drives it with the real bus driver;
 - the MTT rig: AX-12 servos on a serial port and an EMG source (NI-DAQmx or Lab Streaming
   Layer), paced at 50 Hz on the wall clock.
@@ -30,10 +30,10 @@ import numpy as np
 from ..outputs import check_outputs, output_dir
 from ..schemas.catalogue import JOINT_LIMITS, JOINTS
 from ..schemas.errors import ConfigError, RecordingError
-from .ax12_bus import Ax12Bus, BusConfig
-from .ax12_emulator import Ax12Emulator, FaultPlan
 from .config import RecordConfig
-from .devices import DisplayState, EmgSource, ForceSensor, ServoBus
+from .devices.ax12_bus import Ax12Bus, BusConfig
+from .devices.ax12_emulator import Ax12Emulator, FaultPlan
+from .devices.interfaces import DisplayState, EmgSource, ForceSensor, ServoBus
 from .loop import LoopResult, OnlineLearner, RigLoop
 from .session import SIM_DESCRIPTION, STOP, metadata, open_recorder, record_sim_trial, trial_path
 from .sim.world import SERVO_IDS, SimEmgSource, SimForceSensor, SimServoBus, SimWorld
@@ -52,7 +52,7 @@ class RigConfig:
     ``/dev/ttyUSB0``. ``emg``: ``"sim"``, ``"nidaq:Dev1/ai0:2"`` or ``"lsl:NAME"``.
     ``force``: ``"sim"``, ``"nidaq:Dev1/ai3"`` (a channel of the same DAQ task) or
     ``"none"``. ``servo_faults``: faults the emulator injects (see
-    :meth:`~dynswitch.capture.ax12_emulator.FaultPlan.parse`).
+    :meth:`~dynswitch.capture.devices.ax12_emulator.FaultPlan.parse`).
     """
 
     servo_port: str | None = None
@@ -125,7 +125,7 @@ class _EmulatedWorld:
     def late_servos(self, lost: set[int]) -> set[int]:
         """Of the servos ``lost`` (no valid reply this step), those lost to the host's
         lateness rather than to a fault of the bus (see
-        :meth:`~dynswitch.capture.ax12_emulator.BusInterval.lost_to_lateness`). Waits
+        :meth:`~dynswitch.capture.devices.ax12_emulator.BusInterval.lost_to_lateness`). Waits
         (``wait_s`` at most) for the emulator to answer what the driver sent."""
         caught_up = self.emulator.wait_consumed(self.bus.bytes_sent, self.wait_s)
         interval = self.emulator.take_interval(behind=not caught_up)
@@ -202,7 +202,7 @@ def _build(config: RecordConfig, rig: RigConfig) -> _Devices:
             emulator,
             json.dumps(desc, sort_keys=True),
         )
-    from .emg_sources import open_emg
+    from .devices.emg_sources import open_emg
 
     source, force_sensor = open_emg(rig.emg, rig.force)
     bus = Ax12Bus(BusConfig(str(rig.servo_port), rig.baud_rate, rig.servo_ids, bus_limits()))

@@ -148,7 +148,7 @@ def warm_simulator() -> None:
 
 
 def _warm_and_exit(parent: int) -> None:
-    from ..analysis.engine import die_with_parent
+    from ..workers import die_with_parent
 
     try:
         die_with_parent(parent)  # no compiling on once the command is killed
@@ -215,7 +215,7 @@ def record_sim_trials(
             if on_trial is not None:
                 on_trial(*r)
         return results
-    from ..analysis.engine import worker_pool
+    from ..workers import worker_pool
 
     # fork where there is one: the workers start with the modules already imported, and
     # with the simulator's kernels compiled here once rather than in every worker at once

@@ -28,11 +28,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ..schemas import common_pb2, control_pb2, emg_pb2, servos_pb2, signals_pb2
+from ..schemas import ax12, common_pb2, control_pb2, emg_pb2, servos_pb2, signals_pb2
 from ..schemas.wire import key as _key
 from ..schemas.wire import varint as _varint
-from . import ax12
-from .devices import ServoReading
+from .devices.interfaces import ServoReading
 from .messages import JOINT_ENUM, MODES
 
 _OP_MESSAGE = 0x05

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dynswitch.capture.devices import ServoReading
+from dynswitch.capture.devices.interfaces import ServoReading
 from dynswitch.schemas import catalogue
 from dynswitch.schemas.catalogue import ACTIVITY_TRACE_TAU, N_SIGNALS
 

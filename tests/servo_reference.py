@@ -9,9 +9,9 @@ import math
 
 import numpy as np
 
-from dynswitch.capture import ax12
 from dynswitch.capture.sim.noise import NormalStream
 from dynswitch.capture.sim.servo import ServoParams
+from dynswitch.schemas import ax12
 
 POS_UNITS_PER_SPEED_UNIT = ax12.RPM_PER_SPEED_UNIT * 6.0 / ax12.DEG_PER_UNIT
 _MAX_SPEED = ax12.MAX_SPEED_UNITS

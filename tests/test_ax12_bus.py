@@ -16,9 +16,8 @@ import pytest
 
 pytest.importorskip("dynamixel_sdk")
 
-from dynswitch.capture import ax12  # noqa: E402
-from dynswitch.capture.ax12_bus import Ax12Bus, BusConfig, BusDisconnected, latency_timer_ms  # noqa: E402
-from dynswitch.capture.ax12_emulator import (  # noqa: E402
+from dynswitch.capture.devices.ax12_bus import Ax12Bus, BusConfig, BusDisconnected, latency_timer_ms  # noqa: E402
+from dynswitch.capture.devices.ax12_emulator import (  # noqa: E402
     Ax12Emulator,
     BusInterval,
     FaultPlan,
@@ -26,6 +25,7 @@ from dynswitch.capture.ax12_emulator import (  # noqa: E402
     status_packet,
 )
 from dynswitch.capture.sim.servo import ServoParams, SimServo  # noqa: E402
+from dynswitch.schemas import ax12  # noqa: E402
 from dynswitch.schemas.errors import DeviceError  # noqa: E402
 
 LIMITS = ((256, 768), (300, 720), (300, 720), (350, 650))

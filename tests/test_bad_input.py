@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from mcap.writer import Writer
 
 from dynswitch.capture import messages
-from dynswitch.capture.devices import ServoReading
+from dynswitch.capture.devices.interfaces import ServoReading
 from dynswitch.capture.recorder import Recorder
 from dynswitch.cli import main
 from dynswitch.replay.info import describe

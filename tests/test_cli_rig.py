@@ -118,9 +118,9 @@ def test_rig_check_counts_short_and_garbled_replies_as_bus_faults(runner):
     """A short reply made the SDK's ping raise IndexError out of `rig check`: on a serial
     port (here the emulator's pty, driven as the real arm's would be) it is a lost reply,
     asked again, never a traceback."""
-    from dynswitch.capture.ax12_emulator import Ax12Emulator
     from dynswitch.capture.control import ControlConfig
-    from dynswitch.capture.rig_check import check_servos
+    from dynswitch.capture.devices.ax12_emulator import Ax12Emulator
+    from dynswitch.capture.devices.rig_check import check_servos
     from dynswitch.capture.sim.world import SimConfig, SimWorld
 
     world = SimWorld(SimConfig(), ControlConfig(), 0, 1)
@@ -164,8 +164,8 @@ def test_record_mtt_rig_end_to_end_on_a_serial_bus_and_a_daq(runner, tmp_path, m
     from nidaqmx import utils as daq_utils
     from test_emg_nidaq import DaqInterpreter
 
-    from dynswitch.capture.ax12_emulator import Ax12Emulator
     from dynswitch.capture.control import ControlConfig
+    from dynswitch.capture.devices.ax12_emulator import Ax12Emulator
     from dynswitch.capture.sim.world import SimConfig, SimWorld
     from dynswitch.schemas import catalogue
 

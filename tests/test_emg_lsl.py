@@ -56,7 +56,7 @@ while out.have_consumers() and time.monotonic() < end:  # until the inlet has dr
 
 INLET = """\
 import json, sys
-from dynswitch.capture.emg_sources import LslEmgSource
+from dynswitch.capture.devices.emg_sources import LslEmgSource
 
 name, want = sys.argv[1], int(sys.argv[2])
 src = LslEmgSource(name, resolve_timeout_s=20.0, read_timeout_s=5.0)

@@ -19,7 +19,7 @@ from nidaqmx._base_interpreter import BaseInterpreter  # noqa: E402
 from nidaqmx.constants import AcquisitionType, OverwriteMode, ReadRelativeTo  # noqa: E402
 from nidaqmx.errors import DaqReadError  # noqa: E402
 
-from dynswitch.capture.emg_sources import (  # noqa: E402
+from dynswitch.capture.devices.emg_sources import (  # noqa: E402
     DAQ_READ_TIMEOUT,
     DAQ_SAMPLES_OVERWRITTEN,
     NidaqEmgSource,

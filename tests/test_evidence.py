@@ -8,7 +8,7 @@ import pytest
 from click.testing import CliRunner
 
 from dynswitch.analysis.baselines import BASELINES
-from dynswitch.analysis.evaluate import ROWS, EvalConfig, cross_validate, prepare, summarise
+from dynswitch.analysis.crossval import ROWS, EvalConfig, cross_validate, prepare, summarise
 from dynswitch.capture.config import RecordConfig
 from dynswitch.capture.session import record_sim_trials
 from dynswitch.cli import main

@@ -10,7 +10,7 @@ from dynswitch.replay.recording import load, load_predictions
 
 
 def test_export_tables_hold_the_recording_with_units(short_trial, tmp_path):
-    from dynswitch.analysis.predict import replay_predictions
+    from dynswitch.analysis.experiments.replay import replay_predictions
     from dynswitch.learn import LearnerConfig, TileCoderConfig
 
     pred = tmp_path / "pred.mcap"
@@ -71,8 +71,8 @@ def test_tables_read_back_typed_with_units_through_pyarrow_and_polars(short_tria
     Arrow field metadata and all of them in the file's metadata."""
     pq = pytest.importorskip("pyarrow.parquet")
     pa = pytest.importorskip("pyarrow")
+    from dynswitch.analysis.experiments.replay import replay_predictions
     from dynswitch.analysis.export import TABLES, export
-    from dynswitch.analysis.predict import replay_predictions
     from dynswitch.learn import LearnerConfig, TileCoderConfig
     from dynswitch.schemas.catalogue import JOINTS
 

@@ -21,7 +21,7 @@ from click.testing import CliRunner
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dynswitch.analysis import sweep as sw
+from dynswitch.analysis.experiments import sweep as sw
 from dynswitch.capture.config import RecordConfig
 from dynswitch.capture.session import record_sim_trial
 from dynswitch.cli import main

@@ -22,7 +22,7 @@ import pytest
 from click.testing import CliRunner
 
 from dynswitch import outputs
-from dynswitch.analysis import sweep as sw
+from dynswitch.analysis.experiments import sweep as sw
 from dynswitch.cli import main
 
 SPEC = """

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from dynswitch.analysis.predict import replay_predictions
+from dynswitch.analysis.experiments.replay import replay_predictions
 from dynswitch.capture import messages
 from dynswitch.capture.config import RecordConfig
 from dynswitch.capture.recorder import Recorder

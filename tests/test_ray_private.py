@@ -25,7 +25,7 @@ pytest.importorskip("ray")
 import ray_cluster  # noqa: E402
 
 import dynswitch  # noqa: E402
-from dynswitch.analysis import sweep as sw  # noqa: E402
+from dynswitch.analysis.experiments import sweep as sw  # noqa: E402
 from dynswitch.cli import main  # noqa: E402
 
 SPEC = """

@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dynswitch.analysis import render, views
-from dynswitch.analysis.predict import replay_predictions
+from dynswitch.analysis.experiments.replay import replay_predictions
+from dynswitch.analysis.views import render
+from dynswitch.analysis.views import trial as views
 from dynswitch.learn import LearnerConfig, TileCoderConfig
 
 WINDOW = (1200, 700)

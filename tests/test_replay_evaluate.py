@@ -9,8 +9,8 @@ from click.testing import CliRunner
 
 from dynswitch.analysis import switching as sw
 from dynswitch.analysis.baselines import BASELINES
-from dynswitch.analysis.evaluate import ROWS
-from dynswitch.analysis.predict import replay_predictions
+from dynswitch.analysis.crossval import ROWS
+from dynswitch.analysis.experiments.replay import replay_predictions
 from dynswitch.cli import main
 from dynswitch.learn import Horde, LearnerConfig, TileCoderConfig
 from dynswitch.replay import frames as fr
@@ -167,8 +167,8 @@ def test_evaluate_cli_report_is_deterministic(full_trials, short_trial, tmp_path
 
 
 def test_best_fixed_is_no_worse_than_expert_in_the_report(full_trials, tmp_path):
-    from dynswitch.analysis import pipeline
-    from dynswitch.analysis.evaluate import EvalConfig
+    from dynswitch.analysis import evaluate as pipeline
+    from dynswitch.analysis.crossval import EvalConfig
 
     rep = pipeline.evaluate(full_trials, tmp_path / "r", SMALL, EvalConfig(folds=2, passes=1))
     s = rep["summary"]

@@ -14,14 +14,9 @@ from mcap_protobuf.decoder import DecoderFactory
 
 pytest.importorskip("dynamixel_sdk")
 
-from dynswitch.capture import ax12  # noqa: E402
 from dynswitch.capture.config import RecordConfig  # noqa: E402
-from dynswitch.capture.control import (  # noqa: E402
-    ControlConfig,
-    SwitchDetector,
-    proportional_velocity,
-)
-from dynswitch.capture.devices import EmgBlock  # noqa: E402
+from dynswitch.capture.control import ControlConfig, SwitchDetector, proportional_velocity  # noqa: E402
+from dynswitch.capture.devices.interfaces import EmgBlock  # noqa: E402
 from dynswitch.capture.emg import mav  # noqa: E402
 from dynswitch.capture.loop import RigLoop  # noqa: E402
 from dynswitch.capture.recorder import Recorder  # noqa: E402
@@ -30,7 +25,11 @@ from dynswitch.capture.session import metadata  # noqa: E402
 from dynswitch.capture.sim.world import SimConfig, SimServoBus, SimWorld  # noqa: E402
 from dynswitch.learn import Horde, LearnerConfig, switching_order  # noqa: E402
 from dynswitch.replay.scan import scan  # noqa: E402
-from dynswitch.schemas import common_pb2, topics  # noqa: E402
+from dynswitch.schemas import (  # noqa: E402
+    ax12,  # noqa: E402
+    common_pb2,
+    topics,
+)
 from dynswitch.schemas.errors import ConfigError  # noqa: E402
 
 JOINT = {
@@ -339,7 +338,7 @@ def test_loop_walks_the_list_and_drives_the_selected_joint(tmp_path):
 def test_frame_is_the_readings_decoded_column_by_column():
     """The frame builder's inline conversions give what the ax12 helpers and a numpy trace
     recurrence give, failed reads included."""
-    from dynswitch.capture.devices import ServoReading
+    from dynswitch.capture.devices.interfaces import ServoReading
     from dynswitch.capture.frame import FrameBuilder
     from dynswitch.schemas import catalogue
 

@@ -78,7 +78,7 @@ regs = st.integers(0, 2**32 - 1)
     bus=st.tuples(regs, regs, regs, regs, st.booleans()),
 )
 def test_fast_servos_encoder_decodes_to_the_protobuf_message(step, rows, bus):
-    from dynswitch.capture.devices import ServoReading
+    from dynswitch.capture.devices.interfaces import ServoReading
     from dynswitch.schemas import servos_pb2
 
     readings = [

@@ -4,13 +4,12 @@ import numpy as np
 import pytest
 
 from dynswitch.analysis import switching as sw
-from dynswitch.capture import ax12
 from dynswitch.capture.control import ControlConfig, proportional_velocity
 from dynswitch.capture.sim import emg
 from dynswitch.capture.sim.servo import POS_UNITS_PER_SPEED_UNIT
 from dynswitch.capture.sim.world import servo_params
 from dynswitch.replay.recording import load
-from dynswitch.schemas import catalogue
+from dynswitch.schemas import ax12, catalogue
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ from servo_reference import ReferenceServo
 
 from dynswitch.capture.config import RecordConfig
 from dynswitch.capture.control import ControlConfig
-from dynswitch.capture.devices import RowReadings, ServoReading, ServoReadings
+from dynswitch.capture.devices.interfaces import RowReadings, ServoReading, ServoReadings
 from dynswitch.capture.emg import mav, mav_into
 from dynswitch.capture.frame import FrameBuilder
 from dynswitch.capture.sim.emg import EmgSynth, EmgSynthConfig

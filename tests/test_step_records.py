@@ -5,7 +5,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dynswitch.capture import messages
-from dynswitch.capture.devices import RowReadings, ServoReading
+from dynswitch.capture.devices.interfaces import RowReadings, ServoReading
 from dynswitch.capture.recorder import Recorder
 from dynswitch.capture.step_records import StepRecords
 from dynswitch.schemas import control_pb2, emg_pb2, servos_pb2, signals_pb2, topics

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from dynswitch.analysis import calibration, crossover, paired
+from dynswitch.analysis import calibration, paired
 from dynswitch.analysis import switching as sw
+from dynswitch.analysis.experiments import study as crossover
 from dynswitch.capture.config import AutonomousConfig, RecordConfig
 from dynswitch.capture.control import SwitchingList
 from dynswitch.capture.loop import AUTO_SWITCH
@@ -209,7 +210,7 @@ def test_study_outcomes_are_those_of_its_recordings(small_study):
     d = [auto[s] - fixed[s] for s in sorted(fixed)]
     got = rep["paired_by_outcome"]["autonomous"]["switching_time_s"]["mean"]
     assert got == pytest.approx(np.mean(d), abs=1e-5)
-    from dynswitch.analysis import study_figures
+    from dynswitch.analysis.experiments import study_figures
 
     for name in study_figures.FIGURES:
         assert (small_study / name).stat().st_size > 1000

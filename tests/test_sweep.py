@@ -11,10 +11,10 @@ import polars as pl
 import pytest
 from click.testing import CliRunner
 
-from dynswitch.analysis import pipeline
-from dynswitch.analysis import sweep as sw
+from dynswitch.analysis import evaluate as pipeline
+from dynswitch.analysis.crossval import ROWS, EvalConfig
 from dynswitch.analysis.engine import LocalEngine, check_address
-from dynswitch.analysis.evaluate import ROWS, EvalConfig
+from dynswitch.analysis.experiments import sweep as sw
 from dynswitch.cli import main
 from dynswitch.schemas.errors import ConfigError
 

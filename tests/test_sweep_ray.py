@@ -18,8 +18,8 @@ pytest.importorskip("ray")
 import polars as pl  # noqa: E402
 import ray_cluster  # noqa: E402
 
-from dynswitch.analysis import sweep as sw  # noqa: E402
 from dynswitch.analysis.engine import LocalEngine  # noqa: E402
+from dynswitch.analysis.experiments import sweep as sw  # noqa: E402
 
 WORKTREE = Path(__file__).resolve().parent.parent
 BIG_SPEC = """
@@ -155,8 +155,9 @@ def test_interrupted_sweep_resumes_to_the_same_table(
 
 
 def test_evaluate_and_study_on_cluster_equal_the_local_run(cluster, population, tmp_path):
-    from dynswitch.analysis import crossover, pipeline
-    from dynswitch.analysis.evaluate import EvalConfig
+    from dynswitch.analysis import evaluate as pipeline
+    from dynswitch.analysis.crossval import EvalConfig
+    from dynswitch.analysis.experiments import study as crossover
     from dynswitch.learn import LearnerConfig
 
     py = [sys.executable, "-m", "dynswitch.cli"]

@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from dynswitch.analysis import live as live_views
 from dynswitch.analysis import switching as sw
-from dynswitch.analysis import views
-from dynswitch.analysis.predict import replay_predictions
+from dynswitch.analysis.experiments.replay import replay_predictions
+from dynswitch.analysis.views import live as live_views
+from dynswitch.analysis.views import trial as views
 from dynswitch.capture.config import RecordConfig
 from dynswitch.capture.session import record_sim_trial, record_sim_trials
 from dynswitch.cli import main
@@ -428,7 +428,7 @@ def test_view_command_saves_beside_and_refuses_to_overwrite(short_trial, predict
 
 
 def test_importing_views_does_not_import_rerun():
-    mods = "dynswitch.analysis.views, dynswitch.analysis.live, dynswitch.cli"
+    mods = "dynswitch.analysis.views.trial, dynswitch.analysis.views.live, dynswitch.cli"
     code = f"import sys, {mods}; print('rerun' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
@@ -676,8 +676,8 @@ def test_rerun_mcap_loader_columns_and_a_lens_to_plot_them(short_trial):
 
 
 def test_evaluation_writes_the_held_out_trial_as_rrd(tmp_path):
-    from dynswitch.analysis import pipeline
-    from dynswitch.analysis.evaluate import EvalConfig
+    from dynswitch.analysis import evaluate as pipeline
+    from dynswitch.analysis.crossval import EvalConfig
 
     configs = [RecordConfig(seed=4, trial=t, duration_s=20.0) for t in (1, 2)]
     files = [Path(p) for p, _ in record_sim_trials(configs, tmp_path / "rec")]

@@ -8,7 +8,7 @@ The trial is Fig. 5's: ``REPRO/data/trial-01.mcap``, held out as in the first fo
 evaluation (a fresh learner of the paper's configuration learns 5 passes over trials 02-10,
 then predicts trial 01 with learning on). Each tab is written as its own view with that tab
 open and the viewer's panels collapsed, rendered under Xvfb with Mesa's Vulkan driver
-(``dynswitch.analysis.render``), scaled to 1800 pixels wide and reduced to 128 colours.
+(``dynswitch.analysis.views.render``), scaled to 1800 pixels wide and reduced to 128 colours.
 
 Writes ``view_switching.png``, ``view_emg.png``, ``view_servos.png`` and copies
 ``fig4.png``, ``fig5.png``, ``fig7.png`` from ``REPRO/report/``; refuses to overwrite any of
@@ -24,8 +24,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from dynswitch.analysis import render, views
-from dynswitch.analysis.predict import replay_predictions
+from dynswitch.analysis.experiments.replay import replay_predictions
+from dynswitch.analysis.views import render
+from dynswitch.analysis.views import trial as views
 from dynswitch.learn import LearnerConfig
 
 TABS = {

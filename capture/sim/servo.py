@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .. import ax12
+from ...schemas import ax12
 
 POS_UNITS_PER_SPEED_UNIT = ax12.RPM_PER_SPEED_UNIT * 6.0 / ax12.DEG_PER_UNIT  # (units/s) / unit
 _MAX_SPEED = ax12.MAX_SPEED_UNITS

@@ -1,6 +1,6 @@
 """The modified box-and-blocks task: five balls, a barrier, a gripper with a force sensor.
 
-Geometry is in servo position units (see ``capture/ax12.py``). The shoulder rotates the arm
+Geometry is in servo position units (see ``schemas/ax12.py``). The shoulder rotates the arm
 between the left compartment (where the balls start) and the right one, across a barrier the
 gripper clears only with the elbow raised. A ball is grasped when the hand closes on it with
 the gripper lowered over the left compartment; it is transferred when released over the right.

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import ax12
+from ...schemas import ax12
 from ..control import ControlConfig
 from . import task
 from .noise import NormalStream

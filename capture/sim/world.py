@@ -13,10 +13,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ...schemas import ax12
 from ...schemas.catalogue import JOINT_LIMITS, JOINTS
-from .. import ax12
 from ..control import ControlConfig
-from ..devices import DisplayState, EmgBlock, RowReadings
+from ..devices.interfaces import DisplayState, EmgBlock, RowReadings
 from ..emg import CHANNELS
 from . import task
 from .emg import EmgSynth, EmgSynthConfig

@@ -25,13 +25,14 @@ from typing import Any
 
 import numpy as np
 
-from ..capture.config import RecordConfig
-from ..capture.session import record_sim_trials
-from ..capture.sim.user import UserConfig
-from ..capture.sim.world import SimConfig
-from ..learn import LearnerConfig
-from . import figures, pipeline, report
-from .evaluate import ROWS, EvalConfig, FoldResult, best_baseline
+from ...capture.config import RecordConfig
+from ...capture.session import record_sim_trials
+from ...capture.sim.user import UserConfig
+from ...capture.sim.world import SimConfig
+from ...learn import LearnerConfig
+from .. import evaluate as pipeline
+from .. import figures, report
+from ..crossval import ROWS, EvalConfig, FoldResult, best_baseline
 
 DEFAULT_LEVELS: tuple[float, ...] = (0.0, 1.0, 2.0)
 MAIN_LEVEL = 1.0  # the default subject: the main run, reused as this level

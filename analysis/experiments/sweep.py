@@ -59,9 +59,9 @@ from typing import Any
 
 import numpy as np
 
-from ..inputs import TEXT_LIMIT, check_regular, open_regular, read_text
-from ..learn import LearnerConfig, LearnError, TileCoderConfig
-from ..outputs import (
+from ...inputs import TEXT_LIMIT, check_regular, open_regular, read_text
+from ...learn import LearnerConfig, LearnError, TileCoderConfig
+from ...outputs import (
     check_inner_dir,
     check_output,
     inner_dir,
@@ -71,13 +71,13 @@ from ..outputs import (
     remove_owned,
     write_atomic,
 )
-from ..schemas.catalogue import N_POSITION_AXES, SIGNAL_NAMES
-from ..schemas.errors import ConfigError, DynswitchError, ReadError, RecordingError
-from . import baselines as bl
-from . import confidence as ci
-from . import switching as sw
-from .engine import Engine, Shared, resolve
-from .evaluate import EvalConfig, FoldResult, cross_validate, prepare
+from ...schemas.catalogue import N_POSITION_AXES, SIGNAL_NAMES
+from ...schemas.errors import ConfigError, DynswitchError, ReadError, RecordingError
+from .. import baselines as bl
+from .. import confidence as ci
+from .. import switching as sw
+from ..crossval import EvalConfig, FoldResult, cross_validate, prepare
+from ..engine import Engine, Shared, resolve
 
 log = logging.getLogger(__name__)
 
@@ -305,7 +305,7 @@ def _data_spec(data: dict[str, Any], base_dir: Path | None) -> DataSpec:
     sim = data["simulate"]
     if not isinstance(sim, dict) or set(sim) - {"subjects", "trials", "seed", "duration"}:
         raise ConfigError("[data] simulate: takes subjects, trials, seed and duration")
-    from ..capture.sim.subjects import MAX_SUBJECTS
+    from ...capture.sim.subjects import MAX_SUBJECTS
 
     sim = {"subjects": 3, "trials": 10, "seed": 1, "duration": None, **sim}
     _int(sim["subjects"], "[data] simulate.subjects", 1, MAX_SUBJECTS)
@@ -499,10 +499,10 @@ def simulate(sim: dict[str, Any], out: Path, jobs: int, stop: Any = None) -> dic
     """Record the simulated population into ``out/<subject>/``; a trial already there is
     kept (the same seed gives the same bytes), one being recorded goes to a partial
     directory first, so an interrupted recording never leaves a short trial behind."""
-    from ..capture.config import RecordConfig
-    from ..capture.session import record_sim_trials, trial_path
-    from ..capture.sim.subjects import population
-    from ..capture.sim.world import SimConfig
+    from ...capture.config import RecordConfig
+    from ...capture.session import record_sim_trials, trial_path
+    from ...capture.sim.subjects import population
+    from ...capture.sim.world import SimConfig
 
     out = output_dir(out)
     subjects = {}
@@ -543,7 +543,7 @@ def recorded_subjects(root: Path) -> dict[str, list[Path]]:
 
     Every recording must be a regular file (a FIFO, a device or a symlink to one is
     refused, naming it, before anything reads it: hashing it would block or never end)."""
-    from .pipeline import recordings_in
+    from ..evaluate import recordings_in
 
     if not root.is_dir():
         raise ReadError(f"{root}: not a directory of recordings")
@@ -565,7 +565,7 @@ def recorded_subjects(root: Path) -> dict[str, list[Path]]:
 
 def load_slim(path: Path) -> Any:
     """A recording as cross-validation reads it (a task: the workers read in parallel)."""
-    from ..replay.recording import load
+    from ...replay.recording import load
 
     return slim(load(path))
 
@@ -816,7 +816,7 @@ def run_sweep(
     """Run (or resume) the sweep into ``out``; ``on_status(done, running, failed, total)``."""
     import polars as pl
 
-    from .provenance import sha256
+    from ..provenance import sha256
 
     out = Path(out)
     check_out(out, spec, force)
@@ -1051,7 +1051,7 @@ def draw(out: Path, spec: Spec, lines_by: list[dict[str, Any]]) -> list[str]:
     """fig-SETTING.png for each swept setting: each metric of the learned order against the
     setting (a point per configuration, the line through their means), the expert order and
     the best baseline for reference."""
-    from .figures import _plt, save_png
+    from ..figures import _plt, save_png
 
     plt = _plt()
     names = []

@@ -24,7 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from ..schemas.errors import DynswitchError
+from ...schemas.errors import DynswitchError
 
 VULKAN_ICDS = ("/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d")
 """Where Vulkan drivers announce themselves; Mesa's software driver is ``lvp_icd.*.json``."""

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from .figures import _plt, save_png
+from ..figures import _plt, save_png
 
 COLOURS = {
     "fixed": "tab:red",

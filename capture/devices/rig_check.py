@@ -9,11 +9,11 @@ from typing import Any
 
 import numpy as np
 
-from ..schemas.catalogue import JOINTS
-from . import ax12
+from ...schemas import ax12
+from ...schemas.catalogue import JOINTS
+from ..rig import EMULATED, bus_limits
 from .ax12_bus import Ax12Bus, BusConfig, ServoInfo
-from .devices import ServoReading
-from .rig import EMULATED, bus_limits
+from .interfaces import ServoReading
 
 
 @dataclass
@@ -89,9 +89,9 @@ def check_servos(
     """
     emulator = None
     if port == EMULATED:
+        from ..control import ControlConfig
+        from ..sim.world import SimConfig, SimWorld
         from .ax12_emulator import Ax12Emulator
-        from .control import ControlConfig
-        from .sim.world import SimConfig, SimWorld
 
         world = SimWorld(SimConfig(), ControlConfig(), 0, 1)
         emulator = Ax12Emulator(world.servos)  # the simulated arm: ids 1-4
@@ -128,8 +128,8 @@ def check_emg(spec: str, seconds: float = 3.0, force: str = "none") -> EmgCheck:
     from .emg_sources import open_emg
 
     if spec == "sim":
-        from .control import ControlConfig
-        from .sim.world import SimConfig, SimEmgSource, SimWorld
+        from ..control import ControlConfig
+        from ..sim.world import SimConfig, SimEmgSource, SimWorld
 
         world = SimWorld(SimConfig(), ControlConfig(), 0, 1)
         source: Any = SimEmgSource(world)

@@ -32,9 +32,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..schemas.errors import DeviceError
-from . import ax12
-from .devices import ServoReading
+from ...schemas import ax12
+from ...schemas.errors import DeviceError
+from .interfaces import ServoReading
 
 log = logging.getLogger(__name__)
 

@@ -3,8 +3,8 @@
 `dynswitch record --rerun MODE` hands every message the recorder writes to
 :meth:`LiveView.on_message`; `dynswitch replay --rerun MODE` hands every replayed step to
 :meth:`LiveView.on_step`. A child process assembles them into the step batches of
-:mod:`dynswitch.analysis.views` and sends them with the same sender, so a live viewer holds the
-entities and layout of `dynswitch view`. Switching cases are found online by
+:mod:`dynswitch.analysis.views.trial` and sends them with the same sender, so a live
+viewer holds the entities and layout of `dynswitch view`. Switching cases are found online by
 :class:`DecisionTracker`, exactly as the whole-trial definitions find them.
 """
 
@@ -19,11 +19,11 @@ from typing import Any
 
 import numpy as np
 
-from ..replay.recording import Trial, joint_index, joint_order, servo_rows
-from ..schemas import catalogue, topics
-from ..schemas.errors import DynswitchError
-from . import switching as sw
-from .views import (
+from ...replay.recording import Trial, joint_index, joint_order, servo_rows
+from ...schemas import catalogue, topics
+from ...schemas.errors import DynswitchError
+from .. import switching as sw
+from .trial import (
     APPLICATION_ID,
     PREDICTION_TOP_LIVE,
     SERVE_LINGER_S,
@@ -295,7 +295,7 @@ class _LiveWorker:
         if kind == "msg":
             _, topic, data, t = item
             if topic == topics.EVENTS:
-                from ..schemas import events_pb2
+                from ...schemas import events_pb2
 
                 ev = events_pb2.TaskEvent()
                 ev.ParseFromString(data)
@@ -416,7 +416,7 @@ class _LiveTrial:
     def add_message(self, topic: str, data: bytes, t: int) -> None:
         self.newest = max(self.newest, t)
         if topic == topics.EMG:
-            from ..schemas import emg_pb2
+            from ...schemas import emg_pb2
 
             m = emg_pb2.EmgBlock()
             m.ParseFromString(data)
@@ -429,7 +429,7 @@ class _LiveTrial:
                 self.emg.append((t - self.t0, int(m.step), a, int(m.gap_samples)))
             return
         if topic == topics.EVENTS:
-            from ..schemas import events_pb2
+            from ...schemas import events_pb2
 
             ev = events_pb2.TaskEvent()
             ev.ParseFromString(data)
@@ -510,7 +510,7 @@ class _LiveTrial:
         rows = np.array(self.rows, dtype=np.int64)
         norm = offered = None
         if all(p is not None for p in self.preds) and gamma is not None:
-            from ..learn import switching_orders
+            from ...learn import switching_orders
 
             P = np.array(self.preds, dtype=np.float64)
             norm = np.full((trial.steps, 4), np.nan)

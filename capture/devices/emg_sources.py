@@ -22,9 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from ..schemas.errors import ConfigError, DeviceError
-from .devices import EmgBlock
-from .emg import CHANNELS
+from ...schemas.errors import ConfigError, DeviceError
+from ..emg import CHANNELS
+from .interfaces import EmgBlock
 
 log = logging.getLogger(__name__)
 

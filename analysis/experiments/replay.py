@@ -15,16 +15,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import __version__
-from ..capture import messages
-from ..capture.recorder import Recorder
-from ..learn import Horde, LearnerConfig, switching_orders
-from ..outputs import check_not_inputs, check_output, os_error, output_dir
-from ..replay.frames import Pacer, time_slice
-from ..replay.recording import Trial, load
-from ..schemas import topics
-from ..schemas.errors import ConfigError, RecordingError
-from .provenance import sha256
+from ... import __version__
+from ...capture import messages
+from ...capture.recorder import Recorder
+from ...learn import Horde, LearnerConfig, switching_orders
+from ...outputs import check_not_inputs, check_output, os_error, output_dir
+from ...replay.frames import Pacer, time_slice
+from ...replay.recording import Trial, load
+from ...schemas import topics
+from ...schemas.errors import ConfigError, RecordingError
+from ..provenance import sha256
 
 log = logging.getLogger(__name__)
 

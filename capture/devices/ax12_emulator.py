@@ -46,9 +46,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..schemas.errors import DeviceError
-from . import ax12
-from .sim.servo import SimServo
+from ...schemas import ax12
+from ...schemas.errors import DeviceError
+from ..sim.servo import SimServo
 
 log = logging.getLogger(__name__)
 

@@ -36,18 +36,19 @@ from typing import Any
 
 import numpy as np
 
-from ..capture.config import AutonomousConfig, RecordConfig
-from ..capture.loop import AUTO_SWITCH
-from ..capture.session import record_sim_trial, trial_path
-from ..capture.sim.subjects import Subject, population
-from ..capture.sim.world import SimConfig
-from ..outputs import check_distinct, check_inner_dir, check_outputs, output_dir, remove_owned
-from ..schemas import topics
-from ..schemas.catalogue import JOINTS
-from ..schemas.errors import ConfigError, RecordingError
-from . import calibration, study_figures
-from . import switching as sw
-from .paired import bootstrap_mean_ci, paired
+from ...capture.config import AutonomousConfig, RecordConfig
+from ...capture.loop import AUTO_SWITCH
+from ...capture.session import record_sim_trial, trial_path
+from ...capture.sim.subjects import Subject, population
+from ...capture.sim.world import SimConfig
+from ...outputs import check_distinct, check_inner_dir, check_outputs, output_dir, remove_owned
+from ...schemas import topics
+from ...schemas.catalogue import JOINTS
+from ...schemas.errors import ConfigError, RecordingError
+from .. import calibration
+from .. import switching as sw
+from ..paired import bootstrap_mean_ci, paired
+from . import study_figures
 
 CONDITIONS = ("fixed", "adaptive_fresh", "adaptive_pretrained", "autonomous")
 OUTCOMES = ("task_time_s", "switching_time_s", "presses_per_switch", "one_press_share")
@@ -190,7 +191,7 @@ def run_subject(plan: SubjectPlan) -> list[dict[str, Any]]:
     """Record one subject's whole session; returns one row per trial: block, trial, path and
     the outcomes measured from the recording. When asked to stop, the trial in progress is
     finished (a whole file) and the session ends there."""
-    from ..learn import Horde
+    from ...learn import Horde
 
     fam = Horde()
     learners: dict[str, Any] = {}
@@ -231,7 +232,7 @@ def measure_trial(path: str | Path) -> dict[str, Any]:
       movement was of another joint; ``recovered``: wrong ones after which the user pressed
       to that joint (the next movement followed presses).
     """
-    from ..replay.recording import load
+    from ...replay.recording import load
 
     t = load(path)
     times = {kind: ns for ns, _, kind, _, _ in t.events if kind in ("trial_start", "trial_end")}
@@ -306,7 +307,7 @@ def _pool_map(
         import multiprocessing as mp
         from concurrent.futures import FIRST_COMPLETED, wait
 
-        from .engine import worker_pool
+        from ...workers import worker_pool
 
         ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
         asked, ticks = ctx.Event(), ctx.SimpleQueue()
@@ -488,7 +489,7 @@ def _round(x: float | None) -> float | None:
 
 def write_report(rep: dict[str, Any], out: Path) -> None:
     """report.json, report.md and the figures into ``out``."""
-    from .report import write_atomic
+    from ..report import write_atomic
 
     write_atomic(out / "report.json", (json.dumps(rep, indent=2, sort_keys=True) + "\n").encode())
     write_atomic(out / "report.md", markdown(rep).encode())

@@ -2,8 +2,8 @@
 
 One layout for every way a trial reaches rerun: a recording (and its predictions) written to
 an ``.rrd`` file or sent to a viewer (`dynswitch view`), the held-out trial of an evaluation,
-and a trial streamed live while it is recorded or replayed (``dynswitch.analysis.live``). All of
-them go through :class:`StepBatch` and the same :class:`Sender`, so a live viewer and a file
+and a trial streamed live while it is recorded or replayed (``dynswitch.analysis.views.live``).
+All of them go through :class:`StepBatch` and the same :class:`Sender`, so a live viewer and a file
 hold the same entities:
 
 =============================  =========  ===================================================
@@ -46,14 +46,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .. import outputs
-from ..capture.ax12 import DIRECTION_BIT
-from ..outputs import check_not_inputs, os_error, output_dir, replacing
-from ..replay.recording import PredictionTrack, Trial, load, load_predictions
-from ..schemas import catalogue, topics
-from ..schemas.catalogue import JOINTS
-from ..schemas.errors import DynswitchError, ReadError, RecordingError
-from . import switching as sw
+from ... import outputs
+from ...outputs import check_not_inputs, os_error, output_dir, replacing
+from ...replay.recording import PredictionTrack, Trial, load, load_predictions
+from ...schemas import catalogue, topics
+from ...schemas.ax12 import DIRECTION_BIT
+from ...schemas.catalogue import JOINTS
+from ...schemas.errors import DynswitchError, ReadError, RecordingError
+from .. import switching as sw
 
 if TYPE_CHECKING:
     import rerun as rr
@@ -774,7 +774,7 @@ def align_predictions(trial: Trial, track: PredictionTrack) -> tuple[np.ndarray,
     Predictions made from another recording (by content: see :mod:`.provenance`) are
     refused, whether from `dynswitch replay` or recorded on another rig run.
     """
-    from .provenance import check_predictions_for
+    from ..provenance import check_predictions_for
 
     check_predictions_for(trial.path, track)
     k = np.searchsorted(track.log_time_ns, trial.log_time_ns).clip(0, max(len(track.step) - 1, 0))
@@ -797,7 +797,7 @@ def align_predictions(trial: Trial, track: PredictionTrack) -> tuple[np.ndarray,
 def _normalise(
     trial: Trial, predictions: np.ndarray, gamma: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    from ..learn import switching_orders
+    from ...learn import switching_orders
 
     P = np.asarray(predictions, dtype=np.float64)
     if P.shape != (trial.steps, 4):
