@@ -318,7 +318,7 @@ def _record_on_rig(
     from .capture.config import AutonomousConfig, RecordConfig
     from .capture.rig import RigConfig, record_trials
     from .capture.session import STOP
-    from .learn import Horde, LearnError
+    from .learn import Horde
 
     if rig == "mtt":
         realtime = True
@@ -380,10 +380,7 @@ def _record_on_rig(
         if not carried:
             check_not_inputs([save], [o["state_in"]])
             check_output(save, force)
-        try:
-            learner = Horde.load(o["state_in"]) if o["state_in"] is not None else Horde()
-        except LearnError as e:
-            raise click.ClickException(str(e)) from None
+        learner = Horde.load(o["state_in"]) if o["state_in"] is not None else Horde()
         # before the loop, not at its first step
         _compile_learner(learner.config, step=True, simulate=rig == "sim")
     status = _StatusLine(o["status"] if o["status"] is not None else realtime, o["chime"])
@@ -805,40 +802,37 @@ def replay(
     """
     from .analysis.evaluate import recordings_in
     from .analysis.experiments.replay import replay_predictions
-    from .learn import Horde, LearnError
+    from .learn import Horde
 
     sources = recordings_in(list(files))
     cfg = _learner_config(learner_path, trace_decay)
     check_not_inputs([out, state_out], [*sources, state_in, learner_path])
     if state_out is not None:
         check_output(state_out, force)
-    try:
-        initial = Horde.load(state_in) if state_in is not None else None
-        total = passes * len(sources)
-        effective = cfg if initial is None else initial.config
-        _compile_learner(effective)
-        with (
-            _live_view(rerun_mode, gamma=effective.gamma, force=force) as live,
-            progress.stage("replaying", total, "recording") as bar,
-        ):
-            horde = replay_predictions(
-                sources,
-                out,
-                effective,
-                passes=passes,
-                force=force,
-                rate=rate,
-                start_s=start_s,
-                end_s=end_s,
-                initial=initial,
-                on_trial=lambda name, p: bar.update(1),
-                on_step=None if live is None else live.on_step,
-            )
-        if state_out is not None:
-            with replacing(state_out) as tmp:
-                horde.save(tmp)
-    except LearnError as e:
-        raise click.ClickException(str(e)) from None
+    initial = Horde.load(state_in) if state_in is not None else None
+    total = passes * len(sources)
+    effective = cfg if initial is None else initial.config
+    _compile_learner(effective)
+    with (
+        _live_view(rerun_mode, gamma=effective.gamma, force=force) as live,
+        progress.stage("replaying", total, "recording") as bar,
+    ):
+        horde = replay_predictions(
+            sources,
+            out,
+            effective,
+            passes=passes,
+            force=force,
+            rate=rate,
+            start_s=start_s,
+            end_s=end_s,
+            initial=initial,
+            on_trial=lambda name, p: bar.update(1),
+            on_step=None if live is None else live.on_step,
+        )
+    if state_out is not None:
+        with replacing(state_out) as tmp:
+            horde.save(tmp)
     click.echo(f"{out}: predictions for {_n(len(sources), 'recording')}, pass {passes} of {passes}")
 
 

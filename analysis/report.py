@@ -89,6 +89,19 @@ def _num(v: float | None, digits: int) -> str:
     return "n/a" if v is None else f"{v:.{digits}f}"
 
 
+def text_table(rows: list[tuple[str, ...]], left: int = 1) -> list[str]:
+    """``rows`` (the first is the header) as aligned plain-text lines: the first ``left``
+    columns flush left, the others flush right, two spaces between columns."""
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    return [
+        "  ".join(
+            v.ljust(w) if i < left else v.rjust(w)
+            for i, (v, w) in enumerate(zip(r, widths, strict=True))
+        ).rstrip()
+        for r in rows
+    ]
+
+
 def rows_table(summary: dict[str, Any], paper: bool = True) -> list[str]:
     """Every row of a summary with its 95% intervals, one line each (plain text)."""
     paper_t = PAPER["expected_transition_s"]
@@ -115,14 +128,7 @@ def rows_table(summary: dict[str, Any], paper: bool = True) -> list[str]:
         if paper:
             row.append(f"{paper_t[key]:.2f}" if key in paper_t else "")
         rows.append(tuple(row))
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    return [
-        "  ".join(
-            v.ljust(w) if i == 0 else v.rjust(w)
-            for i, (v, w) in enumerate(zip(r, widths, strict=True))
-        ).rstrip()
-        for r in rows
-    ]
+    return text_table(rows)
 
 
 def margins_lines(margins: dict[str, Any]) -> list[str]:
@@ -200,14 +206,7 @@ def sensitivity_table(block: dict[str, Any]) -> list[str]:
                     _ci(r.get("expected_transition_s_ci95"), 3),
                 )
             )
-    widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
-    lines = [
-        "  ".join(
-            v.ljust(w) if i < 2 else v.rjust(w)
-            for i, (v, w) in enumerate(zip(r, widths, strict=True))
-        ).rstrip()
-        for r in rows
-    ]
+    lines = text_table(rows, left=2)
     lines.append("")
     for lv in block["levels"]:
         m = lv.get("margins", {}).get("learned_minus_best_baseline")
@@ -219,10 +218,6 @@ def sensitivity_table(block: dict[str, Any]) -> list[str]:
                 f"{_ci(m['expected_transition_s_ci95'], 3)}"
             )
     return lines
-
-
-def _initials(order: list[str]) -> str:
-    return ",".join(j[0].upper() for j in order)
 
 
 def _decay_text(learner: dict[str, Any]) -> str:
@@ -286,14 +281,7 @@ def calibration_lines(block: dict[str, Any] | None, excluded: dict[str, int] | N
         rows.append(
             (key, fmt(st["measured"]), fmt(st["target"]), tol, "" if st["holds"] else "outside")
         )
-    widths = [max(len(r[i]) for r in rows) for i in range(5)]
-    lines = [
-        "  ".join(
-            v.ljust(w) if i == 0 else v.rjust(w)
-            for i, (v, w) in enumerate(zip(r, widths, strict=True))
-        ).rstrip()
-        for r in rows
-    ]
+    lines = text_table(rows)
     if excluded is not None:
         lines.append("")
         lines.append(

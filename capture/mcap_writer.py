@@ -36,10 +36,10 @@ from mcap.records import (
     SummaryOffset,
 )
 
-MAGIC = b"\x89MCAP0\r\n"
+from ..schemas.mcap_layout import MAGIC, OP_MESSAGE
+
 _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log time, publish time
 _MESSAGE_FIXED = 2 + 4 + 8 + 8
-_OP_MESSAGE = int(Opcode.MESSAGE)
 _INDEX_HEAD = struct.Struct("<BQHI")  # opcode, length, channel, byte length of the entries
 # opcode, length, start and end time, uncompressed size and CRC, "zstd", records' length
 _CHUNK_HEAD = struct.Struct("<BQQQQII4sQ")
@@ -145,7 +145,7 @@ class ChunkWriter:
         parts = self._parts
         parts.append(
             _MESSAGE.pack(
-                _OP_MESSAGE, _MESSAGE_FIXED + n, channel_id, sequence, log_time, publish_time
+                OP_MESSAGE, _MESSAGE_FIXED + n, channel_id, sequence, log_time, publish_time
             )
         )
         parts.append(data)

@@ -36,8 +36,21 @@ from mcap.records import Channel, ChunkIndex, Header, Metadata, Schema, Statisti
 
 from ..inputs import check_regular, read_bytes
 from ..schemas.errors import ReadError
-
-MAGIC = b"\x89MCAP0\r\n"
+from ..schemas.mcap_layout import (
+    DATA_OPCODES,
+    MAGIC,
+    OP_CHANNEL,
+    OP_CHUNK,
+    OP_CHUNK_INDEX,
+    OP_DATA_END,
+    OP_FOOTER,
+    OP_HEADER,
+    OP_MESSAGE,
+    OP_MESSAGE_INDEX,
+    OP_METADATA,
+    OP_SCHEMA,
+    OP_STATISTICS,
+)
 
 MAX_LOG_TIME_NS = 2**63 - 1
 """Log times are nanoseconds on the rig's clock and are held as int64 everywhere after the
@@ -173,21 +186,6 @@ def read_regular(p: Path) -> bytes:
     return read_bytes(p, "a recording")
 
 
-OP_HEADER = 0x01
-OP_FOOTER = 0x02
-OP_SCHEMA = 0x03
-OP_CHANNEL = 0x04
-OP_MESSAGE = 0x05
-OP_CHUNK = 0x06
-OP_MESSAGE_INDEX = 0x07
-OP_CHUNK_INDEX = 0x08
-OP_ATTACHMENT = 0x09
-OP_STATISTICS = 0x0B
-OP_METADATA = 0x0C
-OP_DATA_END = 0x0F
-_DATA_OPCODES = frozenset(
-    (OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_MESSAGE_INDEX, OP_ATTACHMENT, OP_METADATA)
-)
 _OP_LEN = struct.Struct("<BQ")
 _MSG_HEAD = struct.Struct("<HIQQ")
 _CHUNK_HEAD = struct.Struct("<QQQI")
@@ -323,7 +321,7 @@ class _Walker:
                     problem = f"a record (opcode 0x{opcode:02x}) that runs past the data section"
                 elif opcode == OP_HEADER and pos != len(MAGIC):
                     problem = "a second header record"
-                elif opcode not in _DATA_OPCODES and opcode not in (OP_HEADER, OP_DATA_END):
+                elif opcode not in DATA_OPCODES and opcode not in (OP_HEADER, OP_DATA_END):
                     problem = f"a record with opcode 0x{opcode:02x}, not one of a data section"
             if problem is None:
                 try:

@@ -41,10 +41,6 @@ def varint(value: int) -> bytes:
     return bytes(out)
 
 
-def _length_delimited(number: int, payload: bytes) -> bytes:
-    return key(number, _WIRE_LEN) + varint(len(payload)) + payload
-
-
 class _DoubleRun:
     """A run of consecutive double fields written from one float64 vector.
 

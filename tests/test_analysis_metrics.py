@@ -92,3 +92,15 @@ def test_normalised_error_scales_by_one_minus_gamma():
     g = np.zeros((10, 2))
     assert mean_abs_normalised_error(p, g, 0.9, tail_steps=0) == pytest.approx(0.1)
     assert mean_abs_normalised_error(p, g, 0.9, tail_steps=4) == pytest.approx(0.1)
+
+
+def test_text_table_aligns_left_then_right():
+    from dynswitch.analysis.report import text_table
+
+    rows = [("order", "cases", "1st %"), ("learned", "396", "81.3"), ("expert", "40", "4.7")]
+    assert text_table(rows) == [
+        "order    cases  1st %",
+        "learned    396   81.3",
+        "expert      40    4.7",
+    ]
+    assert text_table(rows, left=2)[1] == "learned  396     81.3"

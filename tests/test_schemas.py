@@ -139,3 +139,30 @@ def test_fast_control_encoder_decodes_to_the_protobuf_message(
     decoded = control_pb2.Control()
     decoded.ParseFromString(messages.control_bytes(*args))
     assert decoded == messages.control(*args)
+
+
+def test_the_mcap_layout_constants_are_the_specifications():
+    """The writer and the scanner share one set of layout constants; they are the MCAP
+    specification's, as the mcap library numbers them."""
+    from mcap.opcode import Opcode
+
+    from dynswitch.capture import mcap_writer
+    from dynswitch.replay import scan
+    from dynswitch.schemas import mcap_layout as layout
+
+    for name in ("HEADER", "FOOTER", "SCHEMA", "CHANNEL", "MESSAGE", "CHUNK", "MESSAGE_INDEX"):
+        assert getattr(layout, f"OP_{name}") == int(getattr(Opcode, name))
+    for name in ("CHUNK_INDEX", "ATTACHMENT", "STATISTICS", "METADATA", "DATA_END"):
+        assert getattr(layout, f"OP_{name}") == int(getattr(Opcode, name))
+    assert layout.MAGIC == b"\x89MCAP0\r\n"
+    assert mcap_writer.MAGIC is layout.MAGIC and scan.MAGIC is layout.MAGIC
+
+
+def test_every_library_error_is_under_the_one_base():
+    """The learner's error is a DynswitchError, so the command line turns it into one line
+    like every other (it was a ValueError alone, caught by hand in three commands)."""
+    from dynswitch.learn import LearnError
+    from dynswitch.schemas.errors import ConfigError, DynswitchError
+
+    assert issubclass(LearnError, ConfigError) and issubclass(LearnError, DynswitchError)
+    assert issubclass(LearnError, ValueError)

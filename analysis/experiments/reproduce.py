@@ -238,14 +238,7 @@ def spread_markdown(block: dict[str, Any]) -> str:
                 f"{e['max']:.3f}",
             )
         )
-    widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
-    lines = [
-        "  ".join(
-            v.ljust(w) if i == 0 else v.rjust(w)
-            for i, (v, w) in enumerate(zip(r, widths, strict=True))
-        ).rstrip()
-        for r in rows
-    ]
+    lines = report.text_table(rows)
     m = block["margins"].get("learned_minus_best_baseline")
     extra = []
     if m:
