@@ -258,22 +258,14 @@ def _rig_options(f: Any) -> Any:
     return f
 
 
-def _on_rig(rig: str, o: dict[str, Any]) -> bool:
-    """Whether `record` needs the rig path (anything beyond the default simulation)."""
+def _trial_line(path: Any, res: Any, faults: bool = False) -> str:
+    """One recorded trial: its steps and seconds, balls, presses (faults) and why it ended."""
+    from .schemas.topics import STEP_HZ
+
+    fault = f"{_n(res.faults, 'fault')}, " if faults else ""
     return (
-        rig != "sim"
-        or o["servo_port"] is not None
-        or o["emg"] != "sim"
-        or o["force_sensor"] not in (None, "sim")
-        or o["switching"] != "fixed"
-        or o["auto_threshold"] is not None
-        or o["auto_dwell_s"] is not None
-        or bool(o["learn"])
-        or o["state_in"] is not None
-        or o["state_out"] is not None
-        or bool(o["servo_faults"])
-        or bool(o["status"])
-        or o["chime"]
+        f"{path}: {res.steps} steps ({res.steps / STEP_HZ:.1f} s), {_n(res.balls, 'ball')}, "
+        f"{_n(res.presses, 'switch press', 'switch presses')}, {fault}{res.reason}"
     )
 
 
@@ -312,78 +304,50 @@ def _record_on_rig(
     subject: str,
     session_name: str,
     force: bool,
-    o: dict[str, Any],
+    o: Any,
     rerun_mode: str | None = None,
 ) -> None:
-    from .capture.config import AutonomousConfig, RecordConfig
-    from .capture.rig import RigConfig, record_trials
+    from .capture.plan import trial_configs
+    from .capture.rig import record_trials
     from .capture.session import STOP
+    from .capture.sim import subjects as sim_subjects
     from .learn import Horde
 
     if rig == "mtt":
         realtime = True
-    # a learner state to start from or to keep asks for the learner
-    wants_state = o["state_in"] is not None or o["state_out"] is not None
-    learn = o["learn"] if o["learn"] is not None else o["switching"] != "fixed" or wants_state
-    if o["switching"] != "fixed" and not learn:
-        raise click.UsageError(
-            f"--switching {o['switching']} needs the online learner (drop --no-learn)"
-        )
-    base = AutonomousConfig()
-    auto = AutonomousConfig(
-        base.threshold if o["auto_threshold"] is None else o["auto_threshold"],
-        base.dwell_s if o["auto_dwell_s"] is None else o["auto_dwell_s"],
-    )
-    force_sensor = o["force_sensor"] or ("sim" if rig == "sim" else "none")
-    rig_cfg = RigConfig(
-        servo_port=o["servo_port"],
-        emg=o["emg"],
-        force=force_sensor,
-        servo_faults=o["servo_faults"],
-        rt_priority=o["rt_priority"],
-    )
-    import dataclasses
-
-    from .capture.sim import subjects as sim_subjects
-    from .capture.sim.world import SimConfig
-
+    try:
+        learn = o.learns()
+    except DynswitchError as e:  # a combination of options: a usage error (exit 2)
+        raise click.UsageError(str(e)) from None
+    rig_cfg = o.rig_config(rig)
     # on the simulated rig the subject is a profile too; on the real arm only an id
-    subj = sim_subjects.profile(subject) if rig == "sim" else None
-    sim_cfg = (
-        SimConfig()
-        if subj is None
-        else dataclasses.replace(SimConfig(), user=subj.user, subject_seed=subj.seed)
+    configs = trial_configs(
+        rig=rig,
+        seed=seed,
+        first_trial=first_trial,
+        trials=trials,
+        subject=sim_subjects.profile(subject) if rig == "sim" else None,
+        subject_name=subject,
+        session=session_name,
+        duration_s=duration_s,
+        order=order_t,
+        realtime=realtime,
+        switching=o.switching,
+        autonomous=o.autonomous(),
     )
-    configs = [
-        RecordConfig(
-            rig=rig,
-            seed=seed,
-            trial=first_trial + i,
-            subject=subject if subj is None else subj.name,
-            session=session_name,
-            sim=sim_cfg,
-            duration_s=duration_s,
-            order=order_t,
-            realtime=realtime,
-            switching=o["switching"],
-            autonomous=auto,
-            fsync_interval_s=0.0 if realtime else 1.0,
-        )
-        for i in range(trials)
-    ]
     learner = None
-    save = o["state_out"] or out_dir / "learner.npz"
+    save = o.learner_state_out(out_dir)
     if learn:
         # continuing a subject (--learner-state OUT/learner.npz, saved where it came from)
         # carries that file on: it is read whole before recording and replaced at the end
-        carried = o["state_in"] is not None and save.exists() and save.samefile(o["state_in"])
+        carried = o.state_in is not None and save.exists() and save.samefile(o.state_in)
         if not carried:
-            check_not_inputs([save], [o["state_in"]])
+            check_not_inputs([save], [o.state_in])
             check_output(save, force)
-        learner = Horde.load(o["state_in"]) if o["state_in"] is not None else Horde()
+        learner = Horde.load(o.state_in) if o.state_in is not None else Horde()
         # before the loop, not at its first step
         _compile_learner(learner.config, step=True, simulate=rig == "sim")
-    status = _StatusLine(o["status"] if o["status"] is not None else realtime, o["chime"])
+    status = _StatusLine(o.status if o.status is not None else realtime, o.chime)
     done: list[tuple[str, Any]] = []
     try:
         with _stop_on_signals(STOP), _live_view(rerun_mode, force=force) as live:
@@ -403,11 +367,7 @@ def _record_on_rig(
             with replacing(save) as tmp:
                 learner.save(tmp)
     for path, res in done:
-        line = (
-            f"{path}: {res.steps} steps ({res.steps / 50:.1f} s), {_n(res.balls, 'ball')}, "
-            f"{_n(res.presses, 'switch press', 'switch presses')}, {_n(res.faults, 'fault')}, "
-            f"{res.reason}"
-        )
+        line = _trial_line(path, res, faults=True)
         if res.emulator_late:
             late = _n(res.emulator_late, "servo reply", "servo replies")
             line += f"; {late} late from the emulator (host busy)"
@@ -525,23 +485,22 @@ def record(
       dynswitch record --rig sim --subject varied --trials 5 --out varied/
       dynswitch record --rig sim --subjects 8 --trials 5 --seed 1 --out population/
     """
-    import dataclasses
-
-    from .capture.config import RecordConfig
+    from .capture.plan import RigOptions, trial_configs
     from .capture.session import STOP, record_sim_trials
     from .capture.sim import subjects as sim_subjects
-    from .capture.sim.world import SimConfig
 
     _within_cores(jobs, "--jobs")
     order_t = _order_option(order)
-    if n_subjects is not None and (rig != "sim" or _on_rig(rig, rig_opts)):
+    options = RigOptions.from_options(rig_opts)
+    on_rig = options.needs_rig_path(rig)
+    if n_subjects is not None and (rig != "sim" or on_rig):
         raise click.UsageError("--subjects simulates a population: it needs --rig sim")
     if first_trial + trials - 1 > 999:
         raise click.BadParameter(
             f"trials {first_trial} to {first_trial + trials - 1}: the last trial is at most 999",
             param_hint="--first-trial/--trials",
         )
-    if _on_rig(rig, rig_opts):
+    if on_rig:
         _record_on_rig(
             rig,
             trials,
@@ -554,7 +513,7 @@ def record(
             subject,
             session_name,
             force,
-            rig_opts,
+            options,
             rerun_mode=rerun_mode,
         )
         return
@@ -565,21 +524,18 @@ def record(
     work = [
         (
             where,
-            [
-                RecordConfig(
-                    rig=rig,
-                    seed=seed,
-                    trial=first_trial + i,
-                    subject=subj.name,
-                    session=session_name,
-                    duration_s=duration_s,
-                    order=order_t,
-                    realtime=realtime,
-                    fsync_interval_s=0.0 if realtime else 1.0,
-                    sim=dataclasses.replace(SimConfig(), user=subj.user, subject_seed=subj.seed),
-                )
-                for i in range(trials)
-            ],
+            trial_configs(
+                rig=rig,
+                seed=seed,
+                first_trial=first_trial,
+                trials=trials,
+                subject=subj,
+                subject_name=subj.name,
+                session=session_name,
+                duration_s=duration_s,
+                order=order_t,
+                realtime=realtime,
+            ),
         )
         for where, subj in groups
     ]
@@ -606,10 +562,7 @@ def record(
                     observer=None if live is None else live.on_message,
                 )
     for path, res in done:
-        click.echo(
-            f"{path}: {res.steps} steps ({res.steps / 50:.1f} s), {_n(res.balls, 'ball')}, "
-            f"{_n(res.presses, 'switch press', 'switch presses')}, {res.reason}"
-        )
+        click.echo(_trial_line(path, res))
 
 
 EXIT_DAMAGED = 2
@@ -908,6 +861,7 @@ def view(
       dynswitch view data/trial-01.mcap --spawn
     """
     from .analysis.views.trial import Sink, view_files
+    from .schemas.topics import STEP_HZ
 
     if sum((save_path is not None, spawn, serve)) > 1:
         raise click.UsageError("give one of --save, --spawn and --serve")
@@ -942,7 +896,7 @@ def view(
         if res.predictions:
             pred = f"predictions from {(predictions or recording).name}"
         click.echo(
-            f"{where}: {res.trial}, {res.steps} steps ({res.steps / 50:.1f} s), "
+            f"{where}: {res.trial}, {res.steps} steps ({res.steps / STEP_HZ:.1f} s), "
             f"{res.emg_samples} EMG samples per channel, {res.decisions} decision points, {pred}"
         )
     if serve:
