@@ -1350,15 +1350,19 @@ def study(
     help="Recordings to sweep over instead of the SPEC's data: DIR/<subject>/*.mcap, or "
     "DIR/*.mcap for one subject.",
 )
+@_ray_opt
 @click.option(
     "--address",
+    "old_address",
     default=None,
     metavar="ADDRESS",
-    help="Join a running Ray cluster: 'auto', HOST:PORT (the head's port) or "
-    "ray://HOST:PORT (default: a private Ray instance on this machine's cores).",
+    hidden=True,
+    help="The older name of --ray ADDRESS.",
 )
 @click.option(
+    "--jobs",
     "--workers",
+    "workers",
     type=click.IntRange(1, 1024),
     default=None,
     help="CPUs of the private Ray instance, or local processes: at most one per core "
@@ -1372,7 +1376,8 @@ def sweep(
     spec_path: Path,
     out_dir: Path,
     data_dir: Path | None,
-    address: str | None,
+    ray_address: str | None,
+    old_address: str | None,
     workers: int | None,
     local: bool,
     force: bool,
@@ -1394,24 +1399,31 @@ def sweep(
     Examples:
       dynswitch sweep spec.toml --out sweep/
       dynswitch sweep spec.toml --out sweep/ --data population/
-      dynswitch sweep spec.toml --out sweep/ --address auto     # on a running cluster
+      dynswitch sweep spec.toml --out sweep/ --ray auto     # on a running cluster
+
+    Without --ray or --local the sweep runs on a private Ray instance when Ray is
+    installed, in local processes otherwise.
     """
     from .analysis import engine as eng
     from .analysis.experiments import sweep as sw
     from .capture.session import STOP
 
-    _within_cores(workers, "--workers", address)
+    if old_address is not None and ray_address is not None:
+        raise click.UsageError("--address is the older name of --ray ADDRESS: give one")
+    ray_address = ray_address or old_address
+    address = None if ray_address in (None, "local") else ray_address
+    _within_cores(workers, "--jobs", address)
     if not spec_path.exists():  # anything there but a regular file: refused as it is read
         raise click.ClickException(f"{spec_path}: no such SPEC file")
     spec = sw.load_spec(spec_path, data_dir)
     if address is not None:
         eng.check_address(address)
-    if local and address is not None:
-        raise click.UsageError("--local runs without Ray: it takes no --address")
+    if local and ray_address is not None:
+        raise click.UsageError("--local runs without Ray: it takes no --ray")
     use_ray = not local and eng.ray_available()
     if not use_ray and not local:
-        if address is not None:
-            raise click.ClickException(f"--address needs Ray: {eng.INSTALL_HINT}")
+        if ray_address is not None:
+            raise click.ClickException(f"--ray needs Ray: {eng.INSTALL_HINT}")
         click.echo(
             f"note: Ray is not installed, running in local processes; for a cluster: "
             f"{eng.INSTALL_HINT}",

@@ -339,8 +339,8 @@ def test_warnings_of_the_workers_reach_the_user_on_every_engine(tmp_path):
 @pytest.mark.parametrize(
     "args",
     [
-        ["sweep", "SPEC", "--out", "OUT", "--workers"],
-        ["sweep", "SPEC", "--out", "OUT", "--local", "--workers"],
+        ["sweep", "SPEC", "--out", "OUT", "--jobs"],
+        ["sweep", "SPEC", "--out", "OUT", "--local", "--jobs"],
         ["evaluate", "REC", "REC", "--out", "OUT", "--jobs"],
         ["evaluate", "REC", "REC", "--out", "OUT", "--ray", "--jobs"],
         ["study", "--subjects", "2", "--trials", "1", "--out", "OUT", "--jobs"],
