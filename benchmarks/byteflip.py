@@ -1,7 +1,7 @@
 """Every reader against a single changed byte at every position of a small recording.
 
 A script, not a test (the suite runs a bounded sample of the same cases through
-:func:`try_damage`, see ``tests/test_integrity.py``). It writes a 2.2 s recording through our
+:func:`try_damage`, see ``tests/replay/test_integrity.py``). It writes a 2.2 s recording through our
 recorder (signals, control, EMG, events and predictions: three chunks and a summary), then
 for each byte position changes that byte and runs each reader (``info``/``describe``,
 ``load``, ``load_predictions``, ``recover``). Each either returns exactly the original

@@ -28,8 +28,8 @@ from dynswitch.learn.td_lambda import td_lambda_run
 
 
 def _reference_module():
-    """The dense reference and stream generator of the tests (tests/dense_reference.py)."""
-    path = Path(__file__).resolve().parent.parent / "tests" / "dense_reference.py"
+    """The dense reference and stream generator of the tests (tests/reference/dense.py)."""
+    path = Path(__file__).resolve().parent.parent / "tests" / "reference" / "dense.py"
     spec = importlib.util.spec_from_file_location("dense_reference", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

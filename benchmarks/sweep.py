@@ -155,7 +155,7 @@ def _noop(i: int) -> int:
 
 
 def _cluster_module():
-    path = ROOT / "tests" / "ray_cluster.py"
+    path = ROOT / "tests" / "helpers" / "ray_cluster.py"
     spec = importlib.util.spec_from_file_location("ray_cluster", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)

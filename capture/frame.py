@@ -3,7 +3,7 @@
 One compiled kernel turns a step's servo registers (an (n, 12) int64 array, the fields of
 :class:`~dynswitch.capture.devices.interfaces.ServoReading` in order), the force and the
 MAVs into the raw frame, its normalised values, the joints' activity and whether any raw value lies
-outside its range (``tests/frame_reference.py`` keeps the same steps written out in Python,
+outside its range (``tests/reference/frame.py`` keeps the same steps written out in Python,
 and the tests hold the two to the same values).
 """
 

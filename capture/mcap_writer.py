@@ -5,7 +5,7 @@ writer each costs around 18 us of Python bookkeeping (measured), more than all t
 of a step. This writer keeps the hot path minimal: a message becomes its record bytes
 appended to the open chunk, and the chunk's message index is a list of (log time, offset)
 pairs. The chunk and message index records are packed here, laid out byte for byte as the
-mcap library's record classes lay them out (``tests/test_recorder.py`` compares them), so a
+mcap library's record classes lay them out (``tests/capture/test_recorder.py`` compares them), so a
 chunk's compressed bytes are written as they are, never copied into a record; everything
 else (summary, footer) is written through those classes. The file layout is the library's:
 a data section of header, schemas, channels, metadata, chunks each followed by its message
@@ -48,7 +48,7 @@ _CHUNK_FIXED = _CHUNK_HEAD.size - 9
 
 def _chunk_head(t0: int, t1: int, raw: bytes, compressed_size: int) -> bytes:
     """The head of a zstd Chunk record, laid out as ``mcap.records.Chunk.write`` lays it
-    out, its records (``compressed_size`` bytes) to follow (``tests/test_recorder.py``)."""
+    out, its records (``compressed_size`` bytes) to follow (``tests/capture/test_recorder.py``)."""
     return _CHUNK_HEAD.pack(
         Opcode.CHUNK, _CHUNK_FIXED + compressed_size, t0, t1, len(raw), zlib.crc32(raw), 4,
         b"zstd", compressed_size,
@@ -57,7 +57,7 @@ def _chunk_head(t0: int, t1: int, raw: bytes, compressed_size: int) -> bytes:
 
 def _message_index(channel_id: int, flat: list[int]) -> bytes:
     """A MessageIndex record, laid out as ``mcap.records.MessageIndex.write`` lays it out,
-    from the flat (log time, offset, ...) list in one pack (``tests/test_recorder.py``)."""
+    from the flat (log time, offset, ...) list in one pack (``tests/capture/test_recorder.py``)."""
     n = len(flat) * 8
     head = _INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 2 + 4 + n, channel_id, n)
     return head + struct.pack(f"<{len(flat)}Q", *flat)

@@ -13,7 +13,7 @@ from the source bytes with one compiled kernel, straight into the chunk's bytes 
 (rows of other widths, as a paced loop's timing makes them, are filled layout by layout,
 each at its own place). The bytes are those of the per-message encoders in
 ``schemas/wire.py`` and ``capture/mcap_writer.py``, record for record
-(``tests/test_step_records.py`` checks both against each other and against the protobuf
+(``tests/capture/test_step_records.py`` checks both against each other and against the protobuf
 runtime).
 """
 

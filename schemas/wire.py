@@ -5,7 +5,7 @@ protobuf runtime (about 2.5x slower, measured). This encoder writes the same mes
 to the protobuf wire format from precomputed layouts: every field is written, zeros included
 (valid proto3: a parser reads an explicit zero like an absent field), in field-number order.
 Any protobuf decoder reads the bytes back to the message the protobuf runtime would build;
-``tests/test_schemas.py`` checks that on random values.
+``tests/schemas/test_schemas.py`` checks that on random values.
 """
 
 from __future__ import annotations

@@ -1,4 +1,14 @@
-"""Shared fixtures: short simulated recordings made once per test session."""
+"""Shared fixtures: short simulated recordings made once per test session.
+
+The tests mirror the package's folders (``tests/learn/`` tests ``learn/``, ``tests/cli/`` the
+command line and the top-level modules). The test folders have no ``__init__.py``: the
+repository root is itself the ``dynswitch`` package, so a test package would be named after
+the checkout's folder (``main.tests...``). pytest's default import mode therefore puts each
+test's folder, and this one, on ``sys.path``, and every test file's name must be unique across
+the folders. The references (``tests/reference/``) and helpers (``tests/helpers/``) are
+imported through this folder: ``from reference.dense import DenseHorde``,
+``from helpers import ray_cluster``.
+"""
 
 from __future__ import annotations
 

@@ -24,7 +24,7 @@ input (after the Bagnoli's hardware gain of 1000).
 
 The numbers are the same on every x86-64 CPU: the responses use products, not numpy's power
 (whose CPU-specific loops round differently), and a block is summed in a fixed order in a
-compiled kernel, not by a BLAS library (``tests/test_sim_determinism.py``).
+compiled kernel, not by a BLAS library (``tests/capture/sim/test_determinism.py``).
 """
 
 from __future__ import annotations
@@ -220,7 +220,7 @@ def _coefficients(x0, x1, x2, arm_speed, decay, state, consts, weights, coef):  
     to [0, 1], the co-contraction of the antagonist, the envelope from ``state[:3]`` (the
     previous block's) to the new, the artefact (``state[3]``) decayed and jolted by the
     arm's speed and a rising press. Each operation is the Python one of the synth before
-    (``tests/emg_reference.py``), in its order; max(a, b) is ``b if b > a else a``."""
+    (``tests/reference/emg.py``), in its order; max(a, b) is ``b if b > a else a``."""
     a0 = 0.0 if x0 < 0.0 else (1.0 if x0 > 1.0 else x0)
     a1 = 0.0 if x1 < 0.0 else (1.0 if x1 > 1.0 else x1)
     a2 = 0.0 if x2 < 0.0 else (1.0 if x2 > 1.0 else x2)

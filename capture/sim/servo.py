@@ -11,7 +11,7 @@ physics the rig simulation uses.
 The state of a set of servos lives in the arrays of one :class:`ServoBank` (a servo made on
 its own has a bank of one); the physics and the register reads are compiled kernels over
 the bank, so the simulated rig steps and reads its four servos in one call each, and a
-:class:`SimServo` is a view of one row (``tests/servo_reference.py`` keeps the same physics
+:class:`SimServo` is a view of one row (``tests/reference/servo.py`` keeps the same physics
 written out in Python, one servo at a time, and the tests hold the two to the same values).
 """
 
@@ -67,7 +67,7 @@ _PARAMS = ("lag_s", "gravity_load", "gravity_zero", "payload_load", "friction_lo
 def _step(f, r, p, dt_s, ambient_c, supply_v, lo, hi):  # noqa: ANN001, ANN202
     """Advance servos ``lo .. hi-1`` by ``dt_s``; a ``supply_v`` that is not NaN is their
     voltage first. A NaN obstacle is none. Every operation is the one of
-    ``tests/servo_reference.py``, in its order (no reassociation, no fused multiply-add)."""
+    ``tests/reference/servo.py``, in its order (no reassociation, no fused multiply-add)."""
     for j in range(lo, hi):
         if not math.isnan(supply_v):
             f[j, VOLTAGE] = supply_v

@@ -1,6 +1,6 @@
 """The simulated AX-12's physics and register reads written out in Python, one servo at a
 time: the reference the compiled kernels of ``capture/sim/servo.py`` are held to (the same
-values, bit for bit; ``tests/test_sim.py``).
+values, bit for bit; ``tests/capture/sim/test_kernels.py``).
 """
 
 from __future__ import annotations

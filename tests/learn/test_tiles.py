@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
-from dense_reference import rig_like_stream
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from reference.dense import rig_like_stream
 
 from dynswitch.learn import LearnError, TileCoder, TileCoderConfig
 

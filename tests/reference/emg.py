@@ -1,6 +1,6 @@
 """The EMG synth's block written out in Python: the reference the compiled block kernel of
 ``capture/sim/emg.py`` (coefficients, the ten rows summed in order, hum, MAV) is held to
-(``tests/test_sim_kernels.py``)."""
+(``tests/capture/sim/test_kernels.py``)."""
 
 from __future__ import annotations
 

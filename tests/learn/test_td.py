@@ -2,15 +2,15 @@
 
 import numpy as np
 import pytest
-from dense_reference import (
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+from reference.dense import (
     DenseHorde,
     abstract_config,
     compact,
     random_features,
     rig_like_stream,
 )
-from hypothesis import HealthCheck, assume, given, settings
-from hypothesis import strategies as st
 
 from dynswitch.learn import Horde, LearnerConfig, LearnError, TileCoderConfig
 from dynswitch.learn.lazy import MAX_EPOCH_STEPS

@@ -8,7 +8,7 @@ resident and general steps, and its state in files.
 
 import numpy as np
 import pytest
-from dense_reference import DenseHorde, abstract_config, rig_like_stream
+from reference.dense import DenseHorde, abstract_config, rig_like_stream
 
 from dynswitch.learn import Horde, LearnerConfig, LearnError, TileCoderConfig, lazy, resident
 from dynswitch.learn.state import read_state

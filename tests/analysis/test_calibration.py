@@ -172,7 +172,7 @@ def test_record_a_population_through_the_cli(tmp_path):
 def test_every_subject_knob_is_documented_with_its_default():
     from pathlib import Path
 
-    doc = (Path(__file__).resolve().parents[1] / "docs" / "subjects.md").read_text()
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "subjects.md").read_text()
     for f in dataclasses.fields(UserConfig):
         row = [line for line in doc.splitlines() if line.startswith(f"| `{f.name}` |")]
         assert row, f.name

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from dense_reference import rig_like_stream
+from reference.dense import rig_like_stream
 
 from dynswitch.learn import Horde, LearnerConfig, LearnError, TileCoderConfig
 from dynswitch.learn.state import describe

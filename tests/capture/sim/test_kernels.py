@@ -1,13 +1,14 @@
-"""The compiled simulation kernels give the values of the Python written out in tests/."""
+"""The compiled simulation kernels give the values of the Python written out in
+tests/reference/."""
 
 import dataclasses
 import math
 
 import numpy as np
 import pytest
-from emg_reference import ReferenceEmgSynth
-from frame_reference import ReferenceFrameBuilder
-from servo_reference import ReferenceServo
+from reference.emg import ReferenceEmgSynth
+from reference.frame import ReferenceFrameBuilder
+from reference.servo import ReferenceServo
 
 from dynswitch.capture.config import RecordConfig
 from dynswitch.capture.control import ControlConfig

@@ -40,7 +40,7 @@ from dynswitch.schemas.registry import file_descriptor_set
 
 
 def _load_byteflip():
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "byteflip.py"
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "byteflip.py"
     spec = importlib.util.spec_from_file_location("byteflip", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)

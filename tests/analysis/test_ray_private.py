@@ -22,7 +22,7 @@ import pytest
 from click.testing import CliRunner
 
 pytest.importorskip("ray")
-import ray_cluster  # noqa: E402
+from helpers import ray_cluster  # noqa: E402
 
 import dynswitch  # noqa: E402
 from dynswitch.analysis.experiments import sweep as sw  # noqa: E402

@@ -16,12 +16,12 @@ import pytest
 
 pytest.importorskip("ray")
 import polars as pl  # noqa: E402
-import ray_cluster  # noqa: E402
+from helpers import ray_cluster  # noqa: E402
 
 from dynswitch.analysis.engine import LocalEngine  # noqa: E402
 from dynswitch.analysis.experiments import sweep as sw  # noqa: E402
 
-WORKTREE = Path(__file__).resolve().parent.parent
+WORKTREE = Path(__file__).resolve().parents[3]
 BIG_SPEC = """
 [data]
 recordings = "unused"

@@ -1,5 +1,6 @@
 """The 32-signal frame of Table I written out in Python, one servo at a time: the reference
-the compiled frame kernel of ``capture/frame.py`` is held to (``tests/test_sim_kernels.py``).
+the compiled frame kernel of ``capture/frame.py`` is held to
+(``tests/capture/sim/test_kernels.py``).
 """
 
 from __future__ import annotations
