@@ -21,7 +21,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import polars as pl
@@ -105,6 +105,11 @@ def _write(df: pl.DataFrame, path: Path, units: dict[str, str], source: str) -> 
             raise RecordingError(f"cannot write {path}: {reason}") from None
 
 
+_STEP_UNITS = {**TIME_UNITS, "step": "50 Hz step"}
+_JOINT_UNIT = "joint (Enum: shoulder, elbow, wrist, hand)"
+_ORDER_UNIT = "joints, the one offered first leftmost"
+
+
 def export_trial(
     trial: Trial, out_dir: Path, predictions: Path | PredictionTrack | None = None
 ) -> list[Path]:
@@ -112,16 +117,32 @@ def export_trial(
     ``predictions`` (a file or its decoded track) must have been made from this recording."""
     output_dir(out_dir)
     src = trial.name
-    written = []
     t0 = int(trial.log_time_ns[0]) if trial.steps else 0
     base = {**times(trial.log_time_ns, t0), "step": trial.step}
-    units = {**TIME_UNITS, "step": "50 Hz step"}
-    joint_unit = "joint (Enum: shoulder, elbow, wrist, hand)"
-    order_unit = "joints, the one offered first leftmost"
+    written = [_signals_table(trial, out_dir, base, src)]
+    if trial.servo_registers is not None:
+        written.append(_servos_table(trial, out_dir, t0, src))
+    if trial.emg is not None:
+        written.append(_emg_table(trial, out_dir, t0, src))
+    written.append(_control_table(trial, out_dir, base, src))
+    written.append(_events_table(trial, out_dir, t0, src))
+    if predictions is not None:
+        written.append(_predictions_table(trial, out_dir, predictions, t0, src))
+    return written
 
+
+def _table(out_dir: Path, name: str, df: pl.DataFrame, units: dict[str, str], src: str) -> Path:
+    """Write ``df`` as ``out_dir/<name>.parquet``; returns its path."""
+    p = out_dir / f"{name}.parquet"
+    _write(df, p, units, src)
+    return p
+
+
+def _signals_table(trial: Trial, out_dir: Path, base: dict[str, Any], src: str) -> Path:
+    """The 32 signals, raw and normalised, validity and the joints' activity, a row a step."""
     cols = dict(base)
     cols["valid"] = trial.valid
-    u = {**units, "valid": "bool (every signal of the step valid)"}
+    u = {**_STEP_UNITS, "valid": "bool (every signal of the step valid)"}
     for k, s in enumerate(catalogue.SIGNALS):
         cols[s.name] = trial.raw[:, k]
         u[s.name] = s.unit
@@ -130,80 +151,73 @@ def export_trial(
     for j, name in enumerate(catalogue.JOINTS):
         cols[f"{name}_activity"] = trial.activity[:, j]
         u[f"{name}_activity"] = "1 (joint moving)"
-    p = out_dir / "signals.parquet"
-    _write(pl.DataFrame(cols), p, u, src)
-    written.append(p)
+    return _table(out_dir, "signals", pl.DataFrame(cols), u, src)
 
-    if trial.servo_registers is not None:
-        regs = trial.servo_registers
-        T = trial.steps
-        joint = np.tile(np.arange(4), T)
-        speed = np.vectorize(ax12.decode_signed, otypes=[np.int64])(regs[:, :, 1].ravel())
-        load_ = np.vectorize(ax12.decode_signed, otypes=[np.int64])(regs[:, :, 2].ravel())
-        df = pl.DataFrame(
-            {
-                **times(np.repeat(trial.log_time_ns, 4), t0),
-                "step": np.repeat(trial.step, 4),
-                "joint": _joints(joint),
-                "present_position": regs[:, :, 0].ravel(),
-                "position_rad": (regs[:, :, 0].ravel() - ax12.CENTRE) * ax12.RAD_PER_UNIT,
-                "present_speed": speed,
-                "velocity_rad_s": speed * ax12.RAD_S_PER_SPEED_UNIT,
-                "present_load": load_,
-                "voltage_v": regs[:, :, 3].ravel() / 10.0,
-                "temperature_c": regs[:, :, 4].ravel().astype(np.float64),
-                "moving": regs[:, :, 5].ravel().astype(bool),
-                "error_bits": regs[:, :, 6].ravel(),
-                "ok": regs[:, :, 7].ravel().astype(bool),
-            }
-        )
-        p = out_dir / "servos.parquet"
-        _write(
-            df,
-            p,
-            {
-                **units,
-                "joint": joint_unit,
-                "present_position": "ax12_unit (0.29 deg)",
-                "position_rad": "rad",
-                "present_speed": "ax12_speed_unit (0.111 rpm), signed",
-                "velocity_rad_s": "rad/s",
-                "present_load": "ax12_load_unit (0.1 % of max torque), signed",
-                "voltage_v": "V",
-                "temperature_c": "degC",
-                "moving": "bool (register 46)",
-                "error_bits": "AX-12 status error byte",
-                "ok": "bool (the servo answered)",
-            },
-            src,
-        )
-        written.append(p)
 
-    if trial.emg is not None:
-        n_blocks = trial.emg_first_index.shape[0]
-        per = trial.emg.shape[1] // max(n_blocks, 1)
-        index = (trial.emg_first_index[:, None] + np.arange(per)[None, :]).ravel()
-        t = (
-            trial.emg_block_time_ns[:, None]
-            + np.round(np.arange(per) * 1e9 / trial.emg_rate_hz).astype(np.int64)[None, :]
-        ).ravel()
-        cols = {"sample_index": index, **times(t, t0)}
-        for c, name in enumerate(trial.emg_channels):
-            cols[name] = trial.emg[c]
-        p = out_dir / "emg.parquet"
-        _write(
-            pl.DataFrame(cols),
-            p,
-            {
-                "sample_index": f"sample at {trial.emg_rate_hz:g} Hz",
-                "log_time": "ns, UTC (the block's log time + the sample's offset in it)",
-                "time": TIME_UNITS["time"],
-                **{n: "V at the DAQ input" for n in trial.emg_channels},
-            },
-            src,
-        )
-        written.append(p)
+def _servos_table(trial: Trial, out_dir: Path, t0: int, src: str) -> Path:
+    """The servos' registers, decoded into units, a row per servo per step."""
+    regs = trial.servo_registers
+    T = trial.steps
+    joint = np.tile(np.arange(4), T)
+    speed = np.vectorize(ax12.decode_signed, otypes=[np.int64])(regs[:, :, 1].ravel())
+    load_ = np.vectorize(ax12.decode_signed, otypes=[np.int64])(regs[:, :, 2].ravel())
+    df = pl.DataFrame(
+        {
+            **times(np.repeat(trial.log_time_ns, 4), t0),
+            "step": np.repeat(trial.step, 4),
+            "joint": _joints(joint),
+            "present_position": regs[:, :, 0].ravel(),
+            "position_rad": (regs[:, :, 0].ravel() - ax12.CENTRE) * ax12.RAD_PER_UNIT,
+            "present_speed": speed,
+            "velocity_rad_s": speed * ax12.RAD_S_PER_SPEED_UNIT,
+            "present_load": load_,
+            "voltage_v": regs[:, :, 3].ravel() / 10.0,
+            "temperature_c": regs[:, :, 4].ravel().astype(np.float64),
+            "moving": regs[:, :, 5].ravel().astype(bool),
+            "error_bits": regs[:, :, 6].ravel(),
+            "ok": regs[:, :, 7].ravel().astype(bool),
+        }
+    )
+    units = {
+        **_STEP_UNITS,
+        "joint": _JOINT_UNIT,
+        "present_position": "ax12_unit (0.29 deg)",
+        "position_rad": "rad",
+        "present_speed": "ax12_speed_unit (0.111 rpm), signed",
+        "velocity_rad_s": "rad/s",
+        "present_load": "ax12_load_unit (0.1 % of max torque), signed",
+        "voltage_v": "V",
+        "temperature_c": "degC",
+        "moving": "bool (register 46)",
+        "error_bits": "AX-12 status error byte",
+        "ok": "bool (the servo answered)",
+    }
+    return _table(out_dir, "servos", df, units, src)
 
+
+def _emg_table(trial: Trial, out_dir: Path, t0: int, src: str) -> Path:
+    """The EMG, a row a sample, each sample timed by its block's log time and its offset."""
+    n_blocks = trial.emg_first_index.shape[0]
+    per = trial.emg.shape[1] // max(n_blocks, 1)
+    index = (trial.emg_first_index[:, None] + np.arange(per)[None, :]).ravel()
+    t = (
+        trial.emg_block_time_ns[:, None]
+        + np.round(np.arange(per) * 1e9 / trial.emg_rate_hz).astype(np.int64)[None, :]
+    ).ravel()
+    cols = {"sample_index": index, **times(t, t0)}
+    for c, name in enumerate(trial.emg_channels):
+        cols[name] = trial.emg[c]
+    units = {
+        "sample_index": f"sample at {trial.emg_rate_hz:g} Hz",
+        "log_time": "ns, UTC (the block's log time + the sample's offset in it)",
+        "time": TIME_UNITS["time"],
+        **{n: "V at the DAQ input" for n in trial.emg_channels},
+    }
+    return _table(out_dir, "emg", pl.DataFrame(cols), units, src)
+
+
+def _control_table(trial: Trial, out_dir: Path, base: dict[str, Any], src: str) -> Path:
+    """The selected joint, the list in force, presses, commanded velocities and timing."""
     df = pl.DataFrame(
         {
             **base,
@@ -218,23 +232,20 @@ def export_trial(
             "overruns": trial.overruns,
         }
     )
-    p = out_dir / "control.parquet"
-    _write(
-        df,
-        p,
-        {
-            **units,
-            "selected_joint": joint_unit + ", null for none",
-            "switching_order": order_unit + " (the selected joint)",
-            "switch_presses": "presses detected in the step",
-            "lateness_ns": "ns",
-            "overruns": "steps",
-            **{f"{n}_velocity_cmd_rad_s": "rad/s" for n in catalogue.JOINTS},
-        },
-        src,
-    )
-    written.append(p)
+    units = {
+        **_STEP_UNITS,
+        "selected_joint": _JOINT_UNIT + ", null for none",
+        "switching_order": _ORDER_UNIT + " (the selected joint)",
+        "switch_presses": "presses detected in the step",
+        "lateness_ns": "ns",
+        "overruns": "steps",
+        **{f"{n}_velocity_cmd_rad_s": "rad/s" for n in catalogue.JOINTS},
+    }
+    return _table(out_dir, "control", df, units, src)
 
+
+def _events_table(trial: Trial, out_dir: Path, t0: int, src: str) -> Path:
+    """The trial's events, a row each."""
     ev = trial.events
     df = pl.DataFrame(
         {
@@ -245,45 +256,33 @@ def export_trial(
             "text": pl.Series([e[4] for e in ev], dtype=pl.String),
         }
     )
-    p = out_dir / "events.parquet"
-    _write(
-        df,
-        p,
-        {**units, "kind": "event kind", "ball": "ball number (0: none)", "text": "text"},
-        src,
-    )
-    written.append(p)
+    units = {**_STEP_UNITS, "kind": "event kind", "ball": "ball number (0: none)", "text": "text"}
+    return _table(out_dir, "events", df, units, src)
 
-    if predictions is not None:
-        pr = (
-            predictions
-            if isinstance(predictions, PredictionTrack)
-            else load_predictions(predictions)
-        )
-        check_predictions_for(trial.path, pr)
-        keep = np.isin(pr.log_time_ns, trial.log_time_ns)
-        cols = {**times(pr.log_time_ns[keep], t0), "step": pr.step[keep]}
-        for j, n in enumerate(catalogue.JOINTS):
-            cols[f"{n}_prediction"] = pr.prediction[keep, j]
-            cols[f"{n}_normalised"] = pr.normalised[keep, j]
-        cols["switching_order"] = _orders(pr.order[keep])
-        p = out_dir / "predictions.parquet"
-        _write(
-            pl.DataFrame(cols),
-            p,
-            {
-                **units,
-                **{
-                    f"{n}_prediction": "1 (predicted discounted sum of future activity r_j)"
-                    for n in catalogue.JOINTS
-                },
-                **{f"{n}_normalised": "1: p (1 - gamma)" for n in catalogue.JOINTS},
-                "switching_order": order_unit + " (the learner's order)",
-            },
-            src,
-        )
-        written.append(p)
-    return written
+
+def _predictions_table(
+    trial: Trial, out_dir: Path, predictions: Path | PredictionTrack, t0: int, src: str
+) -> Path:
+    """The learner's predictions at the trial's steps, once they are shown to be made from
+    this recording (a file is decoded first)."""
+    pr = predictions if isinstance(predictions, PredictionTrack) else load_predictions(predictions)
+    check_predictions_for(trial.path, pr)
+    keep = np.isin(pr.log_time_ns, trial.log_time_ns)
+    cols = {**times(pr.log_time_ns[keep], t0), "step": pr.step[keep]}
+    for j, n in enumerate(catalogue.JOINTS):
+        cols[f"{n}_prediction"] = pr.prediction[keep, j]
+        cols[f"{n}_normalised"] = pr.normalised[keep, j]
+    cols["switching_order"] = _orders(pr.order[keep])
+    units = {
+        **_STEP_UNITS,
+        **{
+            f"{n}_prediction": "1 (predicted discounted sum of future activity r_j)"
+            for n in catalogue.JOINTS
+        },
+        **{f"{n}_normalised": "1: p (1 - gamma)" for n in catalogue.JOINTS},
+        "switching_order": _ORDER_UNIT + " (the learner's order)",
+    }
+    return _table(out_dir, "predictions", pl.DataFrame(cols), units, src)
 
 
 def export(
