@@ -312,22 +312,11 @@ def load(path: str | Path, required: tuple[str, ...] = REQUIRED_TOPICS) -> Trial
     by_topic = validate(res, required)
     index = _Index(res)
     warnings = list(res.problems)
-    plans: dict[str, _Plan] = {}
-    for topic, cid in by_topic.items():
-        plans[topic] = plan = index.plan(cid)
-        if plan.out_of_order:
-            warnings.append(f"{topic}: messages out of log-time order were put in order")
-    for topic in _CODES:
-        plans.setdefault(topic, index.plan(None))
+    plans = _plans(index, by_topic, warnings)
     if res.damaged:
         warnings.append("the recording is damaged; `dynswitch recover` rebuilds a clean copy")
 
-    sig = plans[topics.SIGNALS]
-    if len(sig.files) == 0:
-        raise ReadError(f"{res.path}: no {topics.SIGNALS} messages")
-    t_sig, first = np.unique(sig.times, return_index=True)
-    if len(t_sig) != len(sig.times):
-        warnings.append(f"{len(sig.times) - len(t_sig)} duplicated {topics.SIGNALS} log times")
+    t_sig, first = _signal_times(res, plans[topics.SIGNALS], warnings)
     T = len(t_sig)
     ev, emg_plan = plans[topics.EVENTS], plans[topics.EMG]
     n_ev, n_blocks = len(ev.files), len(emg_plan.files)
@@ -335,25 +324,103 @@ def load(path: str | Path, required: tuple[str, ...] = REQUIRED_TOPICS) -> Trial
         len(plans[topics.SERVOS].files) > 0,
         len(plans[topics.PREDICTIONS].files) > 0,
     )
+    code, dest, rank = _destinations(index, plans, t_sig, first)
+    del first
+    emg_head, n_ch, spc0, regular = _emg_layout(index, emg_plan)
+    emg_bytes = n_blocks * n_ch * spc0 * 4 if regular else 0
+    nbytes = _decoded_bytes(T, has_srv, has_pred, n_ev, n_blocks, emg_bytes)
+    _check_decoded(res, f"{T:,} steps", nbytes)
 
-    # where each message goes: its topic, and its row (or -1: decoded, checked, not kept)
+    trial = _new_trial(res, t_sig, warnings, has_srv, has_pred, n_ev)
+    has_ctl = np.zeros(T, dtype=bool)
+    emg = np.empty((n_ch, n_blocks * spc0), dtype=np.float32) if regular else None
+    emg_first = np.zeros(n_blocks, dtype=np.int64)
+    emg_gaps = np.zeros(n_blocks, dtype=np.int64)
+    emg_spc = np.zeros(n_blocks, dtype=np.int64)
+    emg_out = (emg, emg_first, emg_gaps, emg_spc)
+    regular, emg_bad, undecodable, bad_joints, bad_kinds = _decode(
+        res, code, dest, rank, ev.times, trial, has_ctl, emg_out, n_ch, spc0, regular
+    )
+    del code, dest, rank, emg_out
+    _raise_undecodable(res, index, undecodable, emg_bad)
+
+    _clean_signals(trial, warnings)
+    _check_control(trial, has_ctl, bad_joints, warnings)
+    if n_blocks:
+        trial.emg_channels = tuple(emg_head.channel_names)
+        trial.emg_rate_hz = emg_head.sample_rate_hz
+        if not regular:
+            emg = None  # what the first pass wrote is given up before the exact array
+            emg = _emg_irregular(res, index, emg_plan, n_ch, emg_spc)
+        trial.emg = emg
+        trial.emg_first_index = emg_first
+        trial.emg_gaps = emg_gaps
+        trial.emg_block_time_ns = emg_plan.times
+    if trial.servo_registers is not None:
+        _check_servo_registers(trial.servo_registers, warnings)
+    if bad_kinds[1]:
+        warnings.append(_unknown_kinds(*bad_kinds))
+    for w in warnings:
+        log.warning("%s: %s", res.path.name, w)
+    return trial
+
+
+def _plans(index: _Index, by_topic: dict[str, int], warnings: list[str]) -> dict[str, _Plan]:
+    """Every topic's plan (an empty one for a topic the file lacks); a topic whose
+    messages were out of log-time order is a warning."""
+    plans: dict[str, _Plan] = {}
+    for topic, cid in by_topic.items():
+        plans[topic] = plan = index.plan(cid)
+        if plan.out_of_order:
+            warnings.append(f"{topic}: messages out of log-time order were put in order")
+    for topic in _CODES:
+        plans.setdefault(topic, index.plan(None))
+    return plans
+
+
+def _signal_times(
+    res: ScanResult, sig: _Plan, warnings: list[str]
+) -> tuple[np.ndarray, np.ndarray]:
+    """The steps' log times (one step per distinct /rig/signals log time) and, for each,
+    the place in ``sig`` of its first message; duplicated log times are a warning."""
+    if len(sig.files) == 0:
+        raise ReadError(f"{res.path}: no {topics.SIGNALS} messages")
+    t_sig, first = np.unique(sig.times, return_index=True)
+    if len(t_sig) != len(sig.times):
+        warnings.append(f"{len(sig.times) - len(t_sig)} duplicated {topics.SIGNALS} log times")
+    return t_sig, first
+
+
+def _destinations(
+    index: _Index, plans: dict[str, _Plan], t_sig: np.ndarray, first: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where each message (file order) goes: its topic's code, its row (or -1: decoded,
+    checked, not kept) and its place in its topic's decoding order (-1 for a topic not
+    decoded)."""
     code = np.full(len(index.channel), -1, dtype=np.int8)
     dest = np.full(len(index.channel), -1, dtype=np.int64)
-    rank = np.full(len(index.channel), -1, dtype=np.int64)  # its place in decoding order
+    rank = np.full(len(index.channel), -1, dtype=np.int64)
     for topic, c in _CODES.items():
         plan = plans[topic]
         code[plan.files] = c
         rank[plan.files] = np.arange(len(plan.files))
+    sig = plans[topics.SIGNALS]
     sig_rows = np.full(len(sig.files), -1, dtype=np.int64)
-    sig_rows[first] = np.arange(T)
+    sig_rows[first] = np.arange(len(t_sig))
     dest[sig.files] = sig_rows
     for topic in (topics.CONTROL, topics.SERVOS, topics.PREDICTIONS):
         dest[plans[topic].files] = _rows_of(t_sig, plans[topic])
-    dest[ev.files] = np.arange(n_ev)
-    dest[emg_plan.files] = np.arange(n_blocks)
-    del sig_rows, first
+    ev, emg_plan = plans[topics.EVENTS], plans[topics.EMG]
+    dest[ev.files] = np.arange(len(ev.files))
+    dest[emg_plan.files] = np.arange(len(emg_plan.files))
+    return code, dest, rank
 
-    # the first EMG block (in log-time order) gives the channels and the block size
+
+def _emg_layout(index: _Index, emg_plan: _Plan) -> tuple[Any, int, int, bool]:
+    """The first EMG block (in log-time order), which gives the channels and the block
+    size; the number of channels; the samples per channel of that block; and whether every
+    block may be of its size (the EMG messages hold enough bytes for it)."""
+    n_blocks = len(emg_plan.files)
     emg_head = None
     if n_blocks:
         emg_head = _parse(topics.MESSAGE_TYPES[topics.EMG], index.payload(emg_plan.files[0]))
@@ -361,37 +428,88 @@ def load(path: str | Path, required: tuple[str, ...] = REQUIRED_TOPICS) -> Trial
     spc0 = emg_head.samples_per_channel if emg_head is not None else 0
     emg_bytes = n_blocks * n_ch * spc0 * 4
     regular = n_ch > 0 and emg_bytes <= int(index.size[emg_plan.files].sum())
-    _check_decoded(
-        res,
-        f"{T:,} steps",
+    return emg_head, n_ch, spc0, regular
+
+
+def _decoded_bytes(
+    T: int, has_srv: bool, has_pred: bool, n_ev: int, n_blocks: int, emg_bytes: int
+) -> int:
+    """Bytes of the arrays of a Trial of ``T`` steps, ``n_ev`` events and ``n_blocks`` EMG
+    blocks (``emg_bytes`` of samples allocated before the blocks are read)."""
+    return (
         T * _STEP_BYTES
         + has_srv * T * _SERVO_STEP_BYTES
         + has_pred * T * _PREDICTION_STEP_BYTES
         + n_ev * _EVENT_BYTES
         + n_blocks * _BLOCK_BYTES
-        + (emg_bytes if regular else 0),
+        + emg_bytes
     )
 
-    names = catalogue.SIGNAL_NAMES
-    raw = np.empty((T, 32))
-    norm = np.empty((T, 32))
-    act = np.empty((T, 4))
-    valid = np.empty(T, dtype=bool)
-    steps = np.empty(T, dtype=np.int64)
-    selected = np.full(T, -1, dtype=np.int64)
-    order = np.full((T, 4), -1, dtype=np.int64)
-    presses = np.zeros(T, dtype=np.int64)
-    vel = np.zeros((T, 4))
-    late = np.zeros(T, dtype=np.int64)
-    over = np.zeros(T, dtype=np.int64)
-    has_ctl = np.zeros(T, dtype=bool)
-    regs = np.zeros((T, 4, 8), dtype=np.int64) if has_srv else None
-    pred = np.full((T, 4), np.nan) if has_pred else None
+
+def _new_trial(
+    res: ScanResult,
+    t_sig: np.ndarray,
+    warnings: list[str],
+    has_srv: bool,
+    has_pred: bool,
+    n_ev: int,
+) -> Trial:
+    """A Trial of a step per log time of ``t_sig``, its arrays allocated to be decoded
+    into: rows with no message keep no selected joint (-1), no list (-1), no presses, no
+    velocity, no lateness and no overruns; predictions are NaN."""
+    T = len(t_sig)
     events: list[Any] = [None] * n_ev
-    emg = np.empty((n_ch, n_blocks * spc0), dtype=np.float32) if regular else None
-    emg_first = np.zeros(n_blocks, dtype=np.int64)
-    emg_gaps = np.zeros(n_blocks, dtype=np.int64)
-    emg_spc = np.zeros(n_blocks, dtype=np.int64)
+    return Trial(
+        path=res.path,
+        metadata=res.metadata,
+        log_time_ns=t_sig,
+        step=np.empty(T, dtype=np.int64),
+        raw=np.empty((T, 32)),
+        signals=np.empty((T, 32)),
+        activity=np.empty((T, 4)),
+        valid=np.empty(T, dtype=bool),
+        selected=np.full(T, -1, dtype=np.int64),
+        order_in_force=np.full((T, 4), -1, dtype=np.int64),
+        presses=np.zeros(T, dtype=np.int64),
+        velocity=np.zeros((T, 4)),
+        lateness_ns=np.zeros(T, dtype=np.int64),
+        overruns=np.zeros(T, dtype=np.int64),
+        servo_registers=np.zeros((T, 4, 8), dtype=np.int64) if has_srv else None,
+        events=events,
+        predictions=np.full((T, 4), np.nan) if has_pred else None,
+        warnings=warnings,
+    )
+
+
+def _decode(
+    res: ScanResult,
+    code: np.ndarray,
+    dest: np.ndarray,
+    rank: np.ndarray,
+    ev_times: np.ndarray,
+    trial: Trial,
+    has_ctl: np.ndarray,
+    emg_out: tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray],
+    n_ch: int,
+    spc0: int,
+    regular: bool,
+) -> tuple[bool, bool, dict[int, tuple[int, int]], tuple[int, set[int]], tuple[int, set[int]]]:
+    """One pass over the file's messages, each decoded straight into its row of ``trial``'s
+    arrays (a control message also marks ``has_ctl``; an EMG block goes into ``emg_out``:
+    the samples, if the blocks are regular, and each block's first index, gap and size).
+
+    Returns whether the EMG blocks were all of the first one's size; whether a block's
+    size did not match its header; the first message of each topic that did not decode
+    (topic code -> its place in decoding order and in the file); and the control messages
+    naming an unknown joint and the events of an unknown kind (a count and the values)."""
+    # longer than the house's 80 lines on purpose: the loop runs once a message (about 200
+    # a second of recording), so each topic's branch is inline and its arrays are locals
+    names = catalogue.SIGNAL_NAMES
+    raw, norm, act, valid, steps = trial.raw, trial.signals, trial.activity, trial.valid, trial.step
+    selected, order, presses = trial.selected, trial.order_in_force, trial.presses
+    vel, late, over = trial.velocity, trial.lateness_ns, trial.overruns
+    regs, pred, events = trial.servo_registers, trial.predictions, trial.events
+    emg, emg_first, emg_gaps, emg_spc = emg_out
     emg_bad = False
     bad_joint: set[int] = set()
     n_bad_joint = 0
@@ -452,14 +570,19 @@ def load(path: str | Path, required: tuple[str, ...] = REQUIRED_TOPICS) -> Trial
             if event_kind(m.kind).startswith("unknown_"):
                 bad_kinds.add(m.kind)
                 n_bad_kinds += 1
-            t = int(ev.times[i])
+            t = int(ev_times[i])
             events[i] = (t, int(m.step), event_kind(m.kind), int(m.ball), m.text)
         elif i >= 0:
             v = m.prediction
             pred[i] = (v.shoulder, v.elbow, v.wrist, v.hand)
-    del code, dest, rank
+    return regular, emg_bad, undecodable, (n_bad_joint, bad_joint), (n_bad_kinds, bad_kinds)
 
-    # the errors, in the order the topics are decoded in
+
+def _raise_undecodable(
+    res: ScanResult, index: _Index, undecodable: dict[int, tuple[int, int]], emg_bad: bool
+) -> None:
+    """The decoding errors, in the order the topics are decoded in: the first message of a
+    topic that does not decode, or an EMG block whose size does not match its header."""
     for c in (_SIG, _CTL, _EMG, _SRV, _EV, _PRED):
         if c in undecodable:
             k = undecodable[c][1]
@@ -470,6 +593,11 @@ def load(path: str | Path, required: tuple[str, ...] = REQUIRED_TOPICS) -> Trial
         if c == _EMG and emg_bad:
             raise ReadError(f"{res.path}: an EMG block's size does not match its header")
 
+
+def _clean_signals(trial: Trial, warnings: list[str]) -> None:
+    """A step with a NaN or infinite signal or activity is invalid, and the value is made
+    finite; normalised signals outside [0, 1] are clipped. Each is a warning."""
+    norm, act, valid = trial.signals, trial.activity, trial.valid
     fin_norm = np.isfinite(norm).all(axis=1)
     fin_act = np.isfinite(act).all(axis=1)
     if not fin_norm.all() or not fin_act.all():
@@ -484,64 +612,40 @@ def load(path: str | Path, required: tuple[str, ...] = REQUIRED_TOPICS) -> Trial
         warnings.append("normalised signals outside [0, 1] were clipped")
         np.clip(norm, 0.0, 1.0, out=norm)
 
+
+def _check_control(
+    trial: Trial, has_ctl: np.ndarray, bad_joints: tuple[int, set[int]], warnings: list[str]
+) -> None:
+    """Steps with no control message, and control messages naming a joint this dynswitch
+    does not know, are warnings; a step without a known selected joint keeps the one in
+    force before it."""
+    n_bad_joint, bad_joint = bad_joints
     if not has_ctl.all():
         warnings.append(f"{int(np.sum(~has_ctl))} steps have no {topics.CONTROL} message")
     if n_bad_joint:
         warnings.append(_unknown_enums(topics.CONTROL, "joint", n_bad_joint, bad_joint))
-    if np.any(selected < 0):
-        # a step without a known selected joint keeps the one in force before it
-        _fill_forward(selected)
+    if np.any(trial.selected < 0):
+        _fill_forward(trial.selected)
 
-    trial = Trial(
-        path=res.path,
-        metadata=res.metadata,
-        log_time_ns=t_sig,
-        step=steps,
-        raw=raw,
-        signals=norm,
-        activity=act,
-        valid=valid,
-        selected=selected,
-        order_in_force=order,
-        presses=presses,
-        velocity=vel,
-        lateness_ns=late,
-        overruns=over,
-        warnings=warnings,
-    )
 
-    if n_blocks:
-        trial.emg_channels = tuple(emg_head.channel_names)
-        trial.emg_rate_hz = emg_head.sample_rate_hz
-        if not regular:
-            emg = None  # what the first pass wrote is given up before the exact array
-            emg = _emg_irregular(res, index, emg_plan, n_ch, emg_spc)
-        trial.emg = emg
-        trial.emg_first_index = emg_first
-        trial.emg_gaps = emg_gaps
-        trial.emg_block_time_ns = emg_plan.times
-
-    if regs is not None:
-        trial.servo_registers = regs
-        limits = np.array([1023, 2047, 2047, 255, 255, 1, 255, 1])
-        bad = (regs < 0) | (regs > limits)
-        if bad.any():
-            warnings.append(
-                f"{int(bad.any(axis=(1, 2)).sum())} steps hold servo register values outside "
-                "their AX-12 ranges"
-            )
-
-    trial.events = events
-    if bad_kinds:
-        shown = ", ".join(str(v) for v in sorted(bad_kinds)[:5])
+def _check_servo_registers(regs: np.ndarray, warnings: list[str]) -> None:
+    """Steps holding a register value outside its AX-12 range are a warning."""
+    limits = np.array([1023, 2047, 2047, 255, 255, 1, 255, 1])
+    bad = (regs < 0) | (regs > limits)
+    if bad.any():
         warnings.append(
-            f"{n_bad_kinds} {topics.EVENTS} messages hold an event kind this dynswitch does not "
-            f"know ({shown}); they are kept as unknown_<value>"
+            f"{int(bad.any(axis=(1, 2)).sum())} steps hold servo register values outside "
+            "their AX-12 ranges"
         )
-    trial.predictions = pred
-    for w in warnings:
-        log.warning("%s: %s", res.path.name, w)
-    return trial
+
+
+def _unknown_kinds(n: int, kinds: set[int]) -> str:
+    """The warning for ``n`` events of kinds this dynswitch does not know."""
+    shown = ", ".join(str(v) for v in sorted(kinds)[:5])
+    return (
+        f"{n} {topics.EVENTS} messages hold an event kind this dynswitch does not "
+        f"know ({shown}); they are kept as unknown_<value>"
+    )
 
 
 def _emg_irregular(
