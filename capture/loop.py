@@ -142,38 +142,31 @@ class RigLoop:
         self.stop_requested = True
 
     def run(self) -> LoopResult:
+        """Run one trial and record it: start the devices, then step at 50 Hz until the
+        duration, the task's end (and its tail), a stop or a device failure; the trial's
+        end is recorded and the devices stopped however it ends."""
         cfg = self.config
-        ctl = cfg.control
-        dt_s = topics.STEP_NS / 1e9
-        n_block = topics.EMG_BLOCK
+        # what a bad configuration or bus fails on, before the devices start
         start_ns = cfg.start_ns
-        rec = self.recorder
-        res = LoopResult()
         limits = self.bus.limits
-        driven = -1  # the joint last driven and not yet held (only the selected one moves)
-        velocity = [0.0, 0.0, 0.0, 0.0]  # commanded joint velocities, rad/s
-        prev_activity = np.zeros(4)
-        max_steps = int(round((cfg.duration_s or cfg.max_duration_s) / dt_s))
-        tail_steps = int(round(cfg.tail_s / dt_s))
-        finish_at: int | None = None
-        mode = cfg.switching
-        adaptive = mode in ("adaptive", "autonomous")  # the list reordered at movement ends
-        # autonomous switching: armed at a movement end, it counts the steps the same other
-        # joint leads the normalised predictions at or above the threshold; after the dwell
-        # the joint is selected at the start of the next step unless the user presses then
-        auto = cfg.autonomous if mode == "autonomous" else None
-        dwell_steps = max(1, int(round(auto.dwell_s / dt_s))) if auto is not None else 0
-        armed = False
-        dwell_joint, dwell_count, auto_due = -1, 0, -1
-        wire_mode = "adaptive" if mode == "autonomous" else mode  # the list is the adaptive one
-        p_last: np.ndarray | None = None  # the learner's latest predictions
-        prev_ok = [True] * 4
-        prev_err = [0] * 4
-        failed = False
+        max_steps, tail_steps = _step_counts(cfg)
         shown = (self.switching.selected, self.switching.in_force())
         if self.on_display is not None:
             self.on_display(shown[0], shown[1], False)
+        readings = self._start_devices()
+        frozen = _freeze_gc() if cfg.realtime else False
+        t0 = time.monotonic_ns()
+        self.recorder.write(
+            topics.EVENTS,
+            messages.event(0, "trial_start", text=f"trial {cfg.trial}"),
+            start_ns,
+            start_ns,
+        )
+        return self._steps(readings, shown, t0, frozen, start_ns, limits, max_steps, tail_steps)
 
+    def _start_devices(self) -> Any:
+        """Start the servo bus, read it, then start the EMG; returns the first readings.
+        The bus is stopped (torque off) if either of the others fails."""
         self.bus.start()
         try:
             readings = self.bus.read()
@@ -183,24 +176,62 @@ class RigLoop:
         except BaseException:
             self.bus.stop()  # torque off before the error goes up
             raise
+        return readings
+
+    def _stop_check(self) -> Callable[[], bool] | None:
+        """Whether a stop event is set: one event's own method (the usual case), a check of
+        them all, or None without stop events."""
+        events = self._stop_events
+        if not events:
+            return None
+        if len(events) == 1:
+            return events[0].is_set
+        return lambda: any(e.is_set() for e in events)
+
+    def _steps(
+        self,
+        readings: Any,
+        shown: tuple[int, tuple[int, ...]],
+        t0: int,
+        frozen: bool,
+        start_ns: int,
+        limits: Any,
+        max_steps: int,
+        tail_steps: int,
+    ) -> LoopResult:
+        """The trial's steps, from the devices' first ``readings``, what the display shows
+        and the schedule's start ``t0`` (monotonic ns; ``start_ns`` in log time), at most
+        ``max_steps`` of them, ``tail_steps`` after the task's end; a device failure is
+        recorded and ends the trial, and :meth:`_finish` ends it however it ends."""
+        # longer than the house's 80 lines on purpose: this is the 50 Hz loop, and a step's
+        # cost counts (a simulated trial runs at hundreds of times real time, some 35 us a
+        # step, and a helper taking and returning the loop's state costs 0.1-0.3 us a
+        # call), so a step is one pass with the devices' methods and the loop's state in
+        # locals; the set-up, the end and the rarely taken branches are the helpers
+        cfg = self.config
+        ctl = cfg.control
+        dt_s = topics.STEP_NS / 1e9
+        n_block = topics.EMG_BLOCK
+        rec = self.recorder
+        res = LoopResult()
+        driven = -1  # the joint last driven and not yet held (only the selected one moves)
+        velocity = [0.0, 0.0, 0.0, 0.0]  # commanded joint velocities, rad/s
+        prev_activity = np.zeros(4)
+        finish_at: int | None = None
+        adaptive, auto, dwell_steps, wire_mode = _switching_mode(cfg)
+        # autonomous switching: armed at a movement end, it counts the steps the same other
+        # joint leads the normalised predictions at or above the threshold; after the dwell
+        # the joint is selected at the start of the next step unless the user presses then
+        armed = False
+        dwell_joint, dwell_count, auto_due = -1, 0, -1
+        p_last: np.ndarray | None = None  # the learner's latest predictions
+        prev_ok = [True] * 4
+        prev_err = [0] * 4
+        failed = False
         positions = _positions(readings)
         hold_goal = list(positions)
-        frozen = False
-        if cfg.realtime:
-            # a full collection walks every object of the process (tens of ms with numba
-            # loaded): set aside what exists now, so the collector only sees the loop's own
-            gc.collect()
-            gc.freeze()
-            frozen = True
-        t0 = time.monotonic_ns()
         last_start = t0
         step = 0
-        rec.write(
-            topics.EVENTS,
-            messages.event(0, "trial_start", text=f"trial {cfg.trial}"),
-            start_ns,
-            start_ns,
-        )
         # the devices' and recorder's methods, looked up once: the loop runs 50 times a second
         read_emg, detect_press = self.emg.read, self.detector.update
         command, read_servos, read_force = self.bus.command, self.bus.read, self.force.read
@@ -214,27 +245,15 @@ class RigLoop:
         until_done = world is not None and cfg.duration_s is None  # the task's end ends it
         realtime = cfg.realtime
         on_step = self.on_step
-        events = self._stop_events
-        # whether a stop event is set: one event's own method (the usual case), looked up once
-        stop_set = (
-            None
-            if not events
-            else events[0].is_set
-            if len(events) == 1
-            else (lambda: any(e.is_set() for e in events))
-        )
+        stop_set = self._stop_check()
         disp_selected, disp_order = -1, None  # the selection and list last shown: none yet
         try:
             while step < max_steps and not self.stop_requested:
                 log_ns = start_ns + step * topics.STEP_NS
                 t_s = step * dt_s
+                # pace: wait for the step's deadline (paced), or take the nominal timing
                 if realtime:
-                    deadline = t0 + step * topics.STEP_NS
-                    now = time.monotonic_ns()
-                    if now < deadline:
-                        time.sleep((deadline - now) / 1e9)
-                    started = time.monotonic_ns()
-                    lateness = started - deadline
+                    started, lateness = _wait_until(t0 + step * topics.STEP_NS)
                     period = started - last_start
                     last_start = started
                 else:
@@ -242,25 +261,18 @@ class RigLoop:
                     lateness = 0
                     period = topics.STEP_NS
 
+                # the EMG and the switch's presses
                 block = read_emg(n_block)
                 m = block.mav
                 if m is None:
                     m = mav(block.samples)
                 m_ext, m_flex, m_switch = m.tolist()
                 presses = detect_press(m_switch, t_s)
+                # switching: an autonomous switch due, then the presses walk the list
                 before = sw.selected
                 if auto_due >= 0:
                     if not presses:  # a press in this very step overrides the arm
-                        sw.selected = auto_due
-                        res.auto_switches += 1
-                        rec.write(
-                            topics.EVENTS,
-                            messages.event(
-                                step, "note", text=f"{AUTO_SWITCH} {catalogue.JOINTS[auto_due]}"
-                            ),
-                            log_ns,
-                            log_ns,
-                        )
+                        self._auto_switch(res, step, log_ns, auto_due)
                     auto_due = -1
                 if presses and adaptive and p_last is not None:
                     if prev_activity[before] == 1.0:
@@ -271,6 +283,7 @@ class RigLoop:
                 switched = sw.selected != before
                 sel = sw.selected
 
+                # control: the selected joint driven, the others held; the world moves on
                 v = proportional_velocity(m_ext, m_flex, sel, ctl)
                 velocity = [0.0, 0.0, 0.0, 0.0]
                 velocity[sel] = v
@@ -292,6 +305,7 @@ class RigLoop:
                 positions = _positions(readings)
                 # a bus that vouches for its readings (the simulated one) is not read twice
                 fault_free = getattr(readings, "fault_free", False)
+                # the frame and its status; faults recorded when something got worse
                 force_v = read_force()
                 raw, norm, activity, clipped = build_frame(readings, force_v, m, sel)
                 status = 0
@@ -312,6 +326,7 @@ class RigLoop:
                     )
                     res.emulator_late = self._late
 
+                # learning: predictions, the list reordered at a movement's end, the dwell
                 if self.learner is not None:
                     p = self.learner.step(norm, activity)
                     order = switching_order(p, sel)
@@ -323,17 +338,16 @@ class RigLoop:
                     p_last = p
                     gamma = self.learner.config.gamma
                     if armed:
-                        if presses or v != 0.0:
-                            armed = False  # the user switched or moved: no autonomous switch
-                        else:
-                            lead = order[0]
-                            if p[lead] * (1.0 - gamma) >= auto.threshold:  # type: ignore[union-attr]
-                                dwell_count = dwell_count + 1 if lead == dwell_joint else 1
-                                dwell_joint = lead
-                            else:
-                                dwell_joint, dwell_count = -1, 0
-                            if dwell_count >= dwell_steps:
-                                auto_due, armed = lead, False
+                        armed, dwell_joint, dwell_count, auto_due = _dwell(
+                            bool(presses) or v != 0.0,
+                            order[0],
+                            p[order[0]] * (1.0 - gamma),
+                            auto.threshold,  # type: ignore[union-attr]
+                            dwell_joint,
+                            dwell_count,
+                            dwell_steps,
+                            auto_due,
+                        )
                     rec.write(
                         topics.PREDICTIONS,
                         messages.predictions(step, p, p * (1.0 - gamma), order, sel),
@@ -341,6 +355,7 @@ class RigLoop:
                         log_ns,
                     )
                 prev_activity = activity
+                # the display
                 if sw.selected != disp_selected or sw.order is not disp_order:
                     self._update_display()  # (it compares the lists' values)
                     disp_selected, disp_order = sw.selected, sw.order
@@ -350,6 +365,7 @@ class RigLoop:
                         shown = now_shown
                         self.on_display(shown[0], shown[1], switched)
 
+                # record the step, then the task's events
                 compute = (time.monotonic_ns() - started) if realtime else 0
                 if realtime and lateness + compute > topics.STEP_NS:
                     res.overruns += 1
@@ -375,6 +391,7 @@ class RigLoop:
                 )
                 if task_events is not None and len(task_events) > self._events_seen:
                     self._write_events(step, log_ns)
+                # the step's end: totals, progress, a stop asked for, the task's end and its tail
                 res.presses += presses
                 res.switches += int(switched)
                 if realtime:
@@ -396,37 +413,62 @@ class RigLoop:
         except DeviceError as e:
             # a device the loop cannot ride out (an unplugged bus): record it, end cleanly
             failed = True
-            res.device_error = str(e)
-            res.reason = f"device failure: {e}"
-            res.faults += 1
-            fail_ns = start_ns + step * topics.STEP_NS
-            bus_status = self.bus.status()
-            if not bus_status.get("connected", 1):
-                # the servos' last word: nothing read this step, the bus gone
-                lost = [r._replace(ok=False) for r in readings]
-                rec.write(
-                    topics.SERVOS,
-                    messages.servos(step, lost, {**bus_status, "errors": len(lost)}),
-                    fail_ns,
-                    fail_ns,
-                )
-            rec.write(topics.EVENTS, messages.event(step, "fault", text=str(e)), fail_ns, fail_ns)
+            self._device_failure(res, step, readings, e)
         finally:
-            end_ns = start_ns + max(step - (0 if failed else 1), 0) * topics.STEP_NS
-            res.steps = step
-            if self.world is not None:
-                res.balls = self.world.task.state.transferred
-            rec.write(
-                topics.EVENTS,
-                messages.event(max(step - 1, 0), "trial_end", res.balls, res.reason),
-                end_ns,
-                end_ns,
-            )
-            self.bus.stop()
-            self.emg.stop()
-            if frozen:
-                gc.unfreeze()
+            self._finish(res, step, failed, frozen)
         return res
+
+    def _auto_switch(self, res: LoopResult, step: int, log_ns: int, joint: int) -> None:
+        """Select ``joint`` autonomously (the dwell ran out, and no press overrides it) and
+        record a note saying so."""
+        self.switching.selected = joint
+        res.auto_switches += 1
+        self.recorder.write(
+            topics.EVENTS,
+            messages.event(step, "note", text=f"{AUTO_SWITCH} {catalogue.JOINTS[joint]}"),
+            log_ns,
+            log_ns,
+        )
+
+    def _device_failure(self, res: LoopResult, step: int, readings: Any, e: DeviceError) -> None:
+        """Record the device failure ``e`` that ends the trial at ``step``: with the bus
+        gone, the servos' last word (``readings``, none of them read); then a fault event."""
+        res.device_error = str(e)
+        res.reason = f"device failure: {e}"
+        res.faults += 1
+        rec = self.recorder
+        fail_ns = self.config.start_ns + step * topics.STEP_NS
+        bus_status = self.bus.status()
+        if not bus_status.get("connected", 1):
+            # the servos' last word: nothing read this step, the bus gone
+            lost = [r._replace(ok=False) for r in readings]
+            rec.write(
+                topics.SERVOS,
+                messages.servos(step, lost, {**bus_status, "errors": len(lost)}),
+                fail_ns,
+                fail_ns,
+            )
+        rec.write(topics.EVENTS, messages.event(step, "fault", text=str(e)), fail_ns, fail_ns)
+
+    def _finish(self, res: LoopResult, step: int, failed: bool, frozen: bool) -> None:
+        """End the trial after ``step`` steps (the last of them ``failed`` or not): its
+        result, its trial_end event (at the last step recorded), the devices stopped and the
+        collector's objects unfrozen."""
+        start_ns = self.config.start_ns
+        end_ns = start_ns + max(step - (0 if failed else 1), 0) * topics.STEP_NS
+        res.steps = step
+        if self.world is not None:
+            res.balls = self.world.task.state.transferred
+        self.recorder.write(
+            topics.EVENTS,
+            messages.event(max(step - 1, 0), "trial_end", res.balls, res.reason),
+            end_ns,
+            end_ns,
+        )
+        self.bus.stop()
+        self.emg.stop()
+        if frozen:
+            gc.unfreeze()
 
     def _record_faults(
         self,
@@ -497,6 +539,73 @@ class RigLoop:
             self.recorder.write(
                 topics.EVENTS, messages.event(step, kind, ball, text), log_ns, log_ns
             )
+
+
+def _step_counts(cfg: RecordConfig) -> tuple[int, int]:
+    """The most steps a trial of ``cfg`` runs, and the steps recorded after the task's end."""
+    dt_s = topics.STEP_NS / 1e9
+    max_steps = int(round((cfg.duration_s or cfg.max_duration_s) / dt_s))
+    tail_steps = int(round(cfg.tail_s / dt_s))
+    return max_steps, tail_steps
+
+
+def _switching_mode(cfg: RecordConfig) -> tuple[bool, Any, int, str]:
+    """Whether the list is reordered at movement ends (adaptive and autonomous switching);
+    the autonomous settings (None unless autonomous) and the dwell in steps; and the mode
+    as recorded (autonomous switching's list is the adaptive one)."""
+    mode = cfg.switching
+    adaptive = mode in ("adaptive", "autonomous")
+    auto = cfg.autonomous if mode == "autonomous" else None
+    dt_s = topics.STEP_NS / 1e9
+    dwell_steps = max(1, int(round(auto.dwell_s / dt_s))) if auto is not None else 0
+    wire_mode = "adaptive" if mode == "autonomous" else mode
+    return adaptive, auto, dwell_steps, wire_mode
+
+
+def _freeze_gc() -> bool:
+    """Set aside the process's objects from the collector; returns True (they are frozen).
+
+    A full collection walks every object of the process (tens of ms with numba loaded):
+    what exists now is set aside, so the collector only sees the loop's own."""
+    gc.collect()
+    gc.freeze()
+    return True
+
+
+def _wait_until(deadline: int) -> tuple[int, int]:
+    """Sleep until ``deadline`` (monotonic ns), if it is still to come; returns when the
+    step started and how late (ns)."""
+    now = time.monotonic_ns()
+    if now < deadline:
+        time.sleep((deadline - now) / 1e9)
+    started = time.monotonic_ns()
+    return started, started - deadline
+
+
+def _dwell(
+    interrupted: bool,
+    lead: int,
+    lead_norm: float,
+    threshold: float,
+    dwell_joint: int,
+    dwell_count: int,
+    dwell_steps: int,
+    auto_due: int,
+) -> tuple[bool, int, int, int]:
+    """One armed step of autonomous switching: ``lead`` leads the normalised predictions
+    with ``lead_norm``. Returns whether it is still armed, the joint dwelt on and for how
+    many steps, and the joint due to be selected next step (-1: none). A press or a move
+    (``interrupted``) disarms it."""
+    if interrupted:
+        return False, dwell_joint, dwell_count, auto_due  # no autonomous switch
+    if lead_norm >= threshold:
+        dwell_count = dwell_count + 1 if lead == dwell_joint else 1
+        dwell_joint = lead
+    else:
+        dwell_joint, dwell_count = -1, 0
+    if dwell_count >= dwell_steps:
+        return False, dwell_joint, dwell_count, lead
+    return True, dwell_joint, dwell_count, auto_due
 
 
 def _positions(readings: Any) -> list[int]:
