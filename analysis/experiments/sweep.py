@@ -771,14 +771,14 @@ def check_out(out: Path, spec: Spec, force: bool) -> bool:
     return False
 
 
-def cell_finished(path: Path, key: str) -> bool:
-    """Whether ``path`` holds the finished cell ``key``: a table with the sweep's schema
-    whose rows are all that cell's. Anything else there (truncated, empty, another
-    cell's, not a table) is not finished; a warning names it."""
+def finished_cell(path: Path, key: str) -> Any:
+    """The table at ``path`` if it holds the finished cell ``key`` (the sweep's schema, every
+    row that cell's), else None. Anything else there (truncated, empty, another cell's, not
+    a table) is not finished; a warning names it."""
     import polars as pl
 
     if _lstat_kind(path) is None:
-        return False
+        return None
     try:
         with open_regular(path, "a sweep cell", None) as (f, _size):
             frame = pl.read_parquet(f)
@@ -787,7 +787,13 @@ def cell_finished(path: Path, key: str) -> bool:
         ok = False
     if not ok:
         log.warning("%s is not a finished cell of this sweep; it is recomputed", path)
-    return ok
+        return None
+    return frame
+
+
+def cell_finished(path: Path, key: str) -> bool:
+    """Whether ``path`` holds the finished cell ``key`` (see :func:`finished_cell`)."""
+    return finished_cell(path, key) is not None
 
 
 def _lstat_kind(path: Path) -> int | None:
@@ -900,10 +906,8 @@ def consolidate(out: Path, plan: list[tuple[int, dict, str, str]]) -> Any:
 
     frames = []
     for k, _settings, _name, key in plan:
-        p = out / CELLS / f"{key}.parquet"
-        if _lstat_kind(p) is not None and cell_finished(p, key):
-            with open_regular(p, "a sweep cell", None) as (fh, _size):
-                f = pl.read_parquet(fh)
+        f = finished_cell(out / CELLS / f"{key}.parquet", key)  # read once, checked
+        if f is not None:
             frames.append(f.with_columns(pl.lit(k, dtype=pl.Int64).alias("config")))
     table = pl.concat(frames, how="vertical") if frames else pl.DataFrame(schema=schema())
     order = {name: j for j, name in enumerate(dict.fromkeys(p[2] for p in plan))}
