@@ -41,11 +41,11 @@ from ...capture.loop import AUTO_SWITCH
 from ...capture.session import record_sim_trial, trial_path
 from ...capture.sim.subjects import Subject, population
 from ...capture.sim.world import SimConfig
-from ...outputs import check_distinct, check_inner_dir, check_outputs, output_dir, remove_owned
+from ...outputs import check_distinct, check_inner_dir, check_outputs, output_dir
 from ...schemas import topics
 from ...schemas.catalogue import JOINTS
 from ...schemas.errors import ConfigError, RecordingError
-from .. import calibration
+from .. import calibration, report
 from .. import switching as sw
 from ..paired import bootstrap_mean_ci, paired
 from . import study_figures
@@ -176,9 +176,8 @@ def check_outputs_of(ps: list[SubjectPlan], out: Path, force: bool) -> None:
     check_distinct(files, "the study's recordings")
     for d in sorted({f.parent for f in files}):
         check_inner_dir(out, d.relative_to(out))
-    check_outputs(files + [out / n for n in REPORT_NAMES], force)
-    if force:
-        remove_owned(out, "report", [out / n for n in REPORT_NAMES])
+    check_outputs(files, force)
+    report.check_outputs(out, force, REPORT_NAMES)  # the rule every report follows
 
 
 # set in each worker process (or for an in-process run) by the mapper: an event that asks the
